@@ -1,0 +1,1 @@
+"""Thin pythonfmu adapters over `models` and the build of the .fmu files."""

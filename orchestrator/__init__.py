@@ -1,0 +1,1 @@
+"""FMI co-simulation master, SSP systems, scenarios, results and the command line."""
