@@ -1,0 +1,47 @@
+"""The one-way data flow models <- fmus <- orchestrator, checked on the source imports."""
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STDLIB = set(sys.stdlib_module_names)
+
+ALLOWED = {
+    "models": {"models", "numpy", "scipy"},
+    "fmus": {"models", "fmus", "pythonfmu", "numpy"},
+    "orchestrator": {"orchestrator", "models", "fmus", "fmpy", "libcosimpy", "numpy", "scipy",
+                     "matplotlib", "tqdm", "dask", "distributed", "pyarrow"},
+}
+
+
+def _imports(path: Path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.lineno, node.module.split(".")[0]
+
+
+@pytest.mark.parametrize("package", sorted(ALLOWED))
+def test_package_imports_only_what_its_layer_allows(package):
+    bad = []
+    for path in sorted((ROOT / package).rglob("*.py")):
+        for lineno, top in _imports(path):
+            if top not in STDLIB and top not in ALLOWED[package]:
+                bad.append(f"{path.relative_to(ROOT)}:{lineno} imports {top}")
+    assert not bad, "layering violated:\n" + "\n".join(bad)
+
+
+def test_orchestrator_uses_fmus_only_for_the_build():
+    bad = []
+    for path in sorted((ROOT / "orchestrator").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("fmus"):
+                if node.module not in ("fmus.build", "fmus.ports"):
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {node.module}")
+    assert not bad, "\n".join(bad)
