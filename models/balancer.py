@@ -1,0 +1,275 @@
+"""Streaming power balancer: stages 1 to 6 of the algorithm of section 3, event by event.
+
+The balancer is fed the encoder events of each communication step and returns the
+injection durations u [s]. It runs a state machine driven by the cam (cycle) events:
+
+``settling``  wait ``settle_cycles`` whole cycles after a change of u (steady operation);
+``measuring`` collect events over ``average_cycles`` whole cycles (cam event to cam event);
+``updating``  the step in which the window closed: the work E(k) is estimated and, unless
+              this was the last iteration, u(k+1) = u(k) + du is applied (eq. (14));
+``done``      after E(n_iterations) has been measured; u stays as it is.
+
+E(0) is the initial measurement; ``iteration`` is the index k of the measurement under
+way (it is also the number of updates applied); it stays at n_iterations when done.
+All state lives in plain attributes (numpy arrays and numbers) and ``get_state`` /
+``set_state`` copy it, so that an FMU wrapper can save and restore it. The balancer is
+deterministic: the same events give the same u.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from models.balancing import (
+    check_mu, gain_diagonal, gain_full, limit_step, order_step, update_step,
+)
+from models.errors import ModelError
+
+STATES = ("settling", "measuring", "updating", "done")
+LAWS = ("diagonal", "full", "orders")
+
+
+@dataclass(frozen=True, eq=False)
+class BalancerConfig:
+    """Parameters of the streaming balancer.
+
+    law : "diagonal" (eq. (17), K = -(mu/a) I), "full" (eq. (14), K = -mu A^-1) or
+        "orders" (frequency-domain: drive the low torque orders to zero, decoupled).
+    mu : step length in (0, 2).
+    A : (N, N) sensitivity dE/du [J/s]; required by "full" and "orders" (for the
+        decoupling gradient 1^T A); for "diagonal" its mean diagonal gives a.
+    a_J_per_s : diagonal sensitivity for "diagonal" when A is not given [J/s].
+    S_orders : (n_o, N) complex sensitivity of the torque orders to u [N m/s] ("orders").
+    orders : the torque orders (multiples of 0.5) that "orders" drives to zero; their
+        positions in WorkEstimate.torque_orders are looked up by ``order_index``.
+    n_iterations : number of updates (E(0) .. E(n_iterations) are measured).
+    settle_cycles : whole cycles to wait after each change of u, >= 0.
+    average_cycles : whole cycles averaged per measurement, >= 1.
+    close_margin : fraction of a cycle to keep collecting after the closing cam event, so
+        that the tick at cylinder 1's TDC that ends the window is included.
+    u_min_s, u_max_s : physical injection range [s] (scalars or (N,)).
+    estimator : the estimator configuration handed to the estimate function.
+    """
+
+    law: str = "diagonal"
+    mu: float = 1.0
+    A: np.ndarray | None = None
+    a_J_per_s: float | None = None
+    S_orders: np.ndarray | None = None
+    orders: tuple[float, ...] = ()
+    n_iterations: int = 4
+    settle_cycles: int = 3
+    average_cycles: int = 20
+    close_margin: float = 0.25
+    u_min_s: float | np.ndarray = 0.0
+    u_max_s: float | np.ndarray = np.inf
+    estimator: object = None
+
+    def __post_init__(self):
+        if self.law not in LAWS:
+            raise ModelError(f"law: must be one of {LAWS}, got {self.law!r}")
+        check_mu(self.mu)
+        for name, lo in (("n_iterations", 0), ("settle_cycles", 0), ("average_cycles", 1)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < lo:
+                raise ModelError(f"{name}: must be an integer >= {lo}, got {v!r}")
+        if not (0.0 < self.close_margin < 1.0):
+            raise ModelError(f"close_margin: must lie in (0, 1) cycles, got {self.close_margin}")
+        if self.law in ("full", "orders") and self.A is None:
+            raise ModelError(f"A: law {self.law!r} needs the sensitivity matrix A")
+        if self.law == "diagonal" and self.A is None and self.a_J_per_s is None:
+            raise ModelError("a_J_per_s: law 'diagonal' needs a_J_per_s or A")
+        if self.law == "orders":
+            if self.S_orders is None or not self.orders:
+                raise ModelError("S_orders, orders: law 'orders' needs the order sensitivity "
+                                 "and the list of orders")
+            if np.shape(self.S_orders)[0] != len(self.orders):
+                raise ModelError(f"S_orders: has {np.shape(self.S_orders)[0]} rows; expected "
+                                 f"{len(self.orders)} (one per order in `orders`)")
+
+    def gain(self, n: int) -> np.ndarray:
+        """The gain matrix K of eq. (14) for the time-domain laws."""
+        if self.law == "full":
+            return gain_full(self.A, self.mu)
+        a = self.a_J_per_s if self.a_J_per_s is not None else float(np.mean(np.diag(self.A)))
+        return gain_diagonal(a, n, self.mu)
+
+    def work_gradient(self, n: int) -> np.ndarray:
+        """g = 1^T A: the sensitivity of the total work to u [J/s] (decoupling condition)."""
+        if self.A is not None:
+            return np.asarray(self.A, dtype=float).sum(axis=0)
+        return np.full(n, float(self.a_J_per_s))
+
+
+def order_index(orders_available, wanted) -> np.ndarray:
+    """Positions of the orders ``wanted`` in ``orders_available`` (both in engine orders)."""
+    avail = np.asarray(orders_available, dtype=float)
+    idx = []
+    for o in wanted:
+        hit = np.flatnonzero(np.isclose(avail, o))
+        if hit.size == 0:
+            raise ModelError(f"orders: order {o} is not among the estimated orders {avail}")
+        idx.append(int(hit[0]))
+    return np.asarray(idx, dtype=int)
+
+
+class _Events:
+    """Minimal event container with the fields of models.sensors.Events."""
+
+    def __init__(self, flywheel_s, generator_s, cam_s, generator_index_s):
+        self.flywheel_s = flywheel_s
+        self.generator_s = generator_s
+        self.cam_s = cam_s
+        self.generator_index_s = generator_index_s
+
+
+_CHANNELS = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
+
+
+class Balancer:
+    """Streaming power balancer (see the module docstring for the state machine).
+
+    Parameters
+    ----------
+    engine : EngineData (n_cyl is used here; the whole object goes to the estimator).
+    config : BalancerConfig.
+    u0 : (N,) initial injection durations [s].
+    estimate : callable(events, engine, estimator_config) -> WorkEstimate with ``E_J`` and
+        ``torque_orders`` (and ``orders`` for law "orders"); defaults to
+        models.estimator.estimate_work.
+    """
+
+    def __init__(self, engine, config: BalancerConfig, u0, estimate: Callable | None = None):
+        self.engine = engine
+        self.config = config
+        n = int(engine.n_cyl)
+        u0 = np.asarray(u0, dtype=float)
+        if u0.shape != (n,) or not np.all(np.isfinite(u0)):
+            raise ModelError(f"u0: has shape {u0.shape} or non-finite values; expected ({n},) finite")
+        if estimate is None:
+            from models.estimator import estimate_work as estimate
+        self._estimate = estimate
+        self._K = config.gain(n) if config.law != "orders" else None
+        self._g = config.work_gradient(n)
+        n_rec = config.n_iterations + 1
+        # ---- state (plain attributes)
+        self.n_cyl = n
+        self.u = u0.copy()
+        self.state = "settling"
+        self.iteration = 0
+        self.cycles = 0                      # cam events counted in the current phase
+        self.window_start_s = np.nan         # cam event that opened the measurement window
+        self.close_at_s = np.nan             # time after which the window is closed
+        self.last_cam_s = np.nan
+        self.cycle_period_s = np.nan
+        self.E_J = np.full(n, np.nan)        # latest estimate
+        self.E_history_J = np.full((n_rec, n), np.nan)
+        self.u_history_s = np.full((n_rec, n), np.nan)
+        self.u_history_s[0] = u0
+        self.window_s = np.full((n_rec, 2), np.nan)   # (start, end) of each measurement window
+        self.bound_history = np.zeros((n_rec, n), dtype=bool)
+        self.step_scale = np.ones(n_rec)
+        self.estimates: list = []            # WorkEstimate per measurement (analysis only)
+        self._buf = {c: np.empty(0) for c in _CHANNELS}
+
+    # ------------------------------------------------------------------ state save/restore
+    _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
+                "last_cam_s", "cycle_period_s")
+    _ARRAYS = ("u", "E_J", "E_history_J", "u_history_s", "window_s", "bound_history",
+               "step_scale")
+
+    def get_state(self) -> dict:
+        """A deep copy of the complete controller state (numbers and numpy arrays)."""
+        s = {k: getattr(self, k) for k in self._SCALARS}
+        s.update({k: getattr(self, k).copy() for k in self._ARRAYS})
+        s.update({"buf_" + c: v.copy() for c, v in self._buf.items()})
+        s["estimates"] = list(self.estimates)
+        return s
+
+    def set_state(self, s: dict) -> None:
+        """Restore a state returned by get_state."""
+        if s.get("state") not in STATES:
+            raise ModelError(f"state: must be one of {STATES}, got {s.get('state')!r}")
+        for k in self._SCALARS:
+            setattr(self, k, s[k])
+        for k in self._ARRAYS:
+            setattr(self, k, np.array(s[k], copy=True))
+        self._buf = {c: np.array(s["buf_" + c], copy=True) for c in _CHANNELS}
+        self.estimates = list(s["estimates"])
+
+    # ------------------------------------------------------------------ streaming
+    def update(self, t: float, events) -> np.ndarray:
+        """Consume the events of (t_prev, t] and return the injections u [s] to apply next."""
+        if self.state == "updating":
+            self.state = "settling"
+        if self.state == "done":
+            return self.u.copy()
+        for tc in np.sort(np.asarray(events.cam_s, dtype=float)):
+            if self.state == "measuring" and tc > self.close_at_s:
+                self._collect(events, self.window_start_s, self.close_at_s)
+                self._close_window()
+            self._on_cam(tc)
+        if self.state == "measuring":
+            self._collect(events, self.window_start_s,
+                          self.close_at_s if np.isfinite(self.close_at_s) else np.inf)
+            if t >= self.close_at_s:
+                self._close_window()
+        return self.u.copy()
+
+    def _on_cam(self, tc: float) -> None:
+        if np.isfinite(self.last_cam_s):
+            self.cycle_period_s = tc - self.last_cam_s
+        self.last_cam_s = tc
+        self.cycles += 1
+        if self.state == "settling" and self.cycles > self.config.settle_cycles:
+            # the first cam event after a change ends a partial cycle: > settle_cycles
+            # events mean settle_cycles whole cycles have passed
+            self.state = "measuring"
+            self.cycles = 0
+            self.window_start_s = tc
+            self._buf = {c: np.empty(0) for c in _CHANNELS}
+        elif self.state == "measuring" and self.cycles == self.config.average_cycles:
+            self.close_at_s = tc + self.config.close_margin * self.cycle_period_s
+
+    def _collect(self, events, t_lo: float, t_hi: float) -> None:
+        for c in _CHANNELS:
+            x = np.asarray(getattr(events, c), dtype=float)
+            x = x[(x >= t_lo) & (x <= t_hi)]
+            if x.size:
+                self._buf[c] = np.concatenate([self._buf[c], x])
+
+    def _close_window(self) -> None:
+        k = self.iteration
+        window = _Events(*(self._buf[c] for c in _CHANNELS))
+        est = self._estimate(window, self.engine, self.config.estimator)
+        E = np.asarray(est.E_J, dtype=float)
+        if E.shape != (self.n_cyl,) or not np.all(np.isfinite(E)):
+            raise ModelError(f"E_J: estimator returned {E!r}; expected {self.n_cyl} finite values")
+        self.E_J = E.copy()
+        self.E_history_J[k] = E
+        self.window_s[k] = (self.window_start_s, self.close_at_s)
+        self.estimates.append(est)
+        self._buf = {c: np.empty(0) for c in _CHANNELS}
+        self.cycles = 0
+        self.close_at_s = np.nan
+        if k == self.config.n_iterations:
+            self.state = "done"             # E(n_iterations) measured: no further update
+            return
+        self.state = "updating"
+        du = self._proposed_step(E, est)
+        lim = limit_step(self.u, du, self.config.u_min_s, self.config.u_max_s, self._g)
+        self.u = self.u + lim.du
+        self.iteration = k + 1
+        self.u_history_s[k + 1] = self.u
+        self.bound_history[k + 1] = lim.bound
+        self.step_scale[k + 1] = lim.scale
+
+    def _proposed_step(self, E, est) -> np.ndarray:
+        if self.config.law == "orders":
+            idx = order_index(est.orders, self.config.orders)
+            M = np.asarray(est.torque_orders)[idx]
+            return order_step(M, self.config.S_orders, self._g, self.config.mu)
+        return update_step(E, self._K)
