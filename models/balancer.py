@@ -43,8 +43,8 @@ class BalancerConfig:
         decoupling gradient 1^T A); for "diagonal" its mean diagonal gives a.
     a_J_per_s : diagonal sensitivity for "diagonal" when A is not given [J/s].
     S_orders : (n_o, N) complex sensitivity of the torque orders to u [N m/s] ("orders").
-    orders : the torque orders (multiples of 0.5) that "orders" drives to zero; their
-        positions in WorkEstimate.torque_orders are looked up by ``order_index``.
+    orders : the torque orders (multiples of 0.5) that "orders" drives to zero;
+        WorkEstimate.torque_orders holds M_hat(k) by harmonic k = 2 x order (models.orders).
     n_iterations : number of updates (E(0) .. E(n_iterations) are measured).
     settle_cycles : whole cycles to wait after each change of u, >= 0.
     average_cycles : whole cycles averaged per measurement, >= 1.
@@ -89,6 +89,7 @@ class BalancerConfig:
             if np.shape(self.S_orders)[0] != len(self.orders):
                 raise ModelError(f"S_orders: has {np.shape(self.S_orders)[0]} rows; expected "
                                  f"{len(self.orders)} (one per order in `orders`)")
+            harmonic_index(self.orders, np.iinfo(np.int32).max)
 
     def gain(self, n: int) -> np.ndarray:
         """The gain matrix K of eq. (14) for the time-domain laws."""
@@ -104,16 +105,16 @@ class BalancerConfig:
         return np.full(n, float(self.a_J_per_s))
 
 
-def order_index(orders_available, wanted) -> np.ndarray:
-    """Positions of the orders ``wanted`` in ``orders_available`` (both in engine orders)."""
-    avail = np.asarray(orders_available, dtype=float)
-    idx = []
-    for o in wanted:
-        hit = np.flatnonzero(np.isclose(avail, o))
-        if hit.size == 0:
-            raise ModelError(f"orders: order {o} is not among the estimated orders {avail}")
-        idx.append(int(hit[0]))
-    return np.asarray(idx, dtype=int)
+def harmonic_index(orders, available: int) -> np.ndarray:
+    """Harmonic numbers k = 2 x order of the engine orders ``orders``, checked against the
+    number of harmonics ``available`` in a WorkEstimate.torque_orders array."""
+    k = np.rint(2.0 * np.asarray(orders, dtype=float)).astype(int)
+    if np.any(np.abs(2.0 * np.asarray(orders, dtype=float) - k) > 1e-9) or np.any(k < 1):
+        raise ModelError(f"orders: must be positive multiples of 0.5, got {orders}")
+    if np.any(k >= available):
+        raise ModelError(f"orders: order {k.max() / 2} is above the highest estimated order "
+                         f"{(available - 1) / 2}")
+    return k
 
 
 class _Events:
@@ -138,7 +139,7 @@ class Balancer:
     config : BalancerConfig.
     u0 : (N,) initial injection durations [s].
     estimate : callable(events, engine, estimator_config) -> WorkEstimate with ``E_J`` and
-        ``torque_orders`` (and ``orders`` for law "orders"); defaults to
+        ``torque_orders`` (M_hat(k), k = 0..K, see models.orders); defaults to
         models.estimator.estimate_work.
     """
 
@@ -269,7 +270,7 @@ class Balancer:
 
     def _proposed_step(self, E, est) -> np.ndarray:
         if self.config.law == "orders":
-            idx = order_index(est.orders, self.config.orders)
-            M = np.asarray(est.torque_orders)[idx]
+            M_hat = np.asarray(est.torque_orders)
+            M = M_hat[harmonic_index(self.config.orders, M_hat.size)]
             return order_step(M, self.config.S_orders, self._g, self.config.mu)
         return update_step(E, self._K)

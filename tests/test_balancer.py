@@ -55,7 +55,7 @@ class SyntheticPlant:
         self.windows.append(dict(start=start, end=end, last_change=last_change,
                                  cycles=len(ev.cam_s), fw=len(ev.flywheel_s)))
         return SimpleNamespace(E_J=self.E0 + self.A @ (in_force - self.u0),
-                               torque_orders=np.zeros(3, complex), orders=np.array([0.5, 1, 1.5]))
+                               torque_orders=np.zeros(8, complex))
 
 
 def run(cfg, plant, t_end=30.0, stop_when_done=True):
@@ -192,3 +192,32 @@ def test_config_errors():
     with pytest.raises(ModelError, match="u0"):
         Balancer(SimpleNamespace(n_cyl=N), BalancerConfig(a_J_per_s=5e7), np.ones(3),
                  estimate=lambda *a: None)
+
+
+def test_orders_law_drives_orders_down_decoupled():
+    rng = np.random.default_rng(5)
+    A = overlap_A()
+    g = A.sum(axis=0)
+    S = np.zeros((8, N), complex)
+    S[1:7] = 1e6 * (rng.standard_normal((6, N)) + 1j * rng.standard_normal((6, N)))
+    u0 = np.full(N, 1e-3)
+    M0 = -S @ (1e-5 * rng.standard_normal(N))
+
+    class OrderPlant(SyntheticPlant):
+        def estimate(self, ev, engine, cfg):
+            est = super().estimate(ev, engine, cfg)
+            in_force = [u for tc, u in self.changes if tc <= ev.cam_s[0]][-1]
+            est.torque_orders = M0 + S @ (in_force - u0)
+            return est
+
+    plant = OrderPlant(A, initial_E(6), u0)
+    orders = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    cfg = BalancerConfig(law="orders", mu=1.0, A=A, S_orders=S[1:7], orders=orders,
+                         n_iterations=2, settle_cycles=1, average_cycles=1)
+    bal, _ = run(cfg, plant)
+    M_end = M0 + S @ (bal.u - u0)
+    # least squares on the decoupled subspace: the orders fall, the total work stays
+    assert np.linalg.norm(M_end[1:7]) < 0.5 * np.linalg.norm(M0[1:7])
+    assert abs(g @ (bal.u - u0)) < 1e-9 * np.abs(g) @ np.abs(bal.u - u0)
+    with pytest.raises(ModelError, match="orders"):
+        BalancerConfig(law="orders", A=A, S_orders=S[1:3], orders=(0.5, 0.7))
