@@ -1,12 +1,158 @@
-"""The `powerbalance` command line (filled in by the scenarios and command line issue)."""
+"""powerbalance: cylinder power balancing of a medium-speed diesel as an FMI 2.0 co-simulation.
+
+Exit status: 0 success, 2 usage or input error, 1 simulation failure.
+"""
+from __future__ import annotations
+
 import argparse
 import sys
+from pathlib import Path
+
+from orchestrator.errors import CosimError, InputError
+
+MASTERS = ("fmpy", "libcosim", "monolithic")
+
+EPILOG = "Exit status: 0 success, 2 usage or input error, 1 simulation failure.\n" \
+    "`powerbalance COMMAND --help` describes each command."
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors raise instead of exiting, so main() returns 2."""
+
+    def error(self, message):
+        raise _UsageError(self, message)
+
+
+class _UsageError(Exception):
+    def __init__(self, parser, message):
+        super().__init__(message)
+        self.parser = parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="powerbalance", description=__doc__.splitlines()[0], epilog=EPILOG,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    run = sub.add_parser("run", help="simulate a scenario and write its results",
+                         description="Simulate a scenario: build the FMUs if needed, run the "
+                         "balancing loop in the chosen master, write summary.json, "
+                         "timeseries.csv, system.ssp and the figures.")
+    run.add_argument("scenario", nargs="?", default="paper",
+                     help="shipped scenario name or path to a .toml file (default: paper)")
+    run.add_argument("--out", type=Path, metavar="DIR",
+                     help="results folder (default: results/SCENARIO/)")
+    run.add_argument("--master", choices=MASTERS, default="fmpy",
+                     help="fmpy: the project's FMI master (default); libcosim: DNV's "
+                     "libcosim on the same SSP; monolithic: the models without FMI")
+    run.add_argument("--fmu-dir", type=Path, metavar="DIR",
+                     help="where the FMUs are built and cached (default: the build cache)")
+    run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+
+    scen = sub.add_parser("scenarios", help="list the shipped scenarios",
+                          description="List the shipped scenarios, one line each.")
+    scen.add_argument("--show", metavar="SCENARIO",
+                      help="print every key of a scenario (name or path) as TOML")
+
+    build = sub.add_parser("build", help="build the FMUs",
+                           description="Build the plant, encoder and balancer FMUs "
+                           "(cached: unchanged sources are not rebuilt).")
+    build.add_argument("--out", type=Path, metavar="DIR", help="folder for the .fmu files")
+
+    val = sub.add_parser("validate", help="validate FMUs",
+                         description="Check FMUs with fmpy's validation; for a plant FMU also "
+                         "the project's port contract (u[1..N] inputs; flywheel_angle, "
+                         "flywheel_speed, generator_angle, generator_speed outputs).")
+    val.add_argument("fmus", nargs="+", type=Path, metavar="FMU")
+
+    cmp = sub.add_parser("compare", help="compare results folders",
+                         description="Side-by-side table of several results folders and a "
+                         "figure of their normalised unbalance per iteration.")
+    cmp.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
+    cmp.add_argument("--out", type=Path, metavar="PNG", default=Path("compare.png"),
+                     help="figure file (default: compare.png)")
+    return parser
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="powerbalance", description=__doc__)
-    parser.parse_args(argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as exc:
+        exc.parser.print_usage(sys.stderr)
+        print(f"{exc.parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return COMMANDS[args.command](args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except CosimError as exc:
+        print(f"simulation failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def cmd_scenarios(args) -> int:
+    from orchestrator.scenario import describe, list_scenarios, load_scenario, scenario_to_toml
+    if args.show:
+        print(scenario_to_toml(load_scenario(args.show)), end="")
+        return 0
+    for scenario in list_scenarios():
+        print(describe(scenario))
     return 0
+
+
+def cmd_run(args) -> int:
+    from orchestrator.run import print_table, run_and_write
+    from orchestrator.scenario import load_scenario
+    scenario = load_scenario(args.scenario)
+    out = args.out if args.out is not None else Path("results") / scenario.name
+    result, written = run_and_write(scenario, master=args.master, out_dir=out,
+                                    fmu_dir=args.fmu_dir, figures=not args.no_figures,
+                                    progress=not args.quiet)
+    if not args.quiet:
+        print_table(result)
+        print(f"results in {out}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def cmd_build(args) -> int:
+    from orchestrator.run import build_fmus
+    for path in build_fmus(args.out):
+        print(path)
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from orchestrator.validate import validate_fmu_file
+    failed = 0
+    for path in args.fmus:
+        problems = validate_fmu_file(path)
+        print(f"{path}: " + ("ok" if not problems else f"{len(problems)} problem(s)"))
+        for p in problems:
+            print(f"  {p}")
+        failed += bool(problems)
+    return 2 if failed else 0
+
+
+def cmd_compare(args) -> int:
+    from orchestrator.compare import compare
+    print(compare(args.dirs, args.out))
+    print(f"figure: {args.out}")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "scenarios": cmd_scenarios, "build": cmd_build,
+            "validate": cmd_validate, "compare": cmd_compare}
 
 
 if __name__ == "__main__":

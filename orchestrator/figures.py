@@ -1,0 +1,125 @@
+"""The figures of the paper's section 5, drawn from a summary (the content of summary.json).
+
+``fig2_work.png``      normalised work E_n / E_bar per cylinder over the iterations (Fig. 2)
+``fig3_orders.png``    torque order magnitudes below ignition frequency, before/after (Fig. 3)
+``fig5_std.png``       normalised standard deviation of the unbalance per iteration (Fig. 5)
+``work_estimate.png``  estimated against the plant's true work per cylinder
+``compare.png``        (``powerbalance compare``) the normalised std of several runs
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
+import numpy as np  # noqa: E402
+
+FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
+
+
+def _title(summary: dict, what: str) -> str:
+    return f"{what}\n{summary['scenario']}: {summary['engine']['name']}, " \
+           f"{summary['controller']['method']} (mu = {summary['controller']['mu']:g}), " \
+           f"{summary['master']}"
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def normalised_std(summary: dict) -> np.ndarray:
+    """std(E_n - E_bar) of each iteration divided by that of k = 0 [-]."""
+    std = np.array([it["std_unbalance_J"] for it in summary["iterations"]])
+    return std / std[0] if std[0] > 0 else np.full_like(std, np.nan)
+
+
+def fig2_work(summary: dict, path: Path) -> Path:
+    """Fig. 2: E_n / E_bar per cylinder over the iterations k."""
+    its = summary["iterations"]
+    k = [it["k"] for it in its]
+    E = np.array([it["E_J"] for it in its])
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for n in range(E.shape[1]):
+        ax.plot(k, E[:, n] / E.mean(axis=1), marker="o", label=f"cyl {n + 1}")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set(xlabel="iteration k [-]", ylabel="E_n / E_bar [-]", xticks=k,
+           title=_title(summary, "Normalised cylinder work at the flywheel (Fig. 2)"))
+    ax.legend(ncol=4, fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig3_orders(summary: dict, path: Path) -> Path | None:
+    """Fig. 3: torque order magnitudes below ignition frequency, first and last measurement."""
+    orders = summary.get("orders")
+    if not orders or not orders["order"]:
+        return None
+    o = np.asarray(orders["order"])
+    width = 0.2
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.bar(o - width / 2, np.asarray(orders["before_Nm"]) / 1e3, width, label="before (k = 0)")
+    ax.bar(o + width / 2, np.asarray(orders["after_Nm"]) / 1e3, width,
+           label=f"after (k = {summary['iterations'][-1]['k']})")
+    ax.set(xlabel="order [-]", ylabel="torque order magnitude [kN m]", xticks=o,
+           title=_title(summary, "Torque orders below ignition frequency (Fig. 3)"))
+    ax.legend()
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, path)
+
+
+def fig5_std(summary: dict, path: Path) -> Path:
+    """Fig. 5: std(E_n - E_bar) per iteration, normalised by the initial one."""
+    k = [it["k"] for it in summary["iterations"]]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.plot(k, normalised_std(summary), marker="o")
+    ax.set(xlabel="iteration k [-]", ylabel="std(E_n - E_bar) / initial [-]", xticks=k,
+           ylim=(0, None), title=_title(summary, "Normalised standard deviation of the "
+                                        f"unbalance (Fig. 5): reduction "
+                                        f"{summary['std_reduction']:.0%}"))
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def work_estimate(summary: dict, path: Path) -> Path | None:
+    """Estimated work E_n against the plant's indicated work per cylinder, every iteration."""
+    its = [it for it in summary["iterations"] if it["E_true_J"] is not None]
+    if not its:
+        return None
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    for it in its:
+        ax.plot(np.asarray(it["E_true_J"]) / 1e3, np.asarray(it["E_J"]) / 1e3, "o",
+                label=f"k = {it['k']}")
+    lo, hi = ax.get_xlim()
+    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="E = E_true")
+    ax.set(xlabel="true indicated work E_true,n [kJ]", ylabel="estimated work E_n [kJ]",
+           title=_title(summary, "Estimated against true cylinder work"))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def write_figures(summary: dict, out_dir: Path) -> list[Path]:
+    """Draw the run's figures into `out_dir`; the paths written."""
+    out_dir = Path(out_dir)
+    drawn = [f(summary, out_dir / name)
+             for f, name in zip((fig2_work, fig3_orders, fig5_std, work_estimate), FIGURES)]
+    return [p for p in drawn if p is not None]
+
+
+def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path:
+    """Normalised std of the unbalance per iteration of several runs, side by side."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for summary, label in zip(summaries, labels):
+        k = [it["k"] for it in summary["iterations"]]
+        ax.plot(k, normalised_std(summary), marker="o",
+                label=f"{label} ({summary['std_reduction']:.0%})")
+    ax.set(xlabel="iteration k [-]", ylabel="std(E_n - E_bar) / initial [-]", ylim=(0, None),
+           title="Normalised standard deviation of the unbalance (reduction in brackets)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)

@@ -1,0 +1,176 @@
+"""Results of a run: the result objects and the files of a results folder.
+
+A results folder holds ``summary.json`` (the fields below), ``timeseries.csv`` (fmpy's CSV
+layout, readable by ``fmpy.util.read_csv``), ``system.ssp`` (the system exactly as it ran)
+and the figures. Every file is written under a temporary name and then renamed, so that an
+interrupted run never leaves a half-written file behind.
+
+summary.json::
+
+    scenario, master, engine {name, cylinders, firing_order, speed_rpm},
+    controller {method, mu},
+    iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J}, ...]  (k = 0: initial)
+    std_reduction          1 - std(E_J(last)) / std(E_J(0))
+    orders {order, before_Nm, after_Nm}                                 (below ignition)
+    simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.errors import InputError
+
+SUMMARY = "summary.json"
+TIMESERIES = "timeseries.csv"
+SYSTEM = "system.ssp"
+
+
+@dataclass(frozen=True)
+class IterationResult:
+    """Measurement k of the balancing loop (k = 0: before the first update).
+
+    E_J : estimated work per cylinder 1..N over the measurement window [J], eq. (4).
+    E_true_J : the plant's indicated work per cylinder [J], or None if the plant has none.
+    u_s : injection durations per cylinder during the window [s].
+    """
+
+    k: int
+    E_J: np.ndarray
+    E_true_J: np.ndarray | None
+    u_s: np.ndarray
+
+    @property
+    def std_unbalance_J(self) -> float:
+        """Standard deviation of the unbalance E_n - E_bar [J], eqs. (6), (12)."""
+        return float(np.std(np.asarray(self.E_J) - np.mean(self.E_J)))
+
+    @property
+    def total_work_J(self) -> float:
+        """E_tot = N E_bar [J]."""
+        return float(np.sum(self.E_J))
+
+
+@dataclass(frozen=True)
+class OrderMagnitudes:
+    """Torque order magnitudes below ignition frequency, first and last measurement [N m]."""
+
+    order: np.ndarray
+    before_Nm: np.ndarray
+    after_Nm: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything a run produced. `timeseries` is a structured array with `time` first."""
+
+    scenario: str
+    master: str
+    engine_name: str
+    firing_order: tuple[int, ...]
+    speed_rpm: float
+    method: str
+    mu: float
+    iterations: tuple[IterationResult, ...]
+    orders: OrderMagnitudes | None
+    simulated_time_s: float
+    wall_time_s: float
+    timeseries: np.ndarray | None = None
+    system_ssp: Path | None = None
+
+    @property
+    def n_cyl(self) -> int:
+        return len(self.firing_order)
+
+    @property
+    def std_reduction(self) -> float:
+        """1 - std of the last unbalance / std of the initial one (from E_J)."""
+        first, last = self.iterations[0].std_unbalance_J, self.iterations[-1].std_unbalance_J
+        return float(1.0 - last / first) if first > 0 else float("nan")
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated time / wall time (> 1: faster than real time)."""
+        return self.simulated_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+    def summary(self) -> dict:
+        """The content of summary.json."""
+        return {
+            "scenario": self.scenario,
+            "engine": {"name": self.engine_name, "cylinders": self.n_cyl,
+                       "firing_order": list(self.firing_order), "speed_rpm": self.speed_rpm},
+            "controller": {"method": self.method, "mu": self.mu},
+            "master": self.master,
+            "iterations": [{
+                "k": it.k,
+                "E_J": _list(it.E_J),
+                "E_true_J": None if it.E_true_J is None else _list(it.E_true_J),
+                "u": _list(it.u_s),
+                "std_unbalance_J": it.std_unbalance_J,
+                "total_work_J": it.total_work_J,
+            } for it in self.iterations],
+            "std_reduction": self.std_reduction,
+            "orders": None if self.orders is None else {
+                "order": _list(self.orders.order), "before_Nm": _list(self.orders.before_Nm),
+                "after_Nm": _list(self.orders.after_Nm)},
+            "simulated_time_s": self.simulated_time_s,
+            "wall_time_s": self.wall_time_s,
+            "real_time_factor": self.real_time_factor,
+        }
+
+
+def _list(x) -> list[float]:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+
+def write_results(result: RunResult, out_dir: Path) -> list[Path]:
+    """Write summary.json, timeseries.csv and system.ssp into `out_dir`; the paths written."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [_atomic(out_dir / SUMMARY, lambda p: p.write_text(
+        json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"))]
+    if result.timeseries is not None:
+        written.append(_atomic(out_dir / TIMESERIES,
+                               lambda p: write_timeseries_csv(p, result.timeseries)))
+    if result.system_ssp is not None:
+        written.append(_atomic(out_dir / SYSTEM, lambda p: shutil.copyfile(result.system_ssp, p)))
+    return written
+
+
+def _atomic(path: Path, write) -> Path:
+    """Call write(tmp) on a temporary name next to `path`, then rename it to `path`."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_timeseries_csv(path: Path, rows: np.ndarray) -> None:
+    """Write a structured array in fmpy's CSV layout: a header of quoted names, `time` first,
+    one row per sample, values with 17 significant digits (``fmpy.util.read_csv`` reads it)."""
+    names = rows.dtype.names
+    if not names or names[0] != "time":
+        raise ValueError(f"timeseries: first column must be 'time', got {names}")
+    table = np.column_stack([np.asarray(rows[n], dtype=float) for n in names])
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(",".join(f'"{n}"' for n in names) + "\n")
+        np.savetxt(f, table, fmt="%.17g", delimiter=",")
+
+
+def read_summary(folder: str | Path) -> dict:
+    """summary.json of a results folder; InputError if it is absent or unreadable."""
+    path = Path(folder) / SUMMARY
+    if not path.is_file():
+        raise InputError(f"{folder}: not a results folder (no {SUMMARY})")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: cannot read: {exc}") from None

@@ -1,0 +1,170 @@
+"""Scenario loading and validation: defaults, shipped files, every class of input error."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orchestrator.errors import InputError
+from orchestrator.scenario import (
+    PAPER_INJECTOR_GAIN, Scenario, load_scenario, scenario_from_dict, scenario_names,
+    scenario_to_toml,
+)
+
+SHIPPED = {"paper", "paper-full-A", "frequency-domain", "rigid-shaft", "ideal-sensors", "w6l32"}
+
+
+def problems(data: dict, tmp_path=None) -> list[str]:
+    """The lines of the InputError raised for `data` (fails if nothing is raised)."""
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(data, base_dir=tmp_path)
+    lines = str(info.value).splitlines()
+    return [line.strip() for line in lines[1:]] if len(lines) > 1 else lines
+
+
+def test_empty_file_is_the_paper_case():
+    s = scenario_from_dict({})
+    assert s == dataclasses.replace(Scenario(), name="paper")
+    assert s.engine.data == "w7l32" and s.engine.load == 0.5
+    assert s.controller.method == "diagonal" and s.controller.iterations == 4
+    assert s.injectors.gain == PAPER_INJECTOR_GAIN
+
+
+def test_paper_initial_unbalance_is_3_to_6_percent_with_zero_mean():
+    dev = np.asarray(PAPER_INJECTOR_GAIN) - 1.0
+    assert abs(dev.sum()) < 1e-12
+    assert np.all((np.abs(dev) >= 0.03 - 1e-12) & (np.abs(dev) <= 0.06 + 1e-12))
+
+
+def test_shipped_scenarios_all_load_and_differ_from_paper_only_where_they_say():
+    assert SHIPPED <= set(scenario_names())
+    paper = load_scenario("paper")
+    assert dataclasses.replace(paper, source="", description=Scenario().description) == \
+        dataclasses.replace(Scenario(), name="paper")
+    assert load_scenario("paper-full-A").controller.method == "full-A"
+    assert load_scenario("frequency-domain").controller.method == "frequency"
+    assert load_scenario("ideal-sensors").sensors.ideal is True
+    assert load_scenario("rigid-shaft").engine.crankshaft_stiffness_factor == 100.0
+    w6 = load_scenario("w6l32")
+    assert w6.engine.data == "w6l32" and len(w6.injectors.gain) == 6
+    for name in SHIPPED:
+        s = load_scenario(name)
+        assert s.name == name and s.description
+
+
+def test_a_file_sets_only_what_differs(tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text('[controller]\nmu = 0.3\n[cosim]\nalgorithm = "jacobi"\n')
+    s = load_scenario(f)
+    assert s.name == "mine" and s.source == str(f)
+    assert s.controller.mu == 0.3 and s.cosim.algorithm == "jacobi"
+    assert s.controller.iterations == 4 and s.engine == Scenario().engine
+
+
+def test_random_spread_replaces_the_explicit_gains_and_is_seeded():
+    s = scenario_from_dict({"injectors": {"spread": 0.04, "seed": 3}})
+    assert s.injectors.gain is None
+    g = s.injectors.gains(7)
+    assert g.shape == (7,) and not np.allclose(g, 1.0)
+    assert np.array_equal(g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 3}})
+                          .injectors.gains(7))
+    assert not np.array_equal(g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 4}})
+                              .injectors.gains(7))
+    assert np.array_equal(s.injectors.offsets_kg(7), np.zeros(7))
+
+
+def test_unknown_keys_get_a_did_you_mean():
+    lines = problems({"controler": {}, "controller": {"mux": 0.5}})
+    assert "controler: unknown key; did you mean 'controller'?" in lines
+    assert "controller.mux: unknown key; did you mean 'mu'?" in lines
+
+
+def test_wrong_types_name_the_key_and_the_value():
+    lines = problems({"controller": {"mu": "half", "iterations": 2.5},
+                      "sensors": {"ideal": 1}, "injectors": {"gain": [1.0, "x"]},
+                      "engine": "w7l32"})
+    assert "controller.mu: must be a number, got 'half' (str)" in lines
+    assert "controller.iterations: must be an integer, got 2.5 (float)" in lines
+    assert "sensors.ideal: must be true or false, got 1 (int)" in lines
+    assert "injectors.gain[1]: must be a number, got 'x' (str)" in lines
+    assert "engine: must be a table [engine], got 'w7l32' (str)" in lines
+
+
+def test_out_of_range_values_say_what_is_allowed():
+    lines = problems({"controller": {"mu": 2.5, "average_cycles": 0},
+                      "engine": {"load": 0.0}, "cosim": {"step_s": -1e-3}})
+    assert "controller.mu: must be in (0, 2), got 2.5" in lines
+    assert "controller.average_cycles: must be in [1, 10000], got 0" in lines
+    assert "engine.load: must be in (0, 1.1], got 0" in lines
+    assert "cosim.step_s: must be in (0, 0.05], got -0.001" in lines
+
+
+def test_bad_choices_suggest_the_closest():
+    lines = problems({"controller": {"method": "full-a"}, "cosim": {"algorithm": "gauss"}})
+    assert lines[0].startswith("controller.method: must be one of 'diagonal', 'full-A', "
+                               "'frequency', got 'full-a'; did you mean 'full-A'?")
+    assert any(line.startswith("cosim.algorithm:") for line in lines)
+
+
+def test_missing_files_are_reported_with_their_resolved_path(tmp_path):
+    lines = problems({"engine": {"data": "nowhere/engine.toml"},
+                      "plant_fmu": {"path": "vendor.fmu"}}, tmp_path)
+    assert f"engine.data: file not found: {tmp_path / 'nowhere/engine.toml'}" in lines
+    assert f"plant_fmu.path: file not found: {tmp_path / 'vendor.fmu'}" in lines
+
+
+def test_unknown_engine_name_lists_the_shipped_ones():
+    (line,) = problems({"engine": {"data": "w7l23"}})
+    assert line.startswith("engine.data: unknown engine 'w7l23'; did you mean 'w7l32'?")
+
+
+def test_cross_checks_against_the_engine_and_between_keys():
+    lines = problems({"injectors": {"gain": [1.0] * 6},
+                      "sensors": {"holes": 100, "every": 3},
+                      "cosim": {"step_s": 0.01, "record_interval_s": 0.001}})
+    assert "injectors.gain: has 6 values; engine w7l32 has 7 cylinders" in lines
+    assert any(line.startswith("sensors.every: 3 must divide holes = 100") for line in lines)
+    assert "cosim.record_interval_s: must be >= cosim.step_s = 0.01, got 0.001" in lines
+
+
+def test_explicit_and_random_injectors_together_are_refused():
+    (line,) = problems({"injectors": {"gain": [1.0] * 7, "spread": 0.02}})
+    assert line.startswith("injectors: set either gain")
+
+
+def test_port_map_names_must_be_contract_ports():
+    lines = problems({"plant_fmu": {"ports": {"flywheel_sped": "n_fw"}}})
+    assert "plant_fmu.ports.flywheel_sped: not a plant port of the contract; did you mean " \
+           "'flywheel_speed'?" in lines
+    assert "plant_fmu.ports: given without plant_fmu.path" in lines
+
+
+def test_every_problem_is_reported_at_once(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('[controller]\nmu = 3\nmethod = "x"\n[cosim]\nsteps = 1\n')
+    with pytest.raises(InputError) as info:
+        load_scenario(f)
+    text = str(info.value)
+    assert text.startswith(f"{f}: 3 problems:")
+    assert "controller.mu" in text and "controller.method" in text and "cosim.steps" in text
+
+
+def test_unreadable_toml_and_unknown_names(tmp_path):
+    f = tmp_path / "broken.toml"
+    f.write_text("[controller\nmu = 1\n")
+    with pytest.raises(InputError, match="not valid TOML"):
+        load_scenario(f)
+    with pytest.raises(InputError, match="unknown scenario 'papr'; did you mean 'paper'"):
+        load_scenario("papr")
+    with pytest.raises(InputError, match="scenario file not found"):
+        load_scenario(tmp_path / "absent.toml")
+
+
+def test_input_error_is_a_value_error():
+    assert issubclass(InputError, ValueError)
+
+
+def test_shown_toml_reloads_to_the_same_scenario(tmp_path):
+    s = scenario_from_dict({"controller": {"mu": 0.7}, "injectors": {"spread": 0.03}})
+    f = tmp_path / "paper.toml"
+    f.write_text(scenario_to_toml(s))
+    assert dataclasses.replace(load_scenario(f), source="") == s
