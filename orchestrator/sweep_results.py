@@ -1,0 +1,167 @@
+"""Results of a scenario sweep: one row per run, the table (Parquet and CSV) and figures.
+
+A row holds the run's varied parameters (columns named by their scenario key path, e.g.
+``controller.mu``, plus ``draw`` for Monte Carlo), its ``status`` ("ok" or "failed") and
+``error``, and from its summary.json: ``std_reduction`` (1 - last std / initial std of
+E_n - E_bar), the initial and final standard deviation of the unbalance [J], the final
+unbalance relative to the mean work E_bar [-], ``order_<o>_reduction`` (1 - after / before
+of each torque order magnitude below ignition frequency), ``real_time_factor`` and times.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+LEAD = ["index", "run_key"]
+METRICS = ["status", "error", "std_reduction", "initial_std_unbalance_J",
+           "final_std_unbalance_J", "final_unbalance_rel", "iterations", "real_time_factor",
+           "simulated_time_s", "wall_time_s", "master", "worker", "run_wall_s"]
+#: The paper's simulated reduction of the unbalance std (section 5.1), drawn for reference.
+PAPER_REDUCTION = 0.82
+
+
+def _base(task: dict) -> dict:
+    return {"index": task["index"], "run_key": task["key"], **task["params"],
+            "master": task["master"]}
+
+
+def failed_row(task: dict, error: str) -> dict:
+    """The row of a run that failed: its parameters, status "failed" and the error."""
+    return {**_base(task), "status": "failed", "error": error}
+
+
+def ok_row(task: dict, summary: dict) -> dict:
+    """The row of a completed run, from its summary.json contents."""
+    iterations = summary["iterations"]
+    first, last = iterations[0], iterations[-1]
+    row = {**_base(task), "status": "ok", "error": None,
+           "std_reduction": float(summary["std_reduction"]),
+           "initial_std_unbalance_J": float(first["std_unbalance_J"]),
+           "final_std_unbalance_J": float(last["std_unbalance_J"]),
+           "final_unbalance_rel": float(last["std_unbalance_J"]) / float(np.mean(last["E_J"])),
+           "iterations": len(iterations) - 1,
+           "real_time_factor": float(summary["real_time_factor"]),
+           "simulated_time_s": float(summary["simulated_time_s"]),
+           "wall_time_s": float(summary["wall_time_s"])}
+    for order in summary.get("orders", []):
+        before, after = float(order["before_Nm"]), float(order["after_Nm"])
+        row[order_column(order["order"])] = 1.0 - after / before if before > 0 else math.nan
+    return row
+
+
+def order_column(order: float) -> str:
+    """Column name of a torque order's reduction, e.g. ``order_0.5_reduction``."""
+    return f"order_{float(order):g}_reduction"
+
+
+def columns(rows: list[dict], varied: list[str]) -> list[str]:
+    """Column order: index and key, varied parameters, metrics, order reductions, rest."""
+    present = {k for r in rows for k in r}
+    params = [k for k in varied if k in present] + (["draw"] if "draw" in present else [])
+    orders = sorted((k for k in present if k.startswith("order_") and k.endswith("_reduction")),
+                    key=lambda k: float(k[len("order_"):-len("_reduction")]))
+    head = LEAD + params + METRICS + orders
+    return head + sorted(present - set(head))
+
+
+def table(rows: list[dict], varied: list[str]):
+    """The rows as a pyarrow Table; lists and mixed-type columns become JSON text."""
+    import pyarrow as pa
+
+    data = {}
+    for name in columns(rows, varied):
+        values = [r.get(name) for r in rows]
+        if any(isinstance(v, (list, dict, tuple)) for v in values):
+            values = [None if v is None else json.dumps(v) for v in values]
+        try:
+            data[name] = pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):
+            data[name] = pa.array([None if v is None else json.dumps(v) for v in values])
+    return pa.table(data)
+
+
+def write_results(rows: list[dict], varied: list[str], out: Path) -> list[Path]:
+    """Write results.parquet, results.csv and the figures into `out`; return the paths."""
+    import pyarrow.csv
+    import pyarrow.parquet
+
+    out = Path(out)
+    t = table(rows, varied)
+    files = [out / "results.parquet", out / "results.csv"]
+    pyarrow.parquet.write_table(t, files[0])
+    pyarrow.csv.write_csv(t, files[1])
+    return files + plot_figures(rows, varied, out / "figures")
+
+
+def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path]:
+    """Distribution of the achieved reduction, and the reduction against each varied key."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if r["status"] == "ok"]
+    if not ok:
+        return []
+    folder.mkdir(parents=True, exist_ok=True)
+    reduction = np.array([r["std_reduction"] for r in ok])
+    files = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(reduction, bins=min(30, max(5, len(ok) // 3)), color="tab:blue", alpha=0.8)
+    ax.axvline(np.median(reduction), color="k", ls="--",
+               label=f"median {np.median(reduction):.3f}")
+    ax.axvline(PAPER_REDUCTION, color="tab:red", ls=":",
+               label=f"paper, section 5.1: {PAPER_REDUCTION}")
+    ax.set_xlabel("std reduction of the unbalance E_n - E_bar [-]")
+    ax.set_ylabel("runs [-]")
+    ax.set_title(f"Achieved reduction over {len(ok)} runs ({len(rows) - len(ok)} failed)")
+    ax.legend()
+    files.append(_save(fig, folder / "reduction_distribution.png"))
+    for key in varied:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        values = [r.get(key) for r in ok]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            ax.plot(values, reduction, "o", alpha=0.7)
+        else:
+            labels = sorted({json.dumps(v) if not isinstance(v, str) else v for v in values})
+            groups = [[red for v, red in zip(values, reduction)
+                       if (v if isinstance(v, str) else json.dumps(v)) == lab] for lab in labels]
+            ax.boxplot(groups)
+            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=15)
+        ax.set_xlabel(f"{key}")
+        ax.set_ylabel("std reduction of the unbalance [-]")
+        ax.set_title(f"Reduction against {key}")
+        ax.grid(alpha=0.3)
+        files.append(_save(fig, folder / f"reduction_vs_{key}.png"))
+    return files
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def report(rows: list[dict], executed: list[str], skipped: list[str], out: Path,
+           max_errors: int = 5) -> str:
+    """A short text summary of a sweep for the terminal."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = [r for r in rows if r["status"] != "ok"]
+    lines = [f"{len(rows)} runs: {len(executed)} run now, {len(skipped)} already complete; "
+             f"{len(ok)} ok, {len(failed)} failed"]
+    if ok:
+        red = np.array([r["std_reduction"] for r in ok])
+        lines.append(f"std_reduction: median {np.median(red):.3f}, min {red.min():.3f}, "
+                     f"max {red.max():.3f}")
+    for r in failed[:max_errors]:
+        lines.append(f"  failed run {r['index']} ({r['run_key']}): {r['error']}")
+    if len(failed) > max_errors:
+        lines.append(f"  ... and {len(failed) - max_errors} more (see results.csv)")
+    lines.append(f"results: {Path(out) / 'results.parquet'}, {Path(out) / 'results.csv'}, "
+                 f"{Path(out) / 'figures'}/")
+    return "\n".join(lines)
