@@ -112,16 +112,16 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from orchestrator.run import print_table, run_and_write
+    from orchestrator.run import print_table, run_scenario
     from orchestrator.scenario import load_scenario
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else Path("results") / scenario.name
-    result, written = run_and_write(scenario, master=args.master, out_dir=out,
-                                    fmu_dir=args.fmu_dir, figures=not args.no_figures,
-                                    progress=not args.quiet)
+    result = run_scenario(scenario, out, master=args.master, fmu_dir=args.fmu_dir,
+                          figures=not args.no_figures, progress=not args.quiet)
     if not args.quiet:
         print_table(result)
-        print(f"results in {out}/: " + ", ".join(p.name for p in written))
+        print(f"results in {out}/: " + ", ".join(sorted(p.name for p in out.iterdir()
+                                                          if not p.name.startswith("."))))
     return 0
 
 

@@ -13,7 +13,7 @@ File layout (every key optional)::
     description = "..."
     [engine]      data, load, speed_rpm, crankshaft_stiffness_factor
     [injectors]   gain, offset_kg            (explicit, per cylinder 1..N)
-                  spread, seed               (or seeded random gains 1 + spread * N(0, 1))
+                  spread, seed               (or seeded zero-mean random gains, std spread)
     [sensors]     ideal, flywheel_holes, every, timer_hz, generator_pulses, downsample
     [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order
     [cosim]       step_s, algorithm, record_interval_s
@@ -82,19 +82,19 @@ class InjectorSection:
 
     gain: tuple[float, ...] | None = _opt(
         PAPER_INJECTOR_GAIN, "floats", "fuel mass gain per cylinder 1..N [-]",
-        lo=0.0, hi=2.0, lo_open=True)
+        lo=0.5, hi=1.5)
     offset_kg: tuple[float, ...] | None = _opt(
         None, "floats", "fuel mass offset per cylinder 1..N [kg]; default 0",
         lo=-1e-3, hi=1e-3)
-    spread: float | None = _opt(None, "float", "standard deviation of random gains "
-                                "1 + spread * N(0, 1) [-] (replaces gain)", lo=0.0, hi=0.3)
+    spread: float | None = _opt(None, "float", "standard deviation of zero-mean random "
+                                "gains 1 + e_n [-] (replaces gain)", lo=0.0, hi=0.3)
     seed: int = _opt(0, "int", "seed of the random gains", lo=0)
 
     def gains(self, n_cyl: int) -> np.ndarray:
         """Injector gain per cylinder 1..N [-] (drawn with `seed` if `spread` is set)."""
         if self.spread is not None:
-            rng = np.random.default_rng(self.seed)
-            return 1.0 + self.spread * rng.standard_normal(n_cyl)
+            from models.closed_loop import injector_errors
+            return injector_errors(n_cyl, self.seed, self.spread)
         return np.asarray(self.gain if self.gain is not None else np.ones(n_cyl), float)
 
     def offsets_kg(self, n_cyl: int) -> np.ndarray:
@@ -199,17 +199,8 @@ SECTIONS: dict[str, type] = {"engine": EngineSection, "injectors": InjectorSecti
             "plant_fmu": PlantFmuSection}
 TOP_KEYS = ("name", "description")
 
-# Plant ports of the contract (docs/architecture.md), N = number of cylinders.
-PLANT_OUTPUTS = ("flywheel_angle", "flywheel_speed", "generator_angle", "generator_speed")
-
-
-def plant_contract_ports(n_cyl: int) -> tuple[list[str], list[str]]:
-    """Required plant inputs and outputs of the port contract for an N-cylinder engine."""
-    return [f"u[{i}]" for i in range(1, n_cyl + 1)], list(PLANT_OUTPUTS)
-
-
 def plant_analysis_ports(n_cyl: int) -> list[str]:
-    """Optional plant analysis outputs: true work per cylinder and mean power."""
+    """Optional plant analysis outputs (our plant's): true work per cylinder, mean power."""
     return [f"E_true[{i}]" for i in range(1, n_cyl + 1)] + ["mean_power"]
 
 
@@ -427,8 +418,8 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
 
 
 def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) -> None:
-    inputs, outputs = plant_contract_ports(n_cyl)
-    contract = inputs + outputs + plant_analysis_ports(n_cyl)
+    from fmus.ports import check_ports, plant_contract
+    contract = [p.name for p in plant_contract(n_cyl)] + plant_analysis_ports(n_cyl)
     for port in plant.ports:
         if port not in contract:
             problems.append(f"plant_fmu.ports.{port}: not a plant port of the contract"
@@ -439,19 +430,14 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
         return
     from fmpy import read_model_description
     try:
-        names = {v.name: v for v in read_model_description(plant.path).modelVariables}
+        variables = read_model_description(plant.path).modelVariables
     except Exception as exc:  # fmpy raises several types for a broken archive
         problems.append(f"plant_fmu.path: not a readable FMU ({exc})")
         return
-    for port in inputs + outputs:
-        vendor = plant.ports.get(port, port)
-        want = "input" if port in inputs else "output"
-        if vendor not in names:
-            problems.append(f"plant_fmu.ports.{port}: the FMU has no variable {vendor!r}"
-                            f"{_did_you_mean(vendor, list(names))}")
-        elif names[vendor].causality != want:
-            problems.append(f"plant_fmu.ports.{port}: {vendor!r} is an "
-                            f"{names[vendor].causality}, must be an {want}")
+    required = {k: v for k, v in plant.ports.items() if k in contract}
+    problems += [f"plant_fmu: {p}" for p in check_ports(plant_contract(n_cyl), variables,
+                                                         required)
+                 if not p.startswith("port_map:")]
 
 
 def _check_range(path: str, value, meta, problems: list[str]) -> None:

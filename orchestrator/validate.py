@@ -7,31 +7,21 @@ from pathlib import Path
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from orchestrator.scenario import plant_contract_ports
+from fmus.ports import check_ports, plant_contract
 
 
 def contract_problems(model_description) -> list[str]:
     """Port contract problems of a plant FMU (docs/architecture.md), [] if it complies.
 
-    An FMU counts as a plant if it has inputs u[1]..u[N]; it must then have exactly those
-    inputs for N = its number of u inputs, and the four shaft outputs [rad], [rad/s].
+    An FMU counts as a plant if it has inputs u[1]..u[N]; it must then meet
+    `fmus.ports.plant_contract(N)` (u[1..N] inputs [s], the four shaft outputs).
     """
-    variables = {v.name: v for v in model_description.modelVariables}
-    u = [n for n, v in variables.items() if v.causality == "input" and re.fullmatch(r"u\[\d+\]", n)]
-    if not u:
+    variables = model_description.modelVariables
+    n = sum(1 for v in variables
+            if v.causality == "input" and re.fullmatch(r"u\[\d+\]", v.name))
+    if not n:
         return []
-    inputs, outputs = plant_contract_ports(len(u))
-    problems = []
-    for name in inputs + outputs:
-        want = "input" if name in inputs else "output"
-        v = variables.get(name)
-        if v is None:
-            problems.append(f"plant port {name!r}: missing (an {want} is required)")
-        elif v.causality != want:
-            problems.append(f"plant port {name!r}: is an {v.causality}, must be an {want}")
-        elif v.type != "Real":
-            problems.append(f"plant port {name!r}: is {v.type}, must be Real")
-    return problems
+    return [f"plant contract: {p}" for p in check_ports(plant_contract(n), variables)]
 
 
 def validate_fmu_file(path: Path) -> list[str]:
