@@ -33,6 +33,7 @@ same draws, so grid values are compared on the same random cases).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import dataclasses
 import difflib
@@ -405,13 +406,16 @@ def execute_run(task: dict) -> dict:
     does not stop the sweep. Nothing is written outside the temporary folder, so the
     workers need no shared file system with the client.
     """
-    from orchestrator import run as runner
-
     started = time.perf_counter()
     summary = None
     try:
+        from orchestrator import run as runner
+
         scenario = scn.scenario_from_dict(task["scenario"], name=task["name"],
                                           source=task["name"], base_dir=Path(task["base_dir"]))
+        if task["master"] != "monolithic":
+            with _fmu_build_lock():
+                runner.build_fmus()        # built once per host, then taken from the cache
         with tempfile.TemporaryDirectory(prefix="powerbalance-sweep-") as tmp:
             runner.run_scenario(scenario, Path(tmp), master=task["master"], progress=False,
                                 figures=False)
@@ -423,6 +427,18 @@ def execute_run(task: dict) -> dict:
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     row["run_wall_s"] = time.perf_counter() - started
     return {"row": row, "summary": summary}
+
+
+def _fmu_build_lock():
+    """A cluster-wide lock per host around the FMU build, so that the worker processes of
+    one machine do not build into the same cache at once; no lock outside a dask worker."""
+    from distributed import Lock, get_worker
+
+    try:
+        get_worker()
+    except ValueError:
+        return contextlib.nullcontext()
+    return Lock(f"powerbalance-fmu-build-{socket.gethostname()}")
 
 
 # ----------------------------------------------------------------------------- the sweep
@@ -484,7 +500,7 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-class _DaskClient:
+class DaskClient:
     """A dask Client on a new LocalCluster of processes, or on an existing scheduler.
 
     Context manager: the client and the cluster it started are closed on every path.
@@ -563,7 +579,7 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     executed = []
     if todo:
-        with _DaskClient(workers, scheduler, connect_timeout_s) as client, \
+        with DaskClient(workers, scheduler, connect_timeout_s) as client, \
                 tqdm(total=len(unique), initial=len(skipped), unit="run", desc=sweep.name,
                      disable=not progress, file=sys.stderr) as bar:
             by_future = {client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}",

@@ -46,9 +46,9 @@ def ok_row(task: dict, summary: dict) -> dict:
            "real_time_factor": float(summary["real_time_factor"]),
            "simulated_time_s": float(summary["simulated_time_s"]),
            "wall_time_s": float(summary["wall_time_s"])}
-    for order in summary.get("orders", []):
-        before, after = float(order["before_Nm"]), float(order["after_Nm"])
-        row[order_column(order["order"])] = 1.0 - after / before if before > 0 else math.nan
+    orders = summary.get("orders") or {"order": [], "before_Nm": [], "after_Nm": []}
+    for order, before, after in zip(orders["order"], orders["before_Nm"], orders["after_Nm"]):
+        row[order_column(order)] = 1.0 - after / before if before > 0 else math.nan
     return row
 
 

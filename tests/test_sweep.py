@@ -147,3 +147,98 @@ def test_bad_cluster_arguments_are_input_errors(tmp_path):
                                          r"'tcp://127.0.0.1:1' within 1 s"):
         sw.run_sweep(sweep, tmp_path / "out", scheduler="tcp://127.0.0.1:1", progress=False,
                      connect_timeout_s=1)
+
+
+TINY = """
+    [sweep]
+    scenario = "paper"
+    master = "monolithic"
+    [set]
+    controller.iterations = 1
+    controller.settle_cycles = 1
+    controller.average_cycles = 2
+    [grid]
+    controller.mu = [0.5, 2.5, 1.0]     # 2.5 is outside (0, 2): that run must fail alone
+    """
+
+
+def _sweep_cli(argv):
+    import argparse
+    parser = argparse.ArgumentParser()
+    sw.add_sweep_subcommand(parser.add_subparsers())
+    args = parser.parse_args(["sweep", *argv])
+    return args.func(args)
+
+
+def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys):
+    from dask.distributed import LocalCluster
+
+    path = _write(tmp_path, TINY)
+    out = tmp_path / "out"
+    sweep = sw.load_sweep(path)
+    first = sw.run_sweep(sweep, out, workers=2, progress=False)
+
+    # All rows present, in run order; the bad run failed with its reason, the others ran.
+    assert [r["index"] for r in first.rows] == [0, 1, 2]
+    assert [r["controller.mu"] for r in first.rows] == [0.5, 2.5, 1.0]
+    assert [r["status"] for r in first.rows] == ["ok", "failed", "ok"]
+    bad = first.rows[1]
+    assert "controller.mu" in bad["error"] and "2.5" in bad["error"]
+    assert bad["std_reduction"] is None
+    assert sorted(first.executed) == sorted(r["run_key"] for r in first.rows)
+    assert len({r["worker"] for r in first.rows}) >= 1
+    for row in (first.rows[0], first.rows[2]):
+        summary = json.loads((sw.run_dir(out, row["run_key"]) / "summary.json").read_text())
+        assert summary["controller"]["mu"] == row["controller.mu"]
+        assert row["std_reduction"] == pytest.approx(summary["std_reduction"], rel=1e-12)
+        assert 0.0 < row["std_reduction"] <= 1.0
+        assert row["final_std_unbalance_J"] < row["initial_std_unbalance_J"]
+        assert row["real_time_factor"] > 0
+        assert any(k.startswith("order_") for k in row)
+    assert not (sw.run_dir(out, bad["run_key"]) / "summary.json").exists()
+
+    # The table, in both formats, and the figures.
+    parquet = pyarrow.parquet.read_table(out / "results.parquet").to_pylist()
+    csv = pyarrow.csv.read_csv(out / "results.csv").to_pylist()
+    for table in (parquet, csv):
+        assert [r["status"] for r in table] == ["ok", "failed", "ok"]
+        assert [r["run_key"] for r in table] == [r["run_key"] for r in first.rows]
+        assert table[0]["std_reduction"] == pytest.approx(first.rows[0]["std_reduction"])
+    assert (out / "figures" / "reduction_distribution.png").stat().st_size > 1000
+    assert (out / "figures" / "reduction_vs_controller.mu.png").stat().st_size > 1000
+
+    # Resumed on an existing cluster given by address: the complete runs are skipped, only
+    # the failed one runs again (and fails again); the progress bar starts at 2 of 3.
+    ok_keys = [first.rows[0]["run_key"], first.rows[2]["run_key"]]
+    stamps = {k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys}
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    try:
+        again = sw.run_sweep(sweep, out, scheduler=cluster.scheduler_address)
+        assert again.executed == [bad["run_key"]]
+        assert sorted(again.skipped) == sorted(ok_keys)
+        assert stamps == {k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns
+                          for k in ok_keys}
+        assert [r["status"] for r in again.rows] == ["ok", "failed", "ok"]
+        assert "3/3" in capsys.readouterr().err
+
+        # A missing run is run again; through the command line, which exits 1 (a run failed).
+        import shutil
+        shutil.rmtree(sw.run_dir(out, ok_keys[1]))
+        assert _sweep_cli([str(path), "--out", str(out),
+                           "--scheduler", cluster.scheduler_address]) == 1
+        printed = capsys.readouterr().out
+        assert "3 runs: 2 run now, 1 already complete; 2 ok, 1 failed" in printed
+        assert "controller.mu" in printed
+    finally:
+        cluster.close()
+    assert (sw.run_dir(out, ok_keys[1]) / "summary.json").is_file()
+
+
+def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
+    path = _write(tmp_path, TINY.replace("[0.5, 2.5, 1.0]", "[0.8]"))
+    out = tmp_path / "out"
+    assert _sweep_cli([str(path), "--out", str(out), "--workers", "1"]) == 0
+    again = sw.run_sweep(sw.load_sweep(path), out, workers=1, progress=False)
+    assert again.executed == [] and len(again.skipped) == 1
+    assert again.rows[0]["status"] == "ok"

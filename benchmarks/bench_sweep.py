@@ -1,0 +1,90 @@
+"""Benchmark: an 8-run sweep on a 2-worker dask LocalCluster against the same runs in turn.
+
+Prints the wall time of the 8 runs one after another in this process (the same worker
+function, so the same work), of the sweep on the cluster (cluster start and stop
+included), the speed-up, and the cluster's overhead per run in worker-seconds:
+(workers x cluster wall - sequential wall) / runs, i.e. what each run costs beyond its
+own computation (process start, imports, dispatch, result transfer, writing). The
+sequential runs go first after one warm-up run (imports, FMU build cache), so the
+comparison is the sweep's steady state against the cluster's cold start.
+
+    python benchmarks/bench_sweep.py [--master fmpy] [--runs 8] [--workers 2]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+from orchestrator import sweep as sw
+
+
+def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
+    """A Monte Carlo sweep of `runs` random injector spreads on the paper case."""
+    path = folder / "bench.toml"
+    path.write_text(textwrap.dedent(f"""
+        [sweep]
+        scenario = "paper"
+        master = "{master}"
+        draws = {runs}
+        seed = 1
+        [set]
+        controller.iterations = {iterations}
+        [random]
+        injectors.spread = {{ distribution = "uniform", low = 0.02, high = 0.06 }}
+        injectors.seed = {{ distribution = "integers", low = 0, high = 100000 }}
+        """))
+    return path
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--master", default="fmpy", choices=sw.MASTERS)
+    ap.add_argument("--runs", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=2,
+                    help="balancing iterations per run (default 2)")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        sweep = sw.load_sweep(sweep_file(tmp, args.master, args.runs, args.iterations))
+        runs = sw.expand(sweep)
+        warm = sw.execute_run(runs[0].task())
+        assert warm["row"]["status"] == "ok", warm["row"]["error"]
+
+        t0 = time.perf_counter()
+        seq = [sw.execute_run(r.task())["row"] for r in runs]
+        t_seq = time.perf_counter() - t0
+        assert all(r["status"] == "ok" for r in seq), [r["error"] for r in seq]
+
+        t0 = time.perf_counter()
+        with sw.DaskClient(workers=args.workers):
+            pass
+        t_start = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        outcome = sw.run_sweep(sweep, tmp / "out", workers=args.workers, progress=False)
+        t_cluster = time.perf_counter() - t0
+        assert not outcome.failed, [r["error"] for r in outcome.failed]
+        same = all(abs(a["std_reduction"] - b["std_reduction"]) < 1e-12
+                   for a, b in zip(seq, outcome.rows))
+
+    n, w = len(runs), args.workers
+    per_run_seq = t_seq / n
+    per_run_worker = sum(r["run_wall_s"] for r in outcome.rows) / n
+    overhead = (w * t_cluster - t_seq) / n
+    print(f"sweep of {n} runs, master {args.master}, {args.iterations} balancing iterations "
+          f"each, {w} worker processes")
+    print(f"  one after another, one process : {t_seq:8.2f} s  ({per_run_seq:.2f} s per run)")
+    print(f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  (cluster start + stop "
+          f"alone {t_start:.2f} s; {per_run_worker:.2f} s per run on a worker)")
+    print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x  (target >= 1.7 x)")
+    print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
+          f"({100 * overhead / per_run_seq:.1f} % of a run)")
+    print(f"  same std_reduction per run     : {same}")
+
+
+if __name__ == "__main__":
+    main()
