@@ -1,0 +1,195 @@
+"""Fixed-step co-simulation algorithms: data exchange along the connections and stepping.
+
+The wiring keeps, per value type, one array of every connected output of every FMU;
+each FMU reads its connected outputs straight into its slice of that array with the raw
+``fmi2GetReal``/``fmi2GetInteger``/``fmi2GetBoolean`` and a pre-built value-reference
+buffer, and its inputs are gathered from the array (``factor * value + offset`` where a
+connection transforms), compared with what was last set, and set only if one changed.
+
+Gauss-Seidel steps the FMUs one after the other in dependency order, each using its
+predecessors' outputs at the end of the step; Jacobi steps all of them on the outputs
+of the previous communication point (libcosim's fixed-step algorithm).
+"""
+from __future__ import annotations
+
+from ctypes import POINTER, c_double, c_int, c_uint
+
+import numpy as np
+
+from orchestrator.errors import InputError
+
+#: FMI type -> (ctypes value type, numpy dtype, FMI get function, FMI set function)
+FMI_TYPES = {
+    "Real": (c_double, np.float64, "fmi2GetReal", "fmi2SetReal"),
+    "Integer": (c_int, np.int32, "fmi2GetInteger", "fmi2SetInteger"),
+    "Boolean": (c_int, np.int32, "fmi2GetBoolean", "fmi2SetBoolean"),
+}
+
+
+def dependency_order(system) -> list[str]:
+    """Components in Gauss-Seidel order: every component after those that drive it.
+
+    Kahn's topological sort with the system's listing order as tie-break; an algebraic
+    or delayed loop (plant -> sensor -> controller -> plant) is broken at the first
+    listed component of the loop, which then uses the loop's previous-step values.
+    """
+    names = [c.name for c in system.components]
+    drivers = {n: set() for n in names}
+    for con in system.connections:
+        if con.start[0] != con.end[0]:
+            drivers[con.end[0]].add(con.start[0])
+    order, placed = [], set()
+    while len(order) < len(names):
+        ready = [n for n in names if n not in placed and drivers[n] <= placed]
+        chosen = ready[0] if ready else next(n for n in names if n not in placed)
+        order.append(chosen)
+        placed.add(chosen)
+    return order
+
+
+class _Ports:
+    """Connected ports of one FMU of one type, with their pre-built ctypes buffers."""
+
+    def __init__(self, slave, fmi_type, vrs, buffer):
+        ctype, _, get_name, set_name = FMI_TYPES[fmi_type]
+        self.slave = slave
+        self.n = len(vrs)
+        self.vr = (c_uint * self.n)(*vrs)
+        self.buffer = buffer
+        self.args = (slave.component, self.vr, self.n, buffer.ctypes.data_as(POINTER(ctype)))
+        self.get = slave.raw(get_name)
+        self.set = slave.raw(set_name)
+        self.get_name, self.set_name = get_name, set_name
+
+
+class _Inputs(_Ports):
+    """Inputs of one FMU of one type: where each comes from in the output store."""
+
+    def __init__(self, slave, fmi_type, vrs, store, sources, factors, offsets):
+        super().__init__(slave, fmi_type, vrs, np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1]))
+        self.store = store
+        self.sources = np.asarray(sources, dtype=np.intp)
+        identity = all(f == 1.0 for f in factors) and all(o == 0.0 for o in offsets)
+        self.factors = None if identity else np.asarray(factors, dtype=np.float64)
+        self.offsets = None if identity else np.asarray(offsets, dtype=np.float64)
+
+    def pull(self, force: bool = False) -> None:
+        """Gather the inputs from the store and set them if any changed (or ``force``)."""
+        new = self.store[self.sources]
+        if self.factors is not None:
+            new = new * self.factors + self.offsets
+        if force or (new != self.buffer).any():
+            self.buffer[:] = new
+            status = self.set(*self.args)
+            if status:
+                self.slave.check(status, self.set_name)
+
+
+class Wiring:
+    """The connections of a system as buffers between running FMUs.
+
+    Parameters
+    ----------
+    system : orchestrator.system.System
+    slaves : dict
+        Component name -> running slave (`orchestrator.execution.Slave`), instantiated.
+    """
+
+    def __init__(self, system, slaves):
+        outputs: dict[str, list[tuple[str, int]]] = {t: [] for t in FMI_TYPES}
+        for con in system.connections:
+            var = system.variable(*con.start)
+            if var.type not in FMI_TYPES:
+                raise InputError(f"connection from {con.start[0]}.{con.start[1]}: "
+                                 f"type {var.type} cannot be exchanged")
+            key = (con.start[0], var.value_reference)
+            if key not in outputs[var.type]:
+                outputs[var.type].append(key)
+        for kind in outputs:  # contiguous block per FMU
+            outputs[kind].sort(key=lambda key: [c.name for c in system.components].index(key[0]))
+        self.stores = {t: np.zeros(len(keys), dtype=FMI_TYPES[t][1]) for t, keys in outputs.items()}
+        index = {(t,) + key: i for t, keys in outputs.items() for i, key in enumerate(keys)}
+        self.outputs = {name: [] for name in slaves}
+        self.inputs = {name: [] for name in slaves}
+        for name, slave in slaves.items():
+            for kind, keys in outputs.items():
+                pos = [i for i, key in enumerate(keys) if key[0] == name]
+                if pos:
+                    block = self.stores[kind][pos[0]:pos[-1] + 1]
+                    self.outputs[name].append(_Ports(slave, kind, [keys[i][1] for i in pos], block))
+            by_type: dict[str, list] = {}
+            for con in system.connections:
+                if con.end[0] != name:
+                    continue
+                src, dst = system.variable(*con.start), system.variable(*con.end)
+                by_type.setdefault(src.type, []).append(
+                    (dst.value_reference, index[(src.type, con.start[0], src.value_reference)],
+                     con.factor, con.offset))
+            for kind, rows in by_type.items():
+                vrs, sources, factors, offsets = zip(*rows)
+                self.inputs[name].append(_Inputs(slave, kind, vrs, self.stores[kind],
+                                                 sources, factors, offsets))
+
+    def pull(self, name: str, force: bool = False) -> None:
+        """Set the connected inputs of component ``name`` that changed."""
+        for ports in self.inputs[name]:
+            ports.pull(force)
+
+    def push(self, name: str) -> None:
+        """Get the connected outputs of component ``name`` into the store."""
+        for ports in self.outputs[name]:
+            status = ports.get(*ports.args)
+            if status:
+                ports.slave.check(status, ports.get_name)
+
+
+class GaussSeidel:
+    """Fixed-step Gauss-Seidel: set inputs, step, get outputs, one FMU after the other."""
+
+    name = "gauss-seidel"
+
+    def __init__(self, order: list[str]):
+        self.order = list(order)
+
+    def step(self, wiring: Wiring, slaves, t: float, h: float) -> None:
+        """Advance every FMU from ``t`` to ``t + h`` [s]."""
+        for name in self.order:
+            wiring.pull(name)
+            slaves[name].do_step(t, h)
+            wiring.push(name)
+
+
+class Jacobi:
+    """Fixed-step Jacobi: every FMU steps on the outputs of the previous communication point."""
+
+    name = "jacobi"
+
+    def __init__(self, order: list[str]):
+        self.order = list(order)
+
+    def step(self, wiring: Wiring, slaves, t: float, h: float) -> None:
+        """Advance every FMU from ``t`` to ``t + h`` [s]."""
+        for name in self.order:
+            wiring.pull(name)
+        for name in self.order:
+            slaves[name].do_step(t, h)
+        for name in self.order:
+            wiring.push(name)
+
+
+ALGORITHMS = {cls.name: cls for cls in (GaussSeidel, Jacobi)}
+
+
+def initialize(wiring: Wiring, order: list[str]) -> None:
+    """Propagate outputs to inputs in initialisation mode.
+
+    Every output is read first, then ``len(order)`` sweeps in dependency order set the
+    inputs and read the outputs again, so that a value passes through a chain of as many
+    FMUs; every input is set at least once.
+    """
+    for name in order:
+        wiring.push(name)
+    for sweep in range(len(order)):
+        for name in order:
+            wiring.pull(name, force=sweep == 0)
+            wiring.push(name)

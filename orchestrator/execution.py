@@ -1,0 +1,336 @@
+"""The co-simulation execution: FMU lifecycle, simulated time and recording.
+
+Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error)::
+
+    ex = Execution(system, algorithm="gauss-seidel", recorder=Recorder(...))
+    ex.initialize()   # instantiate, setupExperiment, parameters and start values,
+                      # enterInitializationMode, input propagation, exitInitializationMode
+    ex.run_until(t)   # doStep(t_k, h) with t_k = k h from integer nanoseconds
+    ex.terminate()    # fmi2Terminate and fmi2FreeInstance for every FMU
+
+`simulate` does all three. On every error path each FMU that was instantiated is
+terminated (if initialised) and freed, the recorder is closed with the rows so far, and
+the error names the FMU, the FMI call and the simulated time.
+
+FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
+:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+from collections import deque
+from ctypes import byref, c_char_p, c_double, c_uint
+
+import numpy as np
+from fmpy import calloc, extract, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime)
+
+from orchestrator.algorithm import ALGORITHMS, FMI_TYPES, Wiring, _Ports, dependency_order, initialize
+from orchestrator.errors import CosimError, InputError
+from orchestrator.recorder import Recorder
+
+log = logging.getLogger(__name__)
+
+STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+#: Last log messages of each FMU instance, for error messages.
+_messages: dict[str, deque] = {}
+
+
+def _fmu_logger(env, instance_name, status, category, message):
+    name = (instance_name or b"?").decode("utf-8", "replace")
+    text = (message or b"").decode("utf-8", "replace").strip()
+    _messages.setdefault(name, deque(maxlen=3)).append(text)
+    level = logging.DEBUG if status == 0 else logging.WARNING if status == 1 else logging.ERROR
+    log.log(level, "%s [%s]: %s", name, STATUS_NAMES[status] if 0 <= status < 6 else status, text)
+
+
+def _make_callbacks():
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(_fmu_logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    from fmpy.logging import addLoggerProxy  # formats the variadic message in C
+    addLoggerProxy(byref(callbacks))
+    return callbacks
+
+
+_CALLBACKS = _make_callbacks()
+
+
+class FMUCallError(CosimError):
+    """An FMI call returned Discard, Error or Fatal, or an FMU could not be instantiated.
+
+    Attributes
+    ----------
+    component, call, time, status
+        The FMU instance, the FMI function, the simulated time [s] and the status name.
+    result : numpy structured array or None
+        The results recorded up to the failure (set by the execution).
+    """
+
+    def __init__(self, component: str, call: str, time: float, status: str, detail: str = ""):
+        self.component, self.call, self.time, self.status = component, call, time, status
+        self.result = None
+        messages = " | ".join(_messages.get(component, ()))
+        text = f"{component}: {call} returned {status} at simulated time t = {time:.9g} s"
+        text += f" ({detail})" if detail else ""
+        text += f"; FMU log: {messages}" if messages else ""
+        super().__init__(text)
+
+
+class Slave:
+    """One running FMU instance with raw access to its FMI functions."""
+
+    def __init__(self, name: str, info):
+        self.name, self.info = name, info
+        self.time = 0.0
+        self.initialized = False
+        self.component = None
+        self._dir = extract(str(info.path))
+        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=self._dir,
+                             modelIdentifier=info.model_identifier, instanceName=name)
+
+    def raw(self, function: str):
+        """The ctypes function ``function`` (argument types set by fmpy, status returned)."""
+        return getattr(self.fmu.dll, function)
+
+    def check(self, status: int, call: str, detail: str = "") -> None:
+        """Log a Warning; raise :class:`FMUCallError` for anything worse."""
+        name = STATUS_NAMES[status] if 0 <= status < 6 else f"illegal status {status}"
+        if status == 1:
+            log.warning("%s: %s returned Warning at t = %.9g s", self.name, call, self.time)
+            return
+        raise FMUCallError(self.name, call, self.time, name, detail)
+
+    def instantiate(self, start_time: float, stop_time: float) -> None:
+        """fmi2Instantiate and fmi2SetupExperiment."""
+        self.time = start_time
+        _messages.pop(self.name, None)
+        try:
+            self.fmu.instantiate(callbacks=_CALLBACKS)
+        except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
+            raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
+        self.component = self.fmu.component
+        status = self.raw("fmi2SetupExperiment")(self.component, 0, 0.0, start_time, 1, stop_time)
+        if status:
+            self.check(status, "fmi2SetupExperiment")
+
+    def set_value(self, var, value) -> None:
+        """Set one variable (parameter or start value) of any type."""
+        vr = (c_uint * 1)(var.value_reference)
+        if var.type == "String":
+            status = self.raw("fmi2SetString")(self.component, vr, 1,
+                                                (c_char_p * 1)(value.encode()))
+        else:
+            ctype = FMI_TYPES[var.type][0]
+            status = self.raw(FMI_TYPES[var.type][3])(self.component, vr, 1, (ctype * 1)(value))
+        if status:
+            self.check(status, f"fmi2Set{var.type}({var.name!r})")
+
+    def enter_initialization_mode(self) -> None:
+        """fmi2EnterInitializationMode."""
+        status = self.raw("fmi2EnterInitializationMode")(self.component)
+        self.initialized = True
+        if status:
+            self.check(status, "fmi2EnterInitializationMode")
+
+    def exit_initialization_mode(self) -> None:
+        """fmi2ExitInitializationMode."""
+        status = self.raw("fmi2ExitInitializationMode")(self.component)
+        if status:
+            self.check(status, "fmi2ExitInitializationMode")
+
+    def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from ``t`` over ``h`` [s]; on Discard names the last successful time."""
+        self.time = t
+        status = self._do_step(self.component, t, h, 1)
+        if status:
+            detail = ""
+            if status == 2:
+                last = c_double(float("nan"))
+                if self.raw("fmi2GetRealStatus")(self.component, fmi2LastSuccessfulTime,
+                                                  byref(last)) == 0:
+                    detail = f"last successful time {last.value:.9g} s"
+            self.check(status, f"fmi2DoStep(h = {h:.9g} s)", detail)
+
+    def bind(self) -> None:
+        """Look up the hot-path functions once."""
+        self._do_step = self.raw("fmi2DoStep")
+
+    def release(self) -> None:
+        """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises."""
+        if self.component is not None:
+            if self.initialized:
+                try:
+                    status = self.raw("fmi2Terminate")(self.component)
+                    if status > 1:
+                        log.error("%s: fmi2Terminate returned %s", self.name, STATUS_NAMES[status])
+                except Exception as exc:  # keep freeing the others
+                    log.error("%s: fmi2Terminate failed: %s", self.name, exc)
+            try:
+                self.fmu.freeInstance()
+            except Exception as exc:
+                log.error("%s: fmi2FreeInstance failed: %s", self.name, exc)
+            self.component = None
+            self.initialized = False
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+
+class Execution:
+    """Run a validated :class:`orchestrator.system.System` with a fixed communication step.
+
+    Parameters
+    ----------
+    system : System
+    algorithm : {"gauss-seidel", "jacobi"}
+    recorder : Recorder or None
+    order : list of str or None
+        Stepping order; default `orchestrator.algorithm.dependency_order`.
+    """
+
+    def __init__(self, system, algorithm: str = "gauss-seidel", recorder: Recorder | None = None,
+                 order=None):
+        if algorithm not in ALGORITHMS:
+            raise InputError(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+        names = [c.name for c in system.components]
+        order = list(order) if order is not None else dependency_order(system)
+        if sorted(order) != sorted(names):
+            raise InputError(f"order = {order}; must list every component once: {names}")
+        self.system = system
+        self.algorithm = ALGORITHMS[algorithm](order)
+        self.recorder = recorder if recorder is not None else Recorder([])
+        self.slaves: dict[str, Slave] = {}
+        self.state = "created"
+        self.start_ns = round(system.start_time * 1e9)
+        self.step_ns = system.step_ns
+        self.k = 0  # communication points done since start
+
+    @property
+    def time(self) -> float:
+        """Current simulated time [s]."""
+        return (self.start_ns + self.k * self.step_ns) / 1e9
+
+    def _require(self, state: str, action: str) -> None:
+        if self.state != state:
+            raise CosimError(f"cannot {action}: the execution is {self.state}, not {state}")
+
+    def initialize(self) -> None:
+        """Instantiate every FMU and initialise the system (FMI 2.0 sequence)."""
+        self._require("created", "initialize")
+        system = self.system
+        try:
+            for comp in system.components:
+                self.slaves[comp.name] = Slave(comp.name, system.fmus[comp.name])
+                self.slaves[comp.name].instantiate(system.start_time, system.stop_time)
+            for comp in system.components:
+                for name, value in comp.parameters.items():
+                    self.slaves[comp.name].set_value(system.variable(comp.name, name), value)
+            for slave in self.slaves.values():
+                slave.enter_initialization_mode()
+                slave.bind()
+            self.wiring = Wiring(system, self.slaves)
+            initialize(self.wiring, self.algorithm.order)
+            for slave in self.slaves.values():
+                slave.exit_initialization_mode()
+            for name in self.algorithm.order:
+                self.wiring.push(name)
+            self._probes = self._make_probes()
+            self.recorder.open(system.step_size)
+            self.state = "running"
+            self._record()
+        except BaseException as exc:
+            self._abort(exc)
+
+    def _make_probes(self):
+        groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+        for column, (comp, name) in enumerate(self.recorder.variables):
+            var = self.system.variable(comp, name)
+            if var.type not in FMI_TYPES:
+                raise InputError(f"cannot record {comp}.{name}: type {var.type}")
+            groups.setdefault((comp, var.type), []).append((var.value_reference, column))
+        probes = []
+        for (comp, kind), rows in groups.items():
+            vrs, columns = zip(*rows)
+            ports = _Ports(self.slaves[comp], kind, vrs, np.zeros(len(vrs), FMI_TYPES[kind][1]))
+            probes.append((ports, np.asarray(columns)))
+        self._row = np.zeros(len(self.recorder.variables))
+        return probes
+
+    def _record(self) -> None:
+        if not self.recorder.wants(self.k):
+            return
+        for ports, columns in self._probes:
+            status = ports.get(*ports.args)
+            if status:
+                ports.slave.check(status, ports.get_name)
+            self._row[columns] = ports.buffer
+        self.recorder.record(self.time, self._row)
+
+    def step(self, count: int = 1) -> None:
+        """Advance ``count`` communication steps."""
+        self._require("running", "step")
+        algorithm_step, wiring, slaves = self.algorithm.step, self.wiring, self.slaves
+        h = self.step_ns / 1e9
+        every = self.recorder.every
+        try:
+            for _ in range(count):
+                algorithm_step(wiring, slaves, (self.start_ns + self.k * self.step_ns) / 1e9, h)
+                self.k += 1
+                if self.k % every == 0:
+                    self._record()
+        except BaseException as exc:
+            self._abort(exc)
+
+    def run_until(self, stop_time: float) -> None:
+        """Step until ``stop_time`` [s] (rounded to a whole number of steps)."""
+        steps = round((round(stop_time * 1e9) - self.start_ns) / self.step_ns) - self.k
+        if steps < 0:
+            raise InputError(f"stop_time = {stop_time!r} s is before the current time {self.time} s")
+        self.step(steps)
+
+    def terminate(self) -> None:
+        """fmi2Terminate and fmi2FreeInstance for every FMU; close the recorder."""
+        self._require("running", "terminate")
+        self._release()
+        self.state = "terminated"
+
+    def _release(self) -> None:
+        for slave in self.slaves.values():
+            slave.release()
+        self.recorder.close()
+
+    def _abort(self, exc: BaseException):
+        """Free everything, keep the results, and re-raise ``exc``."""
+        self._release()
+        self.state = "failed"
+        if isinstance(exc, FMUCallError):
+            exc.result = self.recorder.result()
+        raise exc
+
+    def result(self) -> np.ndarray:
+        """The results recorded so far (structured array, ``time`` first)."""
+        return self.recorder.result()
+
+
+def simulate(system, algorithm: str = "gauss-seidel", record=(), record_interval=None,
+             result_file=None, stop_time=None, order=None) -> np.ndarray:
+    """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
+
+    Parameters
+    ----------
+    record : sequence of (component, variable)
+        Variables to record.
+    record_interval : float or None
+        [s], a multiple of the step; None = every step.
+    result_file : path or None
+        CSV written incrementally (fmpy.util.read_csv reads it).
+    """
+    recorder = Recorder(record, record_interval, result_file)
+    execution = Execution(system, algorithm, recorder, order)
+    execution.initialize()
+    execution.run_until(system.stop_time if stop_time is None else stop_time)
+    execution.terminate()
+    return execution.result()

@@ -1,0 +1,109 @@
+"""Run an SSP system in libcosim (DNV's Open Simulation Platform master, via libcosimpy).
+
+An independent second master for cross-checks and speed comparisons: the same
+``SystemStructure.ssd`` (step from its ``osp:FixedStepAlgorithm`` annotation, parameters
+from its ``.ssv`` sets, connections with their linear transformations) runs in
+libcosim's fixed-step Jacobi algorithm, and the chosen variables come back in the
+result form of `orchestrator.recorder`: a structured array with ``time`` first and one
+float64 field ``component.variable`` per variable.
+
+libcosim's time is integer nanoseconds. A time-series observer samples every step in
+C++ (step 0 is the initialised state), so no Python runs between steps.
+"""
+from __future__ import annotations
+
+from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32, c_void_p
+from pathlib import Path
+
+import numpy as np
+from libcosimpy._internal import libcosimc, wrap_function
+from libcosimpy.CosimEnums import CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+
+from orchestrator.errors import CosimError, InputError
+from orchestrator.recorder import Recorder
+from orchestrator.ssp import SSD_NAME, read_ssp, unpack_ssp
+
+_SAMPLES = {
+    "Real": ("cosim_observer_slave_get_real_samples", c_double, CosimVariableType.REAL),
+    "Integer": ("cosim_observer_slave_get_integer_samples", c_int, CosimVariableType.INTEGER),
+}
+
+
+def _samples_function(fmi_type: str):
+    name, ctype, _ = _SAMPLES[fmi_type]
+    return wrap_function(lib=libcosimc(), funcname=name,
+                         argtypes=[c_void_p, c_int, c_uint32, c_int64, c_size_t, POINTER(ctype),
+                                   POINTER(c_int64), POINTER(c_int64)],
+                         restype=c_int64)
+
+
+def ssd_path(path) -> Path:
+    """The SystemStructure.ssd of a .ssp (unpacked to a temporary directory), a folder or an .ssd."""
+    path = Path(path)
+    if path.is_dir():
+        return path / SSD_NAME
+    return unpack_ssp(path) if path.suffix == ".ssp" else path
+
+
+def run_libcosim(path, record=(), record_interval: float | None = None,
+                 stop_time: float | None = None) -> np.ndarray:
+    """Run the SSP system at ``path`` in libcosim and return the recorded variables.
+
+    Parameters
+    ----------
+    path : path
+        .ssp archive, unpacked folder or SystemStructure.ssd.
+    record : sequence of (component, variable)
+        Real or Integer variables to record.
+    record_interval : float or None
+        [s], a whole multiple of the step; None = every step.
+    stop_time : float or None
+        [s]; default the file's DefaultExperiment stopTime.
+
+    Returns
+    -------
+    numpy structured array with ``time`` first, as `orchestrator.execution.simulate`.
+    """
+    ssd = ssd_path(path)
+    system = read_ssp(ssd, stop_time=stop_time)  # validates, gives types and value references
+    recorder = Recorder(record, record_interval)
+    recorder.open(system.step_size)
+    n_steps = round((system.stop_time - system.start_time) / system.step_size)
+    log_output_level(CosimLogLevel.ERROR)
+    execution = CosimExecution.from_ssp_file(str(ssd))
+    observer = CosimObserver.create_time_series(n_steps + 1)
+    execution.add_observer(observer)
+    probes = []
+    for comp, name in recorder.variables:
+        var = system.variable(comp, name)
+        if var.type not in _SAMPLES:
+            raise InputError(f"libcosim can record Real and Integer variables; {comp}.{name} "
+                             f"is {var.type}")
+        index = execution.slave_index_from_instance_name(comp)
+        observer.start_time_series(index, var.value_reference, _SAMPLES[var.type][2])
+        probes.append((index, var))
+    stop_ns = round(system.stop_time * 1e9)
+    if not execution.simulate_until(stop_ns):
+        raise CosimError(f"libcosim failed before t = {system.stop_time} s: {execution.status()}")
+    count = n_steps + 1
+    steps, times = (c_int64 * count)(), (c_int64 * count)()
+    columns = []
+    for index, var in probes:
+        values = (_SAMPLES[var.type][1] * count)()
+        got = _samples_function(var.type)(observer.ptr(), index, var.value_reference, 0, count,
+                                          values, steps, times)
+        if got != count:
+            raise CosimError(f"libcosim returned {got} samples of {var.name}; expected {count}")
+        if times[count - 1] != stop_ns:
+            raise CosimError(f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns")
+        columns.append(np.array(values[:], dtype=np.float64))
+    time_s = (np.arange(count, dtype=np.int64) * system.step_ns
+              + round(system.start_time * 1e9)) / 1e9
+    data = np.empty(count, dtype=recorder.dtype)
+    data["time"] = time_s
+    for name, column in zip(recorder.names, columns):
+        data[name] = column
+    return data[::recorder.every]

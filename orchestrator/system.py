@@ -1,0 +1,321 @@
+"""A validated co-simulation system: FMU components, their ports and the connections.
+
+A :class:`System` is built once, by :func:`build_system`, from plain descriptions
+(:class:`Component`, :class:`Connection`); every problem found (missing file, not FMI 2.0,
+not co-simulation, unknown port, causality or type mismatch, unit mismatch, bad parameter)
+is collected and reported together in one :class:`SystemError` before any FMU is
+instantiated. The master (`orchestrator.execution`) only ever receives a valid system.
+
+Nothing here is specific to engines: a system is FMUs, ports and connections.
+"""
+from __future__ import annotations
+
+import numbers
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+from fmpy.model_description import read_model_description
+
+from orchestrator.errors import InputError
+
+#: FMI 2.0 scalar types the master exchanges and the Python type of their values.
+VALUE_TYPES = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+
+#: Units known to the unit conversion: name -> (SI unit, factor, offset), SI = factor * x + offset.
+UNITS = {
+    "rad": ("rad", 1.0, 0.0),
+    "deg": ("rad", 3.141592653589793 / 180.0, 0.0),
+    "rev": ("rad", 2.0 * 3.141592653589793, 0.0),
+    "rad/s": ("rad/s", 1.0, 0.0),
+    "rpm": ("rad/s", 2.0 * 3.141592653589793 / 60.0, 0.0),
+    "deg/s": ("rad/s", 3.141592653589793 / 180.0, 0.0),
+    "s": ("s", 1.0, 0.0),
+    "ms": ("s", 1e-3, 0.0),
+    "us": ("s", 1e-6, 0.0),
+    "J": ("J", 1.0, 0.0),
+    "kJ": ("J", 1e3, 0.0),
+    "MJ": ("J", 1e6, 0.0),
+    "W": ("W", 1.0, 0.0),
+    "kW": ("W", 1e3, 0.0),
+    "MW": ("W", 1e6, 0.0),
+    "N.m": ("N.m", 1.0, 0.0),
+    "kN.m": ("N.m", 1e3, 0.0),
+    "K": ("K", 1.0, 0.0),
+    "degC": ("K", 1.0, 273.15),
+    "Pa": ("Pa", 1.0, 0.0),
+    "bar": ("Pa", 1e5, 0.0),
+    "1": ("1", 1.0, 0.0),
+}
+
+
+class SystemError(InputError):  # noqa: A001 - the name says what it is; builtins.SystemError is unrelated
+    """A system description does not fit; ``problems`` lists every problem found."""
+
+    def __init__(self, system_name: str, problems: list[str]):
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(f"system {system_name!r} refused, {len(self.problems)} problem(s):\n{lines}")
+
+
+def unit_conversion(from_unit: str, to_unit: str) -> tuple[float, float]:
+    """Factor and offset with ``value_to = factor * value_from + offset``.
+
+    Raises
+    ------
+    InputError
+        If a unit is unknown (the message lists the known ones) or the two measure
+        different quantities.
+    """
+    for unit in (from_unit, to_unit):
+        if unit not in UNITS:
+            raise InputError(f"unit {unit!r} is unknown; known units: {', '.join(UNITS)}")
+    si_from, f1, o1 = UNITS[from_unit]
+    si_to, f2, o2 = UNITS[to_unit]
+    if si_from != si_to:
+        raise InputError(f"cannot convert {from_unit!r} ({si_from}) to {to_unit!r} ({si_to})")
+    # SI = f1 x + o1 = f2 y + o2  ->  y = (f1 / f2) x + (o1 - o2) / f2
+    return f1 / f2, (o1 - o2) / f2
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One scalar variable of an FMU, as its modelDescription.xml declares it."""
+
+    name: str
+    value_reference: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None = None
+    start: object = None
+
+
+@dataclass(frozen=True)
+class FMUInfo:
+    """What the master needs from an FMU's modelDescription.xml."""
+
+    path: Path
+    guid: str
+    model_identifier: str
+    variables: Mapping[str, Variable]
+    can_handle_variable_step: bool
+    once_per_process: bool
+
+
+@dataclass(frozen=True)
+class Component:
+    """An FMU instance of the system.
+
+    Parameters
+    ----------
+    name : str
+        Instance name, unique in the system.
+    source : Path
+        The .fmu file.
+    parameters : mapping
+        Parameter and start values by variable name, applied before initialisation.
+    """
+
+    name: str
+    source: Path
+    parameters: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Output ``start`` of one component drives input ``end`` of another.
+
+    ``end = factor * start + offset`` (SSP 1.0 LinearTransformation; Real only). Endpoints
+    are ``(component, variable)`` pairs.
+    """
+
+    start: tuple[str, str]
+    end: tuple[str, str]
+    factor: float = 1.0
+    offset: float = 0.0
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the connection copies the value unchanged."""
+        return self.factor == 1.0 and self.offset == 0.0
+
+
+@dataclass(frozen=True)
+class System:
+    """A validated system; build it with :func:`build_system`."""
+
+    name: str
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]
+    fmus: Mapping[str, FMUInfo]
+    step_size: float
+    start_time: float
+    stop_time: float
+
+    @property
+    def step_ns(self) -> int:
+        """Communication step [ns]."""
+        return round(self.step_size * 1e9)
+
+    def component(self, name: str) -> Component:
+        """The component called ``name``."""
+        for comp in self.components:
+            if comp.name == name:
+                return comp
+        raise InputError(f"system {self.name!r} has no component {name!r}; "
+                         f"components: {', '.join(c.name for c in self.components)}")
+
+    def variable(self, component: str, name: str) -> Variable:
+        """Variable ``name`` of component ``component``."""
+        variables = self.fmus[self.component(component).name].variables
+        if name not in variables:
+            raise InputError(f"component {component!r} has no variable {name!r}")
+        return variables[name]
+
+
+def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
+    """Read an FMU's model description; returns (info, problems), info None if unusable."""
+    path = Path(path)
+    if not path.is_file():
+        return None, [f"FMU file {str(path)!r} does not exist"]
+    if not zipfile.is_zipfile(path):
+        return None, [f"FMU file {str(path)!r} is not a zip archive"]
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises bare Exceptions on malformed XML
+        return None, [f"FMU file {str(path)!r}: cannot read modelDescription.xml ({exc})"]
+    problems = []
+    if md.fmiVersion != "2.0":
+        problems.append(f"FMU {path.name!r} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
+    if md.coSimulation is None:
+        problems.append(f"FMU {path.name!r} does not support co-simulation (FMI 2.0 CoSimulation)")
+    if problems:
+        return None, problems
+    variables = {
+        v.name: Variable(v.name, int(v.valueReference), v.type, v.causality or "local",
+                         v.variability or ("continuous" if v.type == "Real" else "discrete"),
+                         v.unit or (v.declaredType.unit if v.declaredType is not None else None),
+                         v.start)
+        for v in md.modelVariables
+    }
+    cs = md.coSimulation
+    return FMUInfo(path, md.guid, cs.modelIdentifier, MappingProxyType(variables),
+                   bool(cs.canHandleVariableCommunicationStepSize),
+                   bool(cs.canBeInstantiatedOnlyOncePerProcess)), []
+
+
+def _fits(value, fmi_type: str) -> bool:
+    """True if ``value`` can be set to a variable of FMI type ``fmi_type``."""
+    if isinstance(value, bool) or fmi_type == "Boolean":
+        return fmi_type == "Boolean" and isinstance(value, bool)
+    if fmi_type == "Real":
+        return isinstance(value, numbers.Real)
+    if fmi_type == "Integer":
+        return isinstance(value, numbers.Integral)
+    return isinstance(value, str)
+
+
+def _check_parameters(comp: Component, info: FMUInfo) -> list[str]:
+    problems = []
+    for name, value in comp.parameters.items():
+        var = info.variables.get(name)
+        where = f"component {comp.name!r}: parameter {name!r}"
+        if var is None:
+            problems.append(f"{where} is not a variable of {info.path.name!r}")
+            continue
+        if var.causality not in ("parameter", "input") or var.variability == "constant":
+            problems.append(f"{where} has causality {var.causality!r}, variability "
+                            f"{var.variability!r}; only parameters and inputs can be set")
+        if not _fits(value, var.type):
+            problems.append(f"{where} = {value!r} is {type(value).__name__}; "
+                            f"the variable is {var.type}")
+    return problems
+
+
+def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[str]) -> list[str]:
+    label = f"connection {con.start[0]}.{con.start[1]} -> {con.end[0]}.{con.end[1]}"
+    problems, ends = [], []
+    for (comp, var_name), role, allowed in ((con.start, "start", ("output",)),
+                                            (con.end, "end", ("input",))):
+        if comp not in names:
+            problems.append(f"{label}: {role} component {comp!r} does not exist")
+            continue
+        if comp not in fmus:
+            continue  # its FMU is unusable, already reported
+        var = fmus[comp].variables.get(var_name)
+        if var is None:
+            problems.append(f"{label}: component {comp!r} has no port {var_name!r}")
+            continue
+        if var.causality not in allowed:
+            problems.append(f"{label}: {comp}.{var_name} has causality {var.causality!r}; "
+                            f"the {role} of a connection must be {' or '.join(allowed)}")
+        ends.append(var)
+    if len(ends) == 2:
+        src, dst = ends
+        if src.type != dst.type:
+            problems.append(f"{label}: type mismatch, {src.type} -> {dst.type}")
+        elif src.type != "Real" and not con.is_identity:
+            problems.append(f"{label}: a linear transformation needs Real ports, got {src.type}")
+        elif src.type == "String":
+            problems.append(f"{label}: String connections are not supported")
+        if (src.unit and dst.unit and src.unit != dst.unit and con.is_identity):
+            problems.append(f"{label}: unit mismatch, {src.unit!r} -> {dst.unit!r} "
+                            "without a conversion")
+    return problems
+
+
+def build_system(name: str, components, connections, step_size: float,
+                 stop_time: float, start_time: float = 0.0) -> System:
+    """Validate a system description and return the :class:`System`.
+
+    Parameters
+    ----------
+    name : str
+        System name.
+    components : iterable of Component
+    connections : iterable of Connection
+    step_size : float
+        Communication step [s], a whole number of nanoseconds.
+    stop_time, start_time : float
+        Simulated interval [s].
+
+    Raises
+    ------
+    SystemError
+        Listing every problem found; nothing has been instantiated.
+    """
+    components, connections = tuple(components), tuple(connections)
+    problems: list[str] = []
+    names = [c.name for c in components]
+    for dup in sorted({n for n in names if names.count(n) > 1}):
+        problems.append(f"component name {dup!r} is used {names.count(dup)} times")
+    if not (step_size > 0) or abs(step_size * 1e9 - round(step_size * 1e9)) > 1e-6:
+        problems.append(f"step_size = {step_size!r} s; must be > 0 and a whole number of ns")
+    if not (stop_time > start_time):
+        problems.append(f"stop_time = {stop_time!r} s must be > start_time = {start_time!r} s")
+    fmus: dict[str, FMUInfo] = {}
+    for comp in components:
+        info, found = read_fmu_info(comp.source)
+        problems.extend(f"component {comp.name!r}: {p}" for p in found)
+        if info is not None:
+            fmus[comp.name] = info
+            problems.extend(_check_parameters(comp, info))
+    for path in {c.source for c in components}:
+        users = [c.name for c in components if c.source == path and c.name in fmus]
+        if len(users) > 1 and fmus[users[0]].once_per_process:
+            problems.append(f"FMU {Path(path).name!r} can be instantiated only once per process, "
+                            f"but components {users} use it")
+    driven: dict[tuple[str, str], int] = {}
+    for con in connections:
+        problems.extend(_check_connection(con, fmus, set(names)))
+        driven[con.end] = driven.get(con.end, 0) + 1
+    for end, count in driven.items():
+        if count > 1:
+            problems.append(f"input {end[0]}.{end[1]} is driven by {count} connections; at most one")
+    if problems:
+        raise SystemError(name, problems)
+    return System(name, components, connections, MappingProxyType(fmus), float(step_size),
+                  float(start_time), float(stop_time))
