@@ -45,8 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--master", choices=MASTERS, default="fmpy",
                      help="fmpy: the project's FMI master (default); libcosim: DNV's "
                      "libcosim on the same SSP; monolithic: the models without FMI")
-    run.add_argument("--fmu-dir", type=Path, metavar="DIR",
-                     help="where the FMUs are built and cached (default: the build cache)")
+    run.add_argument("--fmu-cache", type=Path, metavar="DIR",
+                     help="cache folder of the built FMUs (default: ~/.cache/powerbalance/fmus)")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
 
@@ -58,7 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     build = sub.add_parser("build", help="build the FMUs",
                            description="Build the plant, encoder and balancer FMUs "
                            "(cached: unchanged sources are not rebuilt).")
-    build.add_argument("--out", type=Path, metavar="DIR", help="folder for the .fmu files")
+    build.add_argument("--out", type=Path, metavar="DIR",
+                       help="folder to copy the .fmu files into (default: only the cache)")
+    build.add_argument("--engine", default="w7l32",
+                       help="engine name or engine TOML path the FMUs are built for")
 
     val = sub.add_parser("validate", help="validate FMUs",
                          description="Check FMUs with fmpy's validation; for a plant FMU also "
@@ -116,7 +119,7 @@ def cmd_run(args) -> int:
     from orchestrator.scenario import load_scenario
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else Path("results") / scenario.name
-    result = run_scenario(scenario, out, master=args.master, fmu_dir=args.fmu_dir,
+    result = run_scenario(scenario, out, master=args.master, fmu_cache=args.fmu_cache,
                           figures=not args.no_figures, progress=not args.quiet)
     if not args.quiet:
         print_table(result)
@@ -127,7 +130,7 @@ def cmd_run(args) -> int:
 
 def cmd_build(args) -> int:
     from orchestrator.run import build_fmus
-    for path in build_fmus(args.out):
+    for path in build_fmus(args.out, args.engine):
         print(path)
     return 0
 

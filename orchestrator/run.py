@@ -50,7 +50,7 @@ def expected_duration_s(scenario: Scenario, cycle_s: float) -> float:
 
 def run_scenario(scenario: Scenario, out_dir: Path, master: str = "fmpy",
                  progress: bool = True, figures: bool = True,
-                 fmu_dir: Path | None = None) -> RunResult:
+                 fmu_cache: Path | None = None) -> RunResult:
     """Run `scenario` in `master` and write its results folder `out_dir`.
 
     Raises
@@ -65,7 +65,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, master: str = "fmpy",
     from models.errors import ModelError, SimulationError
     runner = {"monolithic": _run_monolithic, "fmpy": _run_fmpy, "libcosim": _run_libcosim}
     try:
-        result = runner[master](scenario, progress, fmu_dir)
+        result = runner[master](scenario, progress, fmu_cache)
     except SimulationError as exc:
         raise CosimError(str(exc)) from exc
     except ModelError as exc:
@@ -95,19 +95,24 @@ def print_table(result: RunResult) -> None:
           f"(real-time factor {result.real_time_factor:.2f})")
 
 
-def build_fmus(out_dir: Path | None = None) -> list[Path]:
+def build_fmus(out_dir: Path | None = None, engine: str = "w7l32",
+               cache_dir: Path | None = None) -> list[Path]:
     """Build (or take from the cache) the plant, encoder and balancer FMUs; their paths."""
-    from fmus.build import build_all
-    return [Path(p) for p in build_all(out_dir)]
+    from fmus.build import build_fmus as build
+    from models.errors import ModelError
+    try:
+        return list(build(out_dir, engine, cache_dir=cache_dir).values())
+    except ModelError as exc:
+        raise InputError(str(exc)) from exc
 
 
-def _run_monolithic(scenario: Scenario, progress: bool, fmu_dir) -> RunResult:
+def _run_monolithic(scenario: Scenario, progress: bool, fmu_cache) -> RunResult:
     raise CosimError("monolithic master: not wired yet")
 
 
-def _run_fmpy(scenario: Scenario, progress: bool, fmu_dir) -> RunResult:
+def _run_fmpy(scenario: Scenario, progress: bool, fmu_cache) -> RunResult:
     raise CosimError("fmpy master: not wired yet")
 
 
-def _run_libcosim(scenario: Scenario, progress: bool, fmu_dir) -> RunResult:
+def _run_libcosim(scenario: Scenario, progress: bool, fmu_cache) -> RunResult:
     raise CosimError("libcosim master: not wired yet")

@@ -1,0 +1,101 @@
+"""Results folder: summary.json fields, fmpy-readable CSV, SSP copy, figures, compare."""
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from orchestrator.cli import main
+from orchestrator.compare import compare
+from orchestrator.errors import InputError
+from orchestrator.figures import FIGURES, write_figures
+from orchestrator.results import (
+    IterationResult, OrderMagnitudes, RunResult, read_summary, write_results,
+)
+
+SUMMARY_KEYS = {"scenario", "engine", "controller", "master", "iterations", "std_reduction",
+                "orders", "simulated_time_s", "wall_time_s", "real_time_factor"}
+ITERATION_KEYS = {"k", "E_J", "E_true_J", "u", "std_unbalance_J", "total_work_J"}
+
+
+def synthetic(tmp_path, name="synthetic", factor=0.5, timeseries=True) -> RunResult:
+    """A 7-cylinder run whose unbalance shrinks by `factor` per iteration."""
+    rng = np.random.default_rng(1)
+    e0 = rng.standard_normal(7)
+    e0 -= e0.mean()
+    its = []
+    for k in range(4):
+        E = 40e3 * (1 + 0.04 * factor**k * e0)
+        its.append(IterationResult(k, E, E * 1.01, np.full(7, 1e-3) * (1 - 0.01 * k)))
+    t = np.arange(0, 1.0, 0.01)
+    ts = None
+    if timeseries:
+        ts = np.zeros(t.size, dtype=[("time", float), ("plant.flywheel_speed", float),
+                                     ("balancer.iteration", float)])
+        ts["time"] = t
+        ts["plant.flywheel_speed"] = 78.54 + 0.1 * np.sin(2 * np.pi * 6.25 * t)
+        ts["balancer.iteration"] = np.floor(4 * t)
+    ssp = tmp_path / "made.ssp"
+    with zipfile.ZipFile(ssp, "w") as z:
+        z.writestr("SystemStructure.ssd", "<ssd/>")
+    orders = OrderMagnitudes(np.arange(0.5, 3.5, 0.5), np.linspace(3e3, 1e3, 6),
+                             np.linspace(2e3, 0.5e3, 6))
+    return RunResult(name, "fmpy", "w7l32", (1, 3, 5, 7, 6, 4, 2), 750.0, "diagonal", 0.5,
+                     tuple(its), orders, 12.0, 4.0, ts, ssp)
+
+
+def test_summary_has_exactly_the_listed_fields(tmp_path):
+    r = synthetic(tmp_path)
+    write_results(r, tmp_path / "out")
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert set(s) == SUMMARY_KEYS
+    assert s["engine"] == {"name": "w7l32", "cylinders": 7, "firing_order": [1, 3, 5, 7, 6, 4, 2],
+                           "speed_rpm": 750.0}
+    assert s["controller"] == {"method": "diagonal", "mu": 0.5}
+    assert [set(it) for it in s["iterations"]] == [ITERATION_KEYS] * 4
+    assert set(s["orders"]) == {"order", "before_Nm", "after_Nm"}
+    assert s["real_time_factor"] == pytest.approx(3.0)
+    # std from E_J, reduction 1 - 0.5**3 by construction
+    E0 = np.array(s["iterations"][0]["E_J"])
+    assert s["iterations"][0]["std_unbalance_J"] == pytest.approx(np.std(E0 - E0.mean()))
+    assert s["iterations"][0]["total_work_J"] == pytest.approx(E0.sum())
+    assert s["std_reduction"] == pytest.approx(1 - 0.5**3)
+    assert not list((tmp_path / "out").glob(".*tmp"))
+
+
+def test_csv_reads_back_with_fmpy_and_ssp_is_a_copy(tmp_path):
+    r = synthetic(tmp_path)
+    write_results(r, tmp_path / "out")
+    back = read_csv(tmp_path / "out" / "timeseries.csv")
+    assert back.dtype.names == r.timeseries.dtype.names
+    for name in back.dtype.names:
+        np.testing.assert_array_equal(back[name], r.timeseries[name])
+    assert (tmp_path / "out" / "system.ssp").read_bytes() == r.system_ssp.read_bytes()
+
+
+def test_figures_are_drawn(tmp_path):
+    r = synthetic(tmp_path)
+    paths = write_figures(r.summary(), tmp_path)
+    assert [p.name for p in paths] == list(FIGURES)
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_compare_table_and_exit_codes(tmp_path, capsys):
+    for name, factor in (("a", 0.5), ("b", 0.2)):
+        write_results(synthetic(tmp_path, name, factor), tmp_path / name)
+    table = compare([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp.png")
+    lines = table.splitlines()
+    assert lines[0].split()[:3] == ["run", "scenario", "master"]
+    assert "87.5%" in lines[2] and "99.2%" in lines[3]
+    assert (tmp_path / "cmp.png").stat().st_size > 10_000
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"),
+                 "--out", str(tmp_path / "c.png")]) == 0
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "nothing")]) == 2
+    assert "not a results folder" in capsys.readouterr().err
+
+
+def test_read_summary_refuses_a_folder_without_one(tmp_path):
+    with pytest.raises(InputError, match="not a results folder"):
+        read_summary(tmp_path)
