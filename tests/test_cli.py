@@ -1,0 +1,127 @@
+"""The `powerbalance` command line: exit codes, messages, and a short run end to end."""
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from orchestrator.cli import main
+
+SHORT = """
+description = "one iteration, few cycles (test)"
+[controller]
+iterations = 1
+settle_cycles = 1
+average_cycles = 2
+[cosim]
+record_interval_s = 0.01
+"""
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["scenarios"], ["build"], ["validate"],
+                                     ["compare"]])
+def test_help_everywhere(command, capsys):
+    code, out, _ = run_cli(command + ["--help"], capsys)
+    assert code == 0 and "usage: powerbalance" in out
+
+
+@pytest.mark.parametrize("args", [[], ["frobnicate"], ["run", "--master", "simulink"],
+                                  ["run", "--bogus"], ["validate"], ["compare"]])
+def test_usage_errors_exit_2(args, capsys):
+    code, _, err = run_cli(args, capsys)
+    assert code == 2 and "usage:" in err
+
+
+def test_scenarios_lists_one_line_each(capsys):
+    code, out, _ = run_cli(["scenarios"], capsys)
+    names = [line.split()[0] for line in out.splitlines()]
+    assert code == 0
+    assert {"paper", "paper-full-A", "frequency-domain", "rigid-shaft", "ideal-sensors",
+            "w6l32"} <= set(names)
+    code, out, _ = run_cli(["scenarios", "--show", "paper"], capsys)
+    assert code == 0 and 'method = "diagonal"' in out
+
+
+def test_bad_scenario_is_exit_2_with_every_problem_and_no_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\nmu = 2.5\nmethd = 'full-A'\n")
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(bad)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "controller.mu: must be in (0, 2), got 2.5" in proc.stderr
+    assert "controller.methd: unknown key; did you mean 'method'?" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_unknown_scenario_name_is_exit_2(capsys):
+    code, _, err = run_cli(["run", "papr"], capsys)
+    assert code == 2 and "did you mean 'paper'" in err
+
+
+def test_validate_refuses_a_file_that_is_no_fmu(tmp_path, capsys):
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip")
+    code, out, _ = run_cli(["validate", junk, tmp_path / "absent.fmu"], capsys)
+    assert code == 2 and "not a readable FMU" in out and "file not found" in out
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """`powerbalance run` of a one-iteration scenario through the real FMUs (fmpy master)."""
+    folder = tmp_path_factory.mktemp("short")
+    scenario = folder / "short.toml"
+    scenario.write_text(SHORT)
+    out = folder / "results"
+    code = main(["run", str(scenario), "--out", str(out), "--quiet"])
+    return code, out
+
+
+def test_run_end_to_end_writes_results_that_read_back(short_run):
+    code, out = short_run
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scenario"] == "short" and s["master"] == "fmpy"
+    assert s["engine"]["cylinders"] == 7 and s["engine"]["firing_order"] == [1, 3, 5, 7, 6, 4, 2]
+    assert [it["k"] for it in s["iterations"]] == [0, 1]
+    E0, E1 = (np.array(it["E_J"]) for it in s["iterations"])
+    # 50 % load of 3.5 MW at 750 rpm: about 40 kJ per cylinder and cycle at the flywheel
+    assert 25e3 < E0.mean() < 60e3
+    # one update with mu = 0.5 must reduce the unbalance
+    assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
+    assert s["std_reduction"] > 0.2
+    assert s["iterations"][0]["E_true_J"] is not None
+    u0, u1 = (np.array(it["u"]) for it in s["iterations"])
+    assert not np.allclose(u0, u1)
+    assert s["simulated_time_s"] > 0 and s["real_time_factor"] > 0
+
+    ts = read_csv(out / "timeseries.csv")
+    assert ts.dtype.names[0] == "time" and len(ts) > 50
+    assert np.allclose(np.diff(ts["time"]), 0.01)
+    with zipfile.ZipFile(out / "system.ssp") as z:
+        names = z.namelist()
+    assert "SystemStructure.ssd" in names and sum(n.endswith(".fmu") for n in names) == 3
+    assert (out / "fig2_work.png").is_file() and (out / "fig5_std.png").is_file()
+
+
+def test_run_monolithic_matches_the_fmu_run(short_run, tmp_path, capsys):
+    _, fmu_out = short_run
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT)
+    code = main(["run", str(scenario), "--out", str(tmp_path / "mono"), "--master",
+                 "monolithic", "--quiet", "--no-figures"])
+    assert code == 0
+    mono = json.loads((tmp_path / "mono" / "summary.json").read_text())
+    fmu = json.loads((fmu_out / "summary.json").read_text())
+    for a, b in zip(mono["iterations"], fmu["iterations"]):
+        np.testing.assert_allclose(a["E_J"], b["E_J"], rtol=1e-6)
+        np.testing.assert_allclose(a["u"], b["u"], rtol=1e-9)
