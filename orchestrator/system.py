@@ -187,13 +187,10 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions on malformed XML
         return None, [f"FMU file {str(path)!r}: cannot read modelDescription.xml ({exc})"]
-    problems = []
     if md.fmiVersion != "2.0":
-        problems.append(f"FMU {path.name!r} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
+        return None, [f"FMU {path.name!r} is FMI {md.fmiVersion}; only FMI 2.0 is supported"]
     if md.coSimulation is None:
-        problems.append(f"FMU {path.name!r} does not support co-simulation (FMI 2.0 CoSimulation)")
-    if problems:
-        return None, problems
+        return None, [f"FMU {path.name!r} does not support co-simulation (no CoSimulation element)"]
     variables = {
         v.name: Variable(v.name, int(v.valueReference), v.type, v.causality or "local",
                          v.variability or ("continuous" if v.type == "Real" else "discrete"),

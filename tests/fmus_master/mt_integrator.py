@@ -18,9 +18,6 @@ class MtIntegrator(Fmi2Slave):
         self.register_variable(Real("u", causality=Fmi2Causality.input))
         self.register_variable(Real("x", causality=Fmi2Causality.output))
 
-    def exit_initialization_mode(self):
-        self.x = self.x0
-
     def enter_initialization_mode(self):
         self.x = self.x0
 

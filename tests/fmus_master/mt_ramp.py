@@ -19,7 +19,7 @@ class MtRamp(Fmi2Slave):
         self.register_variable(Integer("steps", causality=Fmi2Causality.output,
                                        variability=Fmi2Variability.discrete))
 
-    def exit_initialization_mode(self):
+    def enter_initialization_mode(self):
         self.y = self.offset
 
     def do_step(self, current_time, step_size):

@@ -1,0 +1,40 @@
+"""The same SSP file in this master (Jacobi) and in libcosim gives the same results."""
+import numpy as np
+import pytest
+
+from orchestrator.execution import simulate
+from orchestrator.libcosim_master import run_libcosim, ssd_path
+from orchestrator.ssp import read_ssp, write_ssp
+from orchestrator.system import Component, Connection, build_system
+from tests.fmus_master import build_test_fmus
+
+
+@pytest.fixture(scope="module")
+def loop_ssp(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("crosscheck")
+    fmus = build_test_fmus(tmp)
+    comps = [Component("integ", fmus["integrator"], {"x0": 1.0}),
+             Component("gain", fmus["gain"], {"k": -2.0}),
+             Component("ramp", fmus["ramp"], {"slope": 0.5})]
+    cons = [Connection(("integ", "x"), ("gain", "u")),
+            Connection(("gain", "y"), ("integ", "u"), 0.75, 0.1),
+            Connection(("ramp", "steps"), ("gain", "n_in"))]
+    return write_ssp(build_system("loop", comps, cons, 0.002, 0.5), tmp / "loop.ssp")
+
+
+def test_small_system_equal_in_both_masters(loop_ssp):
+    record = [("integ", "x"), ("gain", "y"), ("gain", "n_out")]
+    ours = simulate(read_ssp(loop_ssp), "jacobi", record=record, record_interval=0.01)
+    theirs = run_libcosim(loop_ssp, record=record, record_interval=0.01)
+    assert ours.dtype == theirs.dtype and len(ours) == 51
+    np.testing.assert_array_equal(ours["time"], theirs["time"])
+    for name in ("integ.x", "gain.y", "gain.n_out"):
+        np.testing.assert_allclose(ours[name], theirs[name], rtol=1e-12, atol=0)
+    assert theirs["gain.n_out"][-1] == 249  # Jacobi: the count one step late
+
+
+def test_libcosim_takes_the_step_from_the_annotation(loop_ssp):
+    from libcosimpy.CosimExecution import CosimExecution
+    execution = CosimExecution.from_ssp_file(str(ssd_path(loop_ssp)))
+    execution.step(3)
+    assert execution.status().current_time == 3 * 2_000_000  # ns

@@ -1,0 +1,146 @@
+"""The co-simulation master on small test FMUs: algorithms against their exact
+recurrences, type handling, recording, status handling and the lifecycle."""
+import numpy as np
+import pytest
+from fmpy.util import read_csv, write_csv
+
+from orchestrator.algorithm import dependency_order
+from orchestrator.errors import CosimError
+from orchestrator.execution import Execution, FMUCallError, simulate
+from orchestrator.recorder import Recorder
+from orchestrator.system import Component, Connection, build_system
+from tests.fmus_master import build_test_fmus
+
+H, X0, G, F, O = 0.01, 1.0, -2.0, 0.5, 0.25
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    return build_test_fmus(tmp_path_factory.mktemp("fmus_master"))
+
+
+def loop_system(fmus, stop=1.0, fail_after=1e300):
+    """x' = f (g x) + o: integrator -> gain -> (linear transformation) -> integrator."""
+    comps = [Component("integ", fmus["integrator"], {"x0": X0, "fail_after": fail_after}),
+             Component("gain", fmus["gain"], {"k": G})]
+    cons = [Connection(("integ", "x"), ("gain", "u")),
+            Connection(("gain", "y"), ("integ", "u"), F, O)]
+    return build_system("loop", comps, cons, H, stop)
+
+
+def test_gauss_seidel_matches_its_recurrence(fmus):
+    res = simulate(loop_system(fmus), "gauss-seidel", record=[("integ", "x"), ("gain", "y")])
+    x = [X0]
+    for _ in range(100):  # integ first (loop broken there), gain sees x_{k+1}
+        x.append(x[-1] + H * (F * (G * x[-1]) + O))
+    np.testing.assert_allclose(res["integ.x"], x, rtol=1e-13)
+    np.testing.assert_allclose(res["gain.y"], G * np.array(x), rtol=1e-13)
+    np.testing.assert_allclose(res["time"], np.arange(101) * H, rtol=0, atol=1e-15)
+
+
+def test_jacobi_matches_its_recurrence(fmus):
+    res = simulate(loop_system(fmus), "jacobi", record=[("integ", "x"), ("gain", "y")])
+    x, y = [X0], [G * X0]
+    for _ in range(100):  # both step on the values of the previous communication point
+        x, y = x + [x[-1] + H * (F * y[-1] + O)], y + [G * x[-1]]
+    np.testing.assert_allclose(res["integ.x"], x, rtol=1e-13)
+    np.testing.assert_allclose(res["gain.y"], y, rtol=1e-13)
+    assert not np.allclose(res["integ.x"], simulate(loop_system(fmus), "gauss-seidel",
+                                                    record=[("integ", "x")])["integ.x"])
+
+
+def test_dependency_order_follows_connections_and_breaks_loops_at_first_listed(fmus):
+    chain = build_system("chain", [Component("integ", fmus["integrator"]),
+                                   Component("gain", fmus["gain"]),
+                                   Component("ramp", fmus["ramp"])],
+                         [Connection(("ramp", "y"), ("gain", "u")),
+                          Connection(("gain", "y"), ("integ", "u"))], H, 1.0)
+    assert dependency_order(chain) == ["ramp", "gain", "integ"]
+    assert dependency_order(loop_system(fmus)) == ["integ", "gain"]
+
+
+def test_chain_with_integer_connection_and_parameters(fmus):
+    system = build_system("chain", [Component("ramp", fmus["ramp"], {"slope": 3.0, "offset": 1.0}),
+                                    Component("gain", fmus["gain"], {"k": 2.0}),
+                                    Component("integ", fmus["integrator"])],
+                          [Connection(("ramp", "y"), ("gain", "u")),
+                           Connection(("ramp", "steps"), ("gain", "n_in")),
+                           Connection(("gain", "y"), ("integ", "u"))], H, 0.5)
+    res = simulate(system, record=[("gain", "y"), ("gain", "n_out"), ("integ", "x")])
+    t = res["time"]
+    np.testing.assert_allclose(res["gain.y"], 2.0 * (3.0 * t + 1.0), rtol=1e-13)
+    np.testing.assert_array_equal(res["gain.n_out"], np.arange(len(t)))  # Integer passes exactly
+    # Gauss-Seidel: the integrator sees the ramp at the end of each step (right Riemann sum)
+    expected = np.concatenate([[0.0], np.cumsum(H * 2.0 * (3.0 * t[1:] + 1.0))])
+    np.testing.assert_allclose(res["integ.x"], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_recorder_interval_file_and_fmpy_csv_conventions(fmus, tmp_path):
+    path = tmp_path / "res.csv"
+    res = simulate(loop_system(fmus), record=[("integ", "x"), ("gain", "y")],
+                   record_interval=0.1, result_file=path)
+    assert res.dtype.names == ("time", "integ.x", "gain.y")
+    np.testing.assert_allclose(res["time"], np.arange(11) * 0.1, atol=1e-15)
+    back = read_csv(path)
+    assert back.dtype.names == res.dtype.names
+    for name in res.dtype.names:
+        np.testing.assert_array_equal(back[name], res[name])  # repr() round-trips exactly
+    write_csv(tmp_path / "again.csv", res)
+    np.testing.assert_array_equal(read_csv(tmp_path / "again.csv")["integ.x"], res["integ.x"])
+
+
+def test_discard_stops_the_run_names_fmu_call_time_and_keeps_results(fmus, tmp_path):
+    path = tmp_path / "partial.csv"
+    execution = Execution(loop_system(fmus, fail_after=0.5), recorder=Recorder(
+        [("integ", "x")], 0.1, path))
+    execution.initialize()
+    with pytest.raises(FMUCallError) as info:
+        execution.run_until(1.0)
+    err = info.value
+    assert (err.component, err.status) == ("integ", "Discard")
+    assert "integ" in str(err) and "fmi2DoStep" in str(err) and "t = 0.5 s" in str(err)
+    np.testing.assert_allclose(err.result["time"], np.arange(6) * 0.1, atol=1e-15)
+    np.testing.assert_array_equal(read_csv(path)["integ.x"], err.result["integ.x"])
+    assert execution.state == "failed"
+    assert all(s.component is None for s in execution.slaves.values())  # freed
+    with pytest.raises(CosimError, match="failed"):
+        execution.step()
+
+
+class _Interrupting(Recorder):
+    def record(self, time, values):
+        if time > 0.25:
+            raise KeyboardInterrupt
+        super().record(time, values)
+
+
+def test_ctrl_c_frees_the_fmus_and_loses_no_recorded_row(fmus, tmp_path):
+    path = tmp_path / "interrupted.csv"
+    execution = Execution(loop_system(fmus), recorder=_Interrupting([("integ", "x")], 0.05, path))
+    execution.initialize()
+    with pytest.raises(KeyboardInterrupt):
+        execution.run_until(1.0)
+    np.testing.assert_allclose(read_csv(path)["time"], [0.0, 0.05, 0.1, 0.15, 0.2, 0.25],
+                               atol=1e-15)
+    assert all(s.component is None for s in execution.slaves.values())
+
+
+def test_lifecycle_out_of_order_is_an_error(fmus):
+    execution = Execution(loop_system(fmus))
+    with pytest.raises(CosimError, match="cannot step"):
+        execution.step()
+    execution.initialize()
+    with pytest.raises(CosimError, match="cannot initialize"):
+        execution.initialize()
+    execution.run_until(0.1)
+    assert execution.time == pytest.approx(0.1, abs=1e-15) and execution.k == 10
+    execution.terminate()
+    with pytest.raises(CosimError, match="cannot terminate"):
+        execution.terminate()
+
+
+def test_integer_nanosecond_time_does_not_drift(fmus):
+    system = build_system("ramp", [Component("ramp", fmus["ramp"])], [], 0.001, 10.0)
+    res = simulate(system, record=[("ramp", "y")], record_interval=1.0)
+    assert res["time"][-1] == 10.0  # 10000 steps: exactly k * h from integer ns
+    np.testing.assert_array_equal(res["ramp.y"], res["time"])
