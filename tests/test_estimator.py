@@ -1,0 +1,157 @@
+"""Torque reconstruction eq. (2) and work eq. (4): analytic shaft motions, then the plant."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.optimize import brentq
+
+from models.engine_data import load_engine
+from models.errors import ModelError, SimulationError
+from models.estimator import EstimatorConfig, estimate_work, tdc_intervals
+from models.sensors import EncoderConfig, Events, encode_trajectory
+
+
+class Motion:
+    """Flywheel and generator angles: uniform rotation plus harmonics of the cycle (analytic)."""
+
+    def __init__(self, engine, twist, seed=0, accel=0.0, n_harm=8, ripple=3e-4):
+        rng = np.random.default_rng(seed)
+        self.w = engine.omega_rad_s
+        self.k = np.arange(1, n_harm + 1)
+        self.a = ripple * rng.uniform(0.2, 1.0, n_harm) / self.k
+        self.al = rng.uniform(0, 2 * np.pi, n_harm)
+        self.b = 0.3 * self.a
+        self.be = self.al + 0.5
+        self.twist = twist
+        self.accel = accel
+        self.J = engine.flywheel_inertia_kg_m2
+        self.K = engine.coupling_stiffness_Nm_rad
+        self.C = engine.coupling_damping_Nms_rad
+
+    def __call__(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        nu = self.k * self.w / 2
+        x = np.outer(t, nu)
+        ramp = 0.5 * self.accel * t ** 2
+        pf = self.w * t + ramp + (self.a * np.sin(x + self.al)).sum(1)
+        wf = self.w + self.accel * t + (self.a * nu * np.cos(x + self.al)).sum(1)
+        af = self.accel - (self.a * nu ** 2 * np.sin(x + self.al)).sum(1)
+        pg = self.w * t + ramp - self.twist + (self.b * np.sin(x + self.be)).sum(1)
+        wg = self.w + self.accel * t + (self.b * nu * np.cos(x + self.be)).sum(1)
+        return pf, wf, pg, wg, af
+
+    def torque(self, t):
+        """Eq. (2) evaluated exactly [N m]."""
+        pf, wf, pg, wg, af = self(t)
+        return self.J * af + self.C * (wf - wg) + self.K * (pf - pg)
+
+    def work(self, phi_a, phi_b):
+        """int M dphi_f from phi_a to phi_b [J], by quadrature in time."""
+        def t_of(phi):
+            return brentq(lambda s: self(s)[0][0] - phi, phi / self.w - 0.01, phi / self.w + 0.01, xtol=1e-15)
+
+        return quad(lambda s: (self.torque(s) * self(s)[1])[0], t_of(phi_a), t_of(phi_b),
+                    epsabs=1e-9, limit=200)[0]
+
+
+def events_of(motion, n_cycles, encoder, h=2e-3, before=0.3):
+    period = 4 * np.pi / motion.w
+    t = np.arange(-before, (n_cycles + 0.6) * period, h)
+    pf, wf, pg, wg, _ = motion(t)
+    return encode_trajectory(encoder, t, pf, wf, pg, wg), period
+
+
+def true_work(motion, engine, cycle):
+    start, stop = tdc_intervals(engine)
+    base = 4 * np.pi * cycle
+    return np.array([motion.work(base + a, base + b) for a, b in zip(start, stop)])
+
+
+@pytest.mark.parametrize("name, twist", [("w7l32", 0.08), ("w7l32", -0.11), ("w6l32", 0.2)])
+def test_work_of_an_analytic_motion_with_ideal_sensors(name, twist):
+    engine = load_engine(name)
+    motion = Motion(engine, twist, seed=len(name))
+    ev, period = events_of(motion, 6, EncoderConfig(ideal=True))
+    window = ev.between(ev.cam_s[1], ev.cam_s[1] + 4.25 * period)  # cycles 1..4
+    est = estimate_work(window, engine, EstimatorConfig(cutoff_order=4.5))
+    assert est.cycles == 4
+    assert est.speeds.mean_twist_rad == pytest.approx(twist, abs=1e-7)
+    assert est.speeds.mean_speed_rad_s == pytest.approx(motion.w, rel=1e-12)
+    # the motion is periodic: the work of any one cycle is the truth
+    e_true = true_work(motion, engine, 2)
+    np.testing.assert_allclose(est.E_J, e_true, rtol=0, atol=2e-5 * np.mean(np.abs(e_true)))
+    # speed orders of eq. (18) form: V_k = a_k nu_k exp(j alpha_k) / 2
+    nu = motion.k * motion.w / 2
+    vf = motion.a * nu * np.exp(1j * motion.al) / 2
+    vg = motion.b * nu * np.exp(1j * motion.be) / 2
+    # (to first order in the speed ripple: the error is the ripple squared over the speed)
+    np.testing.assert_allclose(est.speeds.flywheel_orders[1:9], vf, rtol=0, atol=1e-3 * np.max(np.abs(vf)))
+    np.testing.assert_allclose(est.speeds.generator_orders[1:9], vg, rtol=0, atol=1e-3 * np.max(np.abs(vg)))
+    # the estimate is per cylinder number: cylinder n's interval starts at its TDC
+    start, stop = tdc_intervals(engine)
+    np.testing.assert_allclose(np.sort(stop - start), 4 * np.pi / engine.n_cyl, rtol=1e-12)
+
+
+def test_low_pass_drops_the_orders_above_the_cutoff():
+    engine = load_engine("w7l32")
+    motion = Motion(engine, 0.08, seed=3)
+    ev, period = events_of(motion, 3, EncoderConfig(ideal=True))
+    window = ev.between(ev.cam_s[0], ev.cam_s[0] + 2.25 * period)
+    full = estimate_work(window, engine, EstimatorConfig(cutoff_order=4.5))
+    low = estimate_work(window, engine, EstimatorConfig(cutoff_order=1.5, report_order=4.5))
+    np.testing.assert_allclose(low.torque_orders, full.torque_orders, rtol=1e-12)
+    phi = np.linspace(0, 4 * np.pi, 7, endpoint=False)
+    m_low = full.torque_orders[:4]
+    expected = m_low[0].real + 2 * (np.exp(0.5j * np.outer(phi, np.arange(1, 4))) @ m_low[1:]).real
+    np.testing.assert_allclose(low.torque_Nm(phi), expected, rtol=1e-12)
+    assert not np.allclose(low.E_J, full.E_J, rtol=1e-3)
+    assert low.E_J.sum() == pytest.approx(full.E_J.sum(), rel=1e-12)  # total work = 4 pi M_hat(0)
+
+
+def test_speed_drift_books_the_flywheel_acceleration_into_the_mean_torque():
+    engine = load_engine("w7l32")
+    motion = Motion(engine, 0.08, seed=4, accel=0.05)
+    ev, period = events_of(motion, 5, EncoderConfig(ideal=True), before=0.02)
+    window = ev.between(ev.cam_s[0], ev.cam_s[0] + 4.25 * period)
+    est = estimate_work(window, engine, EstimatorConfig(cutoff_order=4.5))
+    assert est.speeds.mean_acceleration_rad_s2 == pytest.approx(0.05, rel=1e-3)
+    m0 = engine.coupling_stiffness_Nm_rad * 0.08 + engine.flywheel_inertia_kg_m2 * 0.05
+    assert est.torque_orders[0].real == pytest.approx(m0, rel=1e-5)
+
+
+def test_estimator_keeps_the_last_cycles_and_counts_them():
+    engine = load_engine("w7l32")
+    motion = Motion(engine, 0.08, seed=5)
+    ev, period = events_of(motion, 6, EncoderConfig())
+    window = ev.between(ev.cam_s[0], ev.cam_s[0] + 5.25 * period)
+    est = estimate_work(window, engine, EstimatorConfig(cycles=2))
+    assert est.cycles == 2
+    tdc_ticks = window.flywheel_s[np.searchsorted(window.flywheel_s, window.cam_s, side="right")]
+    assert est.speeds.t_start_s == tdc_ticks[3] and est.speeds.t_end_s == tdc_ticks[5]
+    with pytest.raises(ModelError, match="holds 5 whole cycles.*6 needed"):
+        estimate_work(window, engine, EstimatorConfig(cycles=6))
+
+
+def test_bad_parameters_and_windows_are_clear_errors():
+    engine = load_engine("w7l32")
+    with pytest.raises(ModelError, match="cutoff_order.*Nyquist"):
+        EstimatorConfig(cutoff_order=20.0)
+    with pytest.raises(ModelError, match="cutoff_order.*Nyquist"):
+        EstimatorConfig(cutoff_order=3.0, encoder=EncoderConfig(holes=12, every=2))
+    with pytest.raises(ModelError, match="cycles"):
+        EstimatorConfig(cycles=0)
+    with pytest.raises(ModelError, match="report_order"):
+        EstimatorConfig(cutoff_order=3.0, report_order=2.0)
+    motion = Motion(engine, 0.08, seed=6)
+    ev, period = events_of(motion, 3, EncoderConfig())
+    short = ev.between(ev.cam_s[0], ev.cam_s[0] + 0.9 * period)
+    with pytest.raises(ModelError, match="holds 0 whole cycles"):
+        estimate_work(short, engine)
+    window = ev.between(ev.cam_s[0], ev.cam_s[0] + 2.25 * period)
+    lost = Events(np.delete(window.flywheel_s, 30), window.generator_s, window.cam_s, window.generator_index_s)
+    with pytest.raises(SimulationError, match="79 ticks between the cam events"):
+        estimate_work(lost, engine)
+    lost_g = Events(window.flywheel_s, np.delete(window.generator_s, 200), window.cam_s,
+                    window.generator_index_s)
+    with pytest.raises(SimulationError, match="119 pulses between the index events"):
+        estimate_work(lost_g, engine)
