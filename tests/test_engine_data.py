@@ -70,7 +70,7 @@ def _write(tmp_path, old, new, count=1):
     ("[1, 3, 5, 7, 6, 4, 2]", "[1, 3, 5, 7, 6, 4, 4]", "engine.firing_order", "not a permutation"),
     ("[1, 3, 5, 7, 6, 4, 2]", "[1, 3, 5, 7, 6, 4]", "engine.firing_order", "6 entries"),
     ("[20.0, 34.0, 34.0,", "[20.0, 34.0,", "inertia_kg_m2", "10 entries; expected 11"),
-    ("[3000.0, 3000.0,", "[3000.0,", "shaft_damping_Nms_rad", "8 entries; expected 9"),
+    ("[6500.0, 6500.0,", "[6500.0,", "shaft_damping_Nms_rad", "8 entries; expected 9"),
     ('"crank7", "crank6",', '"crank6",', "shaft.mass_names", "missing 'crank7'"),
     ("fraction = [0.12, 0.88]", "fraction = [0.12, 0.8]", "combustion.fraction", "summing to 1"),
     ("shape_m = [2.0, 0.8]", "shape_m = [2.0]", "wiebe_shape", "1 entries"),
