@@ -16,12 +16,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from models.errors import ModelError, SimulationError
 
 CHANNELS = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
-_NEWTON_ITERATIONS = 60
+_NEWTON_ITERATIONS = 6
 
 
 @dataclass(frozen=True)
@@ -181,13 +183,38 @@ def random_mark_errors(n_marks: int, rms_rad: float, seed: int = 0) -> np.ndarra
     return e * (rms_rad / np.sqrt(np.mean(e ** 2))) if rms_rad > 0 else np.zeros(n_marks)
 
 
-def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors):
+def _all(x) -> bool:
+    """np.all without its overhead on a single bool (the streaming hot path)."""
+    return bool(x) if isinstance(x, (bool, np.bool_)) else bool(np.all(x))
+
+
+def _unit_hermite_inverse(alpha, beta, y):
+    """s in [0, 1] with f(s) = y for the unit Hermite cubic f(s) = c3 s^3 + c2 s^2 + alpha s.
+
+    f(0) = 0, f(1) = 1, f'(0) = alpha, f'(1) = beta (monotone, checked before). Newton from the
+    linear guess, arithmetic only, so it runs on floats (streaming) and arrays (batch) alike;
+    bisection if Newton has not converged.
+    """
+    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
+    s = y
+    for _ in range(_NEWTON_ITERATIONS):
+        s = s - (((c3 * s + c2) * s + alpha) * s - y) / ((3.0 * c3 * s + 2.0 * c2) * s + alpha)
+    if _all(abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14) and _all((s >= 0.0) & (s <= 1.0)):
+        return s
+    lo, hi = np.zeros_like(np.atleast_1d(y)), np.ones_like(np.atleast_1d(y))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        below = ((c3 * mid + c2) * mid + alpha) * mid < y
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    return 0.5 * (lo + hi) if np.ndim(y) else float(0.5 * (lo + hi)[0])
+
+
+def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
     """Times at which the Hermite-interpolated angle crosses offset + j pitch + errors[j mod M].
 
-    All arguments but pitch/offset/errors are arrays over sample intervals (p1 > p0, w > 0,
-    monotone interpolant). Returns (times, interval index) of the targets in (p0, p1].
+    Arrays over sample intervals (p1 > p0, w > 0, monotone interpolant); returns the times of
+    the targets in (p0, p1], interval by interval, in increasing order.
     """
-    emax = 0.0 if errors is None else float(np.max(np.abs(errors)))
     j_lo = np.floor((p0 - offset - emax) / pitch).astype(np.int64)
     j_hi = np.floor((p1 - offset + emax) / pitch).astype(np.int64)
     counts = j_hi - j_lo + 1
@@ -201,50 +228,50 @@ def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors):
     owner, target = owner[keep], target[keep]
     dp = (p1 - p0)[owner]
     h = (t1 - t0)[owner]
-    alpha = w0[owner] * h / dp
-    beta = w1[owner] * h / dp
-    y = (target - p0[owner]) / dp
-    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
-    s, lo, hi = y.copy(), np.zeros_like(y), np.ones_like(y)
-    for _ in range(_NEWTON_ITERATIONS):
-        f = ((c3 * s + c2) * s + alpha) * s - y
-        lo = np.where(f < 0, s, lo)
-        hi = np.where(f >= 0, s, hi)
-        d = (3.0 * c3 * s + 2.0 * c2) * s + alpha
-        s_new = s - f / d
-        s_new = np.where((s_new > lo) & (s_new < hi), s_new, 0.5 * (lo + hi))
-        done = np.max(np.abs(s_new - s), initial=0.0) < 1e-15
-        s = s_new
-        if done:
-            break
-    s = np.where(y == 1.0, 1.0, s)
-    return t0[owner] + s * h, owner
+    s = _unit_hermite_inverse(w0[owner] * h / dp, w1[owner] * h / dp, (target - p0[owner]) / dp)
+    return t0[owner] + s * h
+
+
+def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
+    """The same for one sample interval (floats); the streaming hot path."""
+    times = []
+    dp, h = p1 - p0, t1 - t0
+    alpha, beta = w0 * h / dp, w1 * h / dp
+    for j in range(math.floor((p0 - offset - emax) / pitch), math.floor((p1 - offset + emax) / pitch) + 1):
+        target = offset + j * pitch
+        if errors is not None:
+            target = target + errors[j % errors.size]
+        if p0 < target <= p1:
+            times.append(t0 + _unit_hermite_inverse(alpha, beta, (target - p0) / dp) * h)
+    return np.array(times)
 
 
 def _check_samples(t0, t1, p0, p1, w0, w1, name):
-    """Positive speeds, increasing angle and a monotone Hermite interpolant, else an error."""
-    bad = ~((t1 > t0) & (w0 > 0) & (w1 > 0) & (p1 > p0) & np.isfinite(p1) & np.isfinite(w1))
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
+    """Positive speeds, increasing angle and a monotone Hermite interpolant, else an error.
+
+    Arithmetic only: works on floats and on arrays over sample intervals.
+    """
+    ok = (t1 > t0) & (w0 > 0) & (w1 > 0) & (p1 > p0) & (np.abs(p1) < np.inf) & (np.abs(w1) < np.inf)
+    if not _all(ok):
+        i = int(np.flatnonzero(np.logical_not(np.atleast_1d(ok)))[0])
+        a = [np.atleast_1d(x)[i] for x in (t0, t1, p0, p1, w0, w1)]
         raise SimulationError(
-            f"{name}: at t = {t1[i]:.9g} s the samples (angle {p0[i]:.9g} -> {p1[i]:.9g} rad, speed "
-            f"{w0[i]:.6g} -> {w1[i]:.6g} rad/s, over {t1[i] - t0[i]:.3g} s) do not describe a shaft "
+            f"{name}: at t = {a[1]:.9g} s the samples (angle {a[2]:.9g} -> {a[3]:.9g} rad, speed "
+            f"{a[4]:.6g} -> {a[5]:.6g} rad/s, over {a[1] - a[0]:.3g} s) do not describe a shaft "
             "turning forward; the encoder needs increasing time and angle and positive speed"
         )
-    # f'(s) = 3 c3 s^2 + 2 c2 s + alpha >= 0 on [0, 1] (alpha, beta > 0 checked above)
+    # f'(s) = 3 c3 s^2 + 2 c2 s + alpha > 0 on [0, 1]: f'(0) = alpha, f'(1) = beta are > 0, so
+    # only a convex f' (c3 > 0) with its vertex -c2 / (3 c3) inside (0, 1) can dip below zero
     dp, h = p1 - p0, t1 - t0
     alpha, beta = w0 * h / dp, w1 * h / dp
     c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_v = np.where(c3 != 0, -c2 / (3.0 * c3), -1.0)
-    inside = (s_v > 0) & (s_v < 1)
-    d_min = np.where(inside, (3.0 * c3 * s_v + 2.0 * c2) * s_v + alpha, 1.0)
-    bad = d_min <= 0
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
+    bad = (c3 > 0) & (c2 < 0) & (-c2 < 3.0 * c3) & (3.0 * c3 * alpha - c2 * c2 <= 0)
+    if not _all(np.logical_not(bad)):
+        i = int(np.flatnonzero(np.atleast_1d(bad))[0])
+        a = [np.atleast_1d(x)[i] for x in (t1, w0, w1, dp, h)]
         raise SimulationError(
-            f"{name}: at t = {t1[i]:.9g} s the speeds {w0[i]:.6g}, {w1[i]:.6g} rad/s do not fit the angle "
-            f"advance {dp[i]:.6g} rad over {h[i]:.3g} s: the interpolated angle would run backwards and "
+            f"{name}: at t = {a[0]:.9g} s the speeds {a[1]:.6g}, {a[2]:.6g} rad/s do not fit the angle "
+            f"advance {a[3]:.6g} rad over {a[4]:.3g} s: the interpolated angle would run backwards and "
             "crossings would be ambiguous; the sampling is too coarse for the speed ripple (use a "
             "smaller communication step)"
         )
@@ -258,28 +285,33 @@ class _Channels:
         seeds = np.random.SeedSequence(config.seed).spawn(len(CHANNELS))
         self.rng = {c: np.random.default_rng(s) for c, s in zip(CHANNELS, seeds)}
         pf, pg = config.dphi_f, config.dphi_g
-        # channel -> (shaft, pitch, offset, mark errors)
-        self.spec = {
-            "flywheel_s": ("f", pf, 0.0, config.flywheel_mark_error_rad),
-            "generator_s": ("g", pg, 0.0, config.generator_mark_error_rad),
-            "cam_s": ("f", 4.0 * np.pi, -0.5 * pf, None),
-            "generator_index_s": ("g", 2.0 * np.pi, -0.5 * pg, None),
-        }
+        # channel -> (shaft, pitch, offset, mark errors, largest mark error)
+        self.spec = {}
+        for c, shaft, pitch, offset, errors in (
+            ("flywheel_s", "f", pf, 0.0, config.flywheel_mark_error_rad),
+            ("generator_s", "g", pg, 0.0, config.generator_mark_error_rad),
+            ("cam_s", "f", 4.0 * np.pi, -0.5 * pf, None),
+            ("generator_index_s", "g", 2.0 * np.pi, -0.5 * pg, None),
+        ):
+            emax = 0.0 if errors is None else float(np.max(np.abs(errors)))
+            self.spec[c] = (shaft, pitch, offset, errors, emax)
 
-    def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1):
-        """Event times and owning sample interval of each channel over the given intervals."""
+    def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
+        """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
         _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
         _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
-        out = {}
-        for c, (shaft, pitch, offset, errors) in self.spec.items():
+        crossings = _hermite_crossings if np.ndim(t0) else _hermite_crossings_step
+        out = []
+        for c in CHANNELS:
+            shaft, pitch, offset, errors, emax = self.spec[c]
             args = (t0, t1, f0, f1, wf0, wf1) if shaft == "f" else (t0, t1, g0, g1, wg0, wg1)
-            times, owner = _hermite_crossings(*args, pitch, offset, errors)
+            times = crossings(*args, pitch, offset, errors, emax)
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
                 times = np.floor(times * self.config.timer_hz) / self.config.timer_hz
-            out[c] = (times, owner)
-        return out
+            out.append(times)
+        return Events(*out)
 
     def get_state(self):
         return {c: r.bit_generator.state for c, r in self.rng.items()}
@@ -302,32 +334,32 @@ class Encoder:
         self.config = config
         config.check_timer(max(w_f0, w_g0), t0)
         self._channels = _Channels(config)
-        self._last = np.array([t0, phi_f0, w_f0, phi_g0, w_g0], dtype=float)
+        self._last = (float(t0), float(phi_f0), float(w_f0), float(phi_g0), float(w_g0))
 
     def update(self, t: float, phi_f: float, w_f: float, phi_g: float, w_g: float) -> Events:
         """Events whose angles are crossed in (t_prev, t]; raises if a channel overflows its slots."""
-        new = np.array([t, phi_f, w_f, phi_g, w_g], dtype=float)
-        self.config.check_timer(max(w_f, w_g, self._last[2], self._last[4]), t)
-        a = self._last[:, None]
-        b = new[:, None]
-        out = self._channels.encode(a[0], b[0], a[1], b[1], a[2], b[2], a[3], b[3], a[4], b[4])
+        t0, f0, wf0, g0, wg0 = self._last
+        t, phi_f, w_f, phi_g, w_g = float(t), float(phi_f), float(w_f), float(phi_g), float(w_g)
+        self.config.check_timer(max(w_f, w_g, wf0, wg0), t)
+        events = self._channels.encode(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
         slots = self.config.slots
         if slots is not None:
-            for c, (times, _) in out.items():
-                if times.size > slots:
+            for c in CHANNELS:
+                n = getattr(events, c).size
+                if n > slots:
                     raise SimulationError(
-                        f"{c}: {times.size} events in the step ({self._last[0]:.9g}, {t:.9g}] s but only "
-                        f"{slots} slots; the step of {t - self._last[0]:.3g} s is too long for "
-                        f"the speed (use a shorter step or slots >= {times.size})"
+                        f"{c}: {n} events in the step ({t0:.9g}, {t:.9g}] s but only {slots} slots; "
+                        f"the step of {t - t0:.3g} s is too long for the speed (use a shorter step "
+                        f"or slots >= {n})"
                     )
-        self._last = new
-        return Events(*(out[c][0] for c in CHANNELS))
+        self._last = (t, phi_f, w_f, phi_g, w_g)
+        return events
 
     def get_state(self) -> dict:
-        return {"last": self._last.copy(), "rng": self._channels.get_state()}
+        return {"last": tuple(self._last), "rng": self._channels.get_state()}
 
     def set_state(self, state: dict) -> None:
-        self._last = np.array(state["last"], dtype=float)
+        self._last = tuple(float(x) for x in state["last"])
         self._channels.set_state(state["rng"])
 
 
@@ -343,6 +375,5 @@ def encode_trajectory(config: EncoderConfig, t_s, phi_f_rad, w_f_rad_s, phi_g_ra
                          f"got shapes {[x.shape for x in arrays]}")
     config.check_timer(float(max(np.max(arrays[2]), np.max(arrays[4]))))
     t, f, wf, g, wg = arrays
-    out = _Channels(config).encode(t[:-1], t[1:], f[:-1], f[1:], wf[:-1], wf[1:],
-                                   g[:-1], g[1:], wg[:-1], wg[1:])
-    return Events(*(out[c][0] for c in CHANNELS))
+    return _Channels(config).encode(t[:-1], t[1:], f[:-1], f[1:], wf[:-1], wf[1:],
+                                    g[:-1], g[1:], wg[:-1], wg[1:])
