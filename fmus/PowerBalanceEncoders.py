@@ -1,0 +1,120 @@
+"""FMU adapter of the measurement chain (models.sensors.Encoder): shaft angles in, events out.
+
+Inputs: the plant's ``flywheel_angle``, ``flywheel_speed``, ``generator_angle``,
+``generator_speed``. Outputs per channel ``fw`` (flywheel ticks), ``gen`` (generator
+pulses), ``cam`` (cycle reference) and ``idx`` (generator index): the count ``<ch>_n`` of
+events found in the step and their times ``<ch>_t[1..S]`` [s] (unused slots 0). More
+events than S slots in one step is an error naming the channel.
+
+Inputs set before doStep(t, h) are the plant's values at t (FMI semantics, Jacobi masters
+such as libcosim); with ``inputs_at_step_end`` they are taken at t + h (a Gauss-Seidel
+master that steps the plant first). The encoder starts from the first sample it is
+given, so the first step reports no events; every later step reports the events crossed
+between the previous sample and this one (`models.sensors.Encoder.update`).
+"""
+
+import numpy as np
+
+from fmus.adapter import Adapter
+from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
+from models.errors import SimulationError
+from models.sensors import Encoder, EncoderConfig, random_mark_errors
+
+
+class PowerBalanceEncoders(Adapter):
+    description = ("Flywheel timer ticks, generator pulses, cam and generator index events from "
+                   "continuous shaft angles and speeds (powerbalance models.sensors)")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.slots = int(self.build_config.get("slots", DEFAULT_SLOTS))
+        d = EncoderConfig()
+        p = self.port
+        p("holes", "Integer", "parameter", start=d.holes, description="flywheel holes per revolution")
+        p("every", "Integer", "parameter", start=d.every, description="a timer tick every `every`-th hole")
+        p("timer_hz", "Real", "parameter", start=d.timer_hz, unit="Hz",
+          description="capture timer frequency that quantises the event times")
+        p("generator_pulses", "Integer", "parameter", start=d.generator_pulses,
+          description="generator encoder pulses per revolution")
+        p("downsample", "Integer", "parameter", start=d.downsample,
+          description="generator pulses are down-sampled by this factor")
+        p("jitter", "Real", "parameter", start=d.jitter_s, unit="s", description="RMS timing jitter")
+        p("ideal", "Boolean", "parameter", start=d.ideal,
+          description="exact event times: no quantisation, no jitter")
+        p("seed", "Integer", "parameter", start=d.seed, description="seed of the jitter noise")
+        p("flywheel_mark_error_rms", "Real", "parameter", start=0.0, unit="rad",
+          description="RMS of random flywheel tick mark errors (repeat every revolution)")
+        p("generator_mark_error_rms", "Real", "parameter", start=0.0, unit="rad",
+          description="RMS of random generator mark errors (repeat every revolution)")
+        p("mark_seed", "Integer", "parameter", start=0, description="seed of the mark errors")
+        p("inputs_at_step_end", "Boolean", "parameter", start=False,
+          description="inputs set before doStep(t, h) are values at t + h (Gauss-Seidel master)")
+        self._vr_in = np.array([p(name, "Real", "input", unit=unit, description=desc)
+                                for name, unit, desc in ANGLE_SPEED_PORTS])
+        self._vr_n, self._vr_t = {}, {}
+        for ch, (_, what) in CHANNELS.items():
+            self._vr_n[ch] = p(slot_count(ch), "Integer", "output",
+                               description=f"number of {what} in the last step")
+            self._vr_t[ch] = self.ports(slot_times(ch, self.slots), "Real", "output",
+                                        variability="discrete", unit="s",
+                                        description=f"times of the {what} in the last step")
+        self.finish_ports()
+        self.encoder = None
+
+    def _build(self):
+        v = self.value
+        cfg = dict(holes=v("holes"), every=v("every"), generator_pulses=v("generator_pulses"),
+                   downsample=v("downsample"))
+        marks = {}
+        for shaft, per_rev in (("flywheel", cfg["holes"] // max(cfg["every"], 1)),
+                               ("generator", cfg["generator_pulses"] // max(cfg["downsample"], 1))):
+            rms = v(f"{shaft}_mark_error_rms")
+            if rms != 0.0:
+                marks[f"{shaft}_mark_error_rad"] = random_mark_errors(per_rev, rms, v("mark_seed"))
+        self.config = EncoderConfig(**cfg, **marks, timer_hz=v("timer_hz"), jitter_s=v("jitter"),
+                                    ideal=v("ideal"), seed=v("seed"), slots=self.slots)
+        self.at_end = bool(v("inputs_at_step_end"))
+        self.encoder = None
+        self._publish(None)
+
+    def _step(self, t, h):
+        ts = t + h if self.at_end else t
+        x = self._reals[self._vr_in]
+        if self.encoder is None:
+            self.encoder = Encoder(self.config, ts, *x)
+            self._publish(None)
+            return
+        try:
+            events = self.encoder.update(ts, *x)
+        except SimulationError as exc:
+            raise SimulationError(f"{type(self).__name__} '{self.instance_name}': "
+                                  f"{_fmu_channel_names(str(exc))}") from None
+        self._publish(events)
+
+    def _publish(self, events):
+        for ch, (field, _) in CHANNELS.items():
+            vr_t = self._vr_t[ch]
+            times = np.empty(0) if events is None else getattr(events, field)
+            self._ints[self._vr_n[ch]] = times.size
+            self._reals[vr_t] = 0.0
+            self._reals[vr_t[:times.size]] = times
+
+    def _save_model(self):
+        return None if self.encoder is None else self.encoder.get_state()
+
+    def _restore_model(self, state):
+        if state is None:
+            self.encoder = None
+            return
+        if self.encoder is None:
+            t, phi_f, w_f, phi_g, w_g = state["last"]
+            self.encoder = Encoder(self.config, t, phi_f, w_f, phi_g, w_g)
+        self.encoder.set_state(state)
+
+
+def _fmu_channel_names(message: str) -> str:
+    """Prefix a models.sensors message about a channel with the FMU's port names."""
+    for ch, (field, _) in CHANNELS.items():
+        if message.startswith(f"{field}:"):
+            return f"{slot_count(ch)}/{ch}_t ({field}){message[len(field):]}"
+    return message

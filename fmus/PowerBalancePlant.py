@@ -1,0 +1,81 @@
+"""FMU adapter of the engine-generator set (models.plant.Plant): injections in, shaft motion out.
+
+Inputs ``u[1..N]``: injection duration per cylinder [s], held over the step.
+Outputs: ``flywheel_angle`` [rad], ``flywheel_speed`` [rad/s], ``generator_angle`` [rad],
+``generator_speed`` [rad/s] (the ports an engine maker's plant offers), and for analysis
+``E_true[1..N]`` (true indicated work of each cylinder's latest completed cycle [J]) and
+``mean_power`` [W]. ``u_nominal[1..N]`` (calculated parameter) is the injection that gives
+``load`` with ideal injectors.
+
+Parameters: ``engine`` (shipped name or TOML path, same cylinder count as the ports),
+``load`` (fraction of rated power), and the injector errors ``injector_gain[1..N]`` and
+``injector_offset[1..N]`` [kg].
+
+doStep(t, h) is ``Plant.advance(h, u)`` with the inputs set before it; the outputs are
+then the plant's state at t + h. Outputs do not depend directly on u.
+"""
+
+import numpy as np
+
+from fmus.adapter import Adapter, restore, snapshot
+from fmus.ports import ANGLE_SPEED_PORTS, indexed
+from models.plant import Plant
+
+
+class PowerBalancePlant(Adapter):
+    description = ("Medium-speed diesel generating set: cylinders, lumped-mass crankshaft eq. (1), "
+                   "flexible coupling and generator on the grid (powerbalance models.plant)")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        cfg = self.build_config
+        self.n_cyl = int(cfg.get("n_cyl", 7))
+        n = self.n_cyl
+        p = self.port
+        p("engine", "String", "parameter", start=cfg["engine"],
+          description="engine data: shipped name or TOML path (same cylinder count as the ports)")
+        p("load", "Real", "parameter", start=float(cfg.get("load", 0.5)),
+          description="load as a fraction of rated power")
+        self._vr_gain = self.ports(indexed("injector_gain", n), "Real", "parameter", start=1.0,
+                                   description="injector gain error (delivered / nominal fuel)")
+        self._vr_offset = self.ports(indexed("injector_offset", n), "Real", "parameter", start=0.0,
+                                     unit="kg", description="injector fuel offset per injection")
+        u0 = cfg.get("u_nominal_s", [0.0] * n)
+        self._vr_u = np.array([p(name, "Real", "input", start=float(u), unit="s",
+                                 description="injection duration")
+                               for name, u in zip(indexed("u", n), u0)])
+        self._vr_unom = self.ports(indexed("u_nominal", n), "Real", "calculatedParameter", unit="s",
+                                   description="injection duration giving `load` with ideal injectors")
+        self._vr_shaft = np.array([p(name, "Real", "output", unit=unit, description=desc)
+                                   for name, unit, desc in ANGLE_SPEED_PORTS])
+        self._vr_E = self.ports(indexed("E_true", n), "Real", "output", variability="discrete", unit="J",
+                                description="true indicated work of the latest completed cycle")
+        self._vr_P = p("mean_power", "Real", "output", unit="W", description="mean engine power")
+        self.finish_ports()
+        self.plant = None
+
+    def _build(self):
+        engine = self.engine_parameter(self.n_cyl)
+        self.plant = Plant(engine, self.value("load"), injector_gain=self.values(self._vr_gain),
+                           injector_offset_kg=self.values(self._vr_offset))
+        self._reals[self._vr_unom] = self.plant.u_nominal_s
+        self._publish()
+
+    def _step(self, t, h):
+        self.plant.advance(h, self._reals[self._vr_u])
+        self._publish()
+
+    def _publish(self):
+        pl = self.plant
+        self._reals[self._vr_shaft] = (pl.flywheel_angle, pl.flywheel_speed,
+                                       pl.generator_angle, pl.generator_speed)
+        self._reals[self._vr_E] = pl.indicated_work_J
+        self._reals[self._vr_P] = pl.mean_power_W
+
+    # Plant.get_state/set_state pass the modal state through (x, v) and back, which is
+    # not bit-exact; the FMU state is an exact attribute snapshot instead.
+    def _save_model(self):
+        return snapshot(self.plant)
+
+    def _restore_model(self, state):
+        restore(self.plant, state)

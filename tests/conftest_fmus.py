@@ -1,0 +1,105 @@
+"""Shared helpers of the FMU tests: one build per test session, fmpy slaves with captured logs.
+
+Import the fixture into a test module (``from tests.conftest_fmus import built_fmus``).
+Every module that imports it builds into the same session cache folder, so the FMUs are
+built once per session and later modules hit the content-keyed cache.
+"""
+
+from __future__ import annotations
+
+from ctypes import byref
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
+from fmus.build import build_fmus
+
+
+@pytest.fixture(scope="session")
+def built_fmus(tmp_path_factory):
+    """name -> path of the three FMUs for the default engine, built once per session."""
+    return build_fmus(cache_dir=tmp_path_factory.getbasetemp() / "fmu-cache")
+
+
+_EXTRACTED: dict = {}
+
+
+class Slave:
+    """An fmpy FMU2Slave addressed by variable names, with its log messages collected."""
+
+    def __init__(self, path, instance_name="instance", start_time=0.0):
+        path = str(path)
+        if path not in _EXTRACTED:
+            _EXTRACTED[path] = (read_model_description(path), extract(path))
+        self.md, unzipped = _EXTRACTED[path]
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self._callbacks))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.t = start_time
+
+    def _log(self, env, name, status, category, message):
+        self.messages.append((status, message.decode()))
+
+    def vr(self, names):
+        return [self.vars[n].valueReference for n in names]
+
+    def set_values(self, values: dict):
+        """Set variables by name, each with the setter of its FMI type."""
+        for name, value in values.items():
+            t = self.vars[name].type
+            vr = self.vr([name])
+            if t == "Real":
+                self.fmu.setReal(vr, [float(value)])
+            elif t == "Integer":
+                self.fmu.setInteger(vr, [int(value)])
+            elif t == "Boolean":
+                self.fmu.setBoolean(vr, [bool(value)])
+            else:
+                self.fmu.setString(vr, [str(value)])
+
+    def initialise(self, parameters=None, inputs=None):
+        self.fmu.setupExperiment(startTime=self.t)
+        self.set_values(parameters or {})
+        self.fmu.enterInitializationMode()
+        self.set_values(inputs or {})
+        self.fmu.exitInitializationMode()
+
+    def real(self, names) -> np.ndarray:
+        return np.array(self.fmu.getReal(self.vr(names)))
+
+    def integer(self, names) -> np.ndarray:
+        return np.array(self.fmu.getInteger(self.vr(names)))
+
+    def step(self, h):
+        self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
+        self.t += h
+
+    def free(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def names(prefix, n):
+    return [f"{prefix}[{i}]" for i in range(1, n + 1)]
+
+
+def shaft_trajectory(t, w=78.54, ripple=0.002):
+    """Smooth analytic flywheel and generator motion with half-order ripple [rad, rad/s]."""
+    a = 0.5 * w
+    phi_f = w * t + ripple * np.sin(a * t)
+    w_f = w + ripple * a * np.cos(a * t)
+    phi_g = w * t - 0.01 + 0.5 * ripple * np.sin(a * t - 0.3)
+    w_g = w + 0.5 * ripple * a * np.cos(a * t - 0.3)
+    return phi_f, w_f, phi_g, w_g
