@@ -17,7 +17,9 @@ FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop
 """
 from __future__ import annotations
 
+import atexit
 import logging
+import os
 import shutil
 from collections import deque
 from ctypes import byref, c_char_p, c_double, c_uint
@@ -37,6 +39,20 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 #: Last log messages of each FMU instance, for error messages.
 _messages: dict[str, deque] = {}
+
+#: FMU file (path, size, mtime) -> its extraction folder, kept for the process: Python FMUs
+#: share imported modules (e.g. a bundled package) in one interpreter, so a folder must
+#: outlive the instance that first imported from it.
+_extracted: dict[tuple, str] = {}
+
+
+def _extract_once(path) -> str:
+    stat = os.stat(path)
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    if key not in _extracted:
+        _extracted[key] = extract(str(path))
+        atexit.register(shutil.rmtree, _extracted[key], True)
+    return _extracted[key]
 
 
 def _fmu_logger(env, instance_name, status, category, message):
@@ -89,8 +105,7 @@ class Slave:
         self.time = 0.0
         self.initialized = False
         self.component = None
-        self._dir = extract(str(info.path))
-        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=self._dir,
+        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=_extract_once(info.path),
                              modelIdentifier=info.model_identifier, instanceName=name)
 
     def raw(self, function: str):
@@ -176,7 +191,6 @@ class Slave:
                 log.error("%s: fmi2FreeInstance failed: %s", self.name, exc)
             self.component = None
             self.initialized = False
-        shutil.rmtree(self._dir, ignore_errors=True)
 
 
 class Execution:
