@@ -1,14 +1,15 @@
 """Stages 2 to 4 of the algorithm: low-pass (in engine orders), torque eq. (2), work eq. (4).
 
-The torque is reconstructed order by order from the cycle-averaged speed orders of flywheel
-and generator (models.cycle_average): eq. (2) applied to a Fourier series gives, for the
-harmonic k (order k / 2, frequency W_k = k Omega / 2),
-
-    M_hat(k) = j W_k J_1 V_f,k + (C + K / (j W_k)) (V_f,k - V_g,k),   M_hat(0) = K theta_bar + J_1 dOmega/dt,
-
-which avoids differentiating quantised speeds twice. Stage 2 is the truncation of the series
-at the cut-off order; eq. (4) is then integrated exactly between the firing TDCs (as in the
-proof of eq. (21)), and E_n is reported per cylinder number.
+The torque is reconstructed in the crank-angle domain from the cycle-averaged flywheel
+motion t(phi) and twist theta(phi) (models.cycle_average), both as Fourier series, so the
+derivatives of eq. (2) are taken analytically rather than by differencing quantised times.
+To first order in the speed ripple this is eq. (2) order by order,
+M_hat(k) = j W_k J_1 V_f,k + (C + K / (j W_k)) (V_f,k - V_g,k), W_k = k Omega / 2; the
+angle-domain evaluation also keeps the products of the large firing-order ripple with the
+others (a few per cent of the low orders otherwise). Stage 2 is the truncation of the torque
+series at the cut-off order (in the linear limit the same as low-passing the speeds); eq. (4)
+is then integrated exactly between the firing TDCs (as in the proof of eq. (21)), and E_n is
+reported per cylinder number.
 """
 
 from __future__ import annotations
@@ -91,16 +92,29 @@ class WorkEstimate:
 
 
 def torque_orders_eq2(speeds: CycleSpeeds, inertia_kg_m2: float, stiffness_Nm_rad: float,
-                      damping_Nms_rad: float) -> np.ndarray:
-    """Eq. (2) order by order: M_hat(k) [N m], k = 0..K, from the speed orders."""
-    vf, vg = speeds.flywheel_orders, speeds.generator_orders
-    k = np.arange(vf.size)
-    m = np.empty(vf.size, dtype=complex)
-    w = k[1:] * speeds.mean_speed_rad_s / 2.0
-    m[1:] = (1j * w * inertia_kg_m2 * vf[1:]
-             + (damping_Nms_rad + stiffness_Nm_rad / (1j * w)) * (vf[1:] - vg[1:]))
-    m[0] = stiffness_Nm_rad * speeds.mean_twist_rad + inertia_kg_m2 * speeds.mean_acceleration_rad_s2
-    return m
+                      damping_Nms_rad: float, max_harmonic: int) -> np.ndarray:
+    """Eq. (2) in the flywheel angle domain: M_hat(k) [N m], k = 0..K, from the cycle motion.
+
+    M(phi) = J_1 phi_f'' + C (w_f - w_g) + K (phi_f - phi_g) with, from t(phi) and theta(phi),
+    w_f = 1 / t', phi_f'' = -t'' / t'^3 (+ the mean drift) and w_f - w_g = theta' w_f, evaluated
+    on a fine angle grid and Fourier analysed (exact for the band-limited motion; the orders
+    are not truncated here).
+    """
+    tau, theta = speeds.time_orders_s[:-1], speeds.twist_orders_rad[:-1]  # drop the Nyquist bin
+    n_grid = 16 * tau.size
+    half_k = 0.5 * np.arange(tau.size)
+
+    def on_grid(orders):
+        padded = np.zeros(n_grid // 2 + 1, dtype=complex)
+        padded[: orders.size] = orders
+        return np.fft.irfft(padded, n_grid) * n_grid
+
+    dt_dphi = 1.0 / speeds.mean_speed_rad_s + on_grid(1j * half_k * tau)
+    w_f = 1.0 / dt_dphi
+    accel = -on_grid(-half_k ** 2 * tau) * w_f ** 3 + speeds.mean_acceleration_rad_s2
+    torque = (inertia_kg_m2 * accel + damping_Nms_rad * on_grid(1j * half_k * theta) * w_f
+              + stiffness_Nm_rad * on_grid(theta))
+    return np.fft.rfft(torque)[: max_harmonic + 1] / n_grid
 
 
 def tdc_intervals(engine) -> tuple[np.ndarray, np.ndarray]:
@@ -126,9 +140,9 @@ def estimate_work(events, engine, config: EstimatorConfig | None = None) -> Work
     config : EstimatorConfig (default: EstimatorConfig()).
     """
     config = EstimatorConfig() if config is None else config
-    speeds = cycle_speeds(events, config.encoder, config.cycles, config.report_harmonic)
+    speeds = cycle_speeds(events, config.encoder, config.cycles)
     m_hat = torque_orders_eq2(speeds, engine.flywheel_inertia_kg_m2, engine.coupling_stiffness_Nm_rad,
-                              engine.coupling_damping_Nms_rad)
+                              engine.coupling_damping_Nms_rad, config.report_harmonic)
     start, stop = tdc_intervals(engine)
     return WorkEstimate(
         E_J=interval_work(m_hat[: config.cutoff_harmonic + 1], start, stop),

@@ -80,13 +80,15 @@ def test_work_of_an_analytic_motion_with_ideal_sensors(name, twist):
     # the motion is periodic: the work of any one cycle is the truth
     e_true = true_work(motion, engine, 2)
     np.testing.assert_allclose(est.E_J, e_true, rtol=0, atol=2e-5 * np.mean(np.abs(e_true)))
-    # speed orders of eq. (18) form: V_k = a_k nu_k exp(j alpha_k) / 2
+    # flywheel speed orders, eq. (18) form: V_k = a_k nu_k exp(j alpha_k) / 2 (to first order
+    # in the ripple: the error is the ripple squared over the speed)
     nu = motion.k * motion.w / 2
     vf = motion.a * nu * np.exp(1j * motion.al) / 2
-    vg = motion.b * nu * np.exp(1j * motion.be) / 2
-    # (to first order in the speed ripple: the error is the ripple squared over the speed)
-    np.testing.assert_allclose(est.speeds.flywheel_orders[1:9], vf, rtol=0, atol=1e-3 * np.max(np.abs(vf)))
-    np.testing.assert_allclose(est.speeds.generator_orders[1:9], vg, rtol=0, atol=1e-3 * np.max(np.abs(vg)))
+    np.testing.assert_allclose(est.speeds.flywheel_speed_orders(8)[1:], vf, rtol=0,
+                               atol=1e-3 * np.max(np.abs(vf)))
+    # twist orders: (a_k exp(j alpha_k) - b_k exp(j beta_k)) / (2 j), to first order
+    tw = (motion.a * np.exp(1j * motion.al) - motion.b * np.exp(1j * motion.be)) / 2j
+    np.testing.assert_allclose(est.speeds.twist_orders_rad[1:9], tw, rtol=0, atol=1e-3 * np.max(np.abs(tw)))
     # the estimate is per cylinder number: cylinder n's interval starts at its TDC
     start, stop = tdc_intervals(engine)
     np.testing.assert_allclose(np.sort(stop - start), 4 * np.pi / engine.n_cyl, rtol=1e-12)
