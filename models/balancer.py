@@ -27,6 +27,7 @@ from models.balancing import (
     check_mu, gain_diagonal, gain_full, limit_step, order_step, update_step,
 )
 from models.errors import ModelError
+from models.sensors import CHANNELS as _CHANNELS, Events
 
 STATES = ("settling", "measuring", "updating", "done")
 LAWS = ("diagonal", "full", "orders")
@@ -117,17 +118,6 @@ def harmonic_index(orders, available: int) -> np.ndarray:
     return k
 
 
-class _Events:
-    """Minimal event container with the fields of models.sensors.Events."""
-
-    def __init__(self, flywheel_s, generator_s, cam_s, generator_index_s):
-        self.flywheel_s = flywheel_s
-        self.generator_s = generator_s
-        self.cam_s = cam_s
-        self.generator_index_s = generator_index_s
-
-
-_CHANNELS = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
 
 
 class Balancer:
@@ -244,7 +234,7 @@ class Balancer:
 
     def _close_window(self) -> None:
         k = self.iteration
-        window = _Events(*(self._buf[c] for c in _CHANNELS))
+        window = Events(*(self._buf[c] for c in _CHANNELS))
         est = self._estimate(window, self.engine, self.config.estimator)
         E = np.asarray(est.E_J, dtype=float)
         if E.shape != (self.n_cyl,) or not np.all(np.isfinite(E)):

@@ -136,3 +136,80 @@ def identify_by_perturbation(measure: Callable, u0_s, rel_step: float = 0.05,
         cols_T.append(None if Tp is None else (np.asarray(Tp) - np.asarray(Tm)) / d)
     A_true = None if cols_T[0] is None else np.column_stack(cols_T)
     return Sensitivity(np.column_stack(cols_E), np.column_stack(cols_M), A_true, u0.copy(), du)
+
+
+def identify_on_plant(plant, encoder_config, estimator_config=None, rel_step: float = 0.05,
+                      settle_cycles: int = 12, average_cycles: int = 2, central: bool = False,
+                      h_s: float | None = None) -> Sensitivity:
+    """A by perturbation experiments on the plant, one cylinder at a time.
+
+    Each experiment starts from the same settled plant state (get_state/set_state),
+    changes u_n by ``rel_step`` u_n (the injected fuel, hence the combustion part of the
+    pressure only), settles and measures through the sensors and the estimator exactly as
+    the balancer does. The plant is restored to its state on entry.
+    """
+    from models.closed_loop import DEFAULT_STEP_S, measure_steady
+
+    h = DEFAULT_STEP_S if h_s is None else h_s
+    u0 = np.asarray(plant.u_nominal_s, dtype=float)
+    entry = plant.get_state()
+
+    def measure(u):
+        plant.set_state(entry)
+        return measure_steady(plant, u, encoder_config, estimator_config, settle_cycles,
+                              average_cycles, h)
+
+    try:
+        return identify_by_perturbation(measure, u0, rel_step, central)
+    finally:
+        plant.set_state(entry)
+
+
+def model_sensitivity(engine, load: float, estimator_config=None, injector_gain=None,
+                      n_grid: int = 14401) -> Sensitivity:
+    """A and the order sensitivity from the model: gas-torque data and the linear shaft, eq. (1).
+
+    The combustion torque per kg of fuel of one cylinder (models.cylinder tables, motored
+    part excluded) is expanded in the orders of the 4 pi cycle and shifted to the
+    cylinder's TDC; the linearised shaft (models.shaft, mean oscillating inertia) carries
+    each order from the cylinder's crank to flywheel and generator, and eq. (2) turns the
+    responses into the reconstructed torque. Its orders up to the estimator's cut-off are
+    integrated over the TDC intervals, eq. (4). dm_f/du = gain k_inj (models.cylinder).
+    """
+    from models.cylinder import CYCLE, cylinder_tables
+    from models.estimator import EstimatorConfig, tdc_intervals
+    from models.orders import fourier_orders, interval_work
+    from models.shaft import shaft_matrices
+
+    cfg = EstimatorConfig() if estimator_config is None else estimator_config
+    e = engine
+    n = e.n_cyl
+    gain = np.ones(n) if injector_gain is None else np.asarray(injector_gain, dtype=float)
+    tab = cylinder_tables(e, load, n_grid)
+    K_rep = cfg.report_harmonic
+    P = 4 * (K_rep + 1) * 64
+    theta = np.arange(P) * CYCLE / P
+    # combustion torque per kg of fuel [N m/kg] at crank angle theta (periodic table)
+    tau = np.interp(theta, tab.theta, tab.torque_comb_Nm_per_kg, period=CYCLE)
+    tau_hat = fourier_orders(tau, K_rep)               # in the cylinder's own crank angle
+    sm = shaft_matrices(e)
+    J, Kmat, Cmat = np.diag(sm.J), sm.K, sm.C
+    f, g = e.flywheel_index, e.generator_index
+    k = np.arange(K_rep + 1)
+    w = k * e.omega_rad_s / 2.0
+    S = np.zeros((K_rep + 1, n), dtype=complex)        # dM_hat(k)/dm_f [N m/kg]
+    for i, wk in enumerate(w):
+        H = np.linalg.inv(Kmat - wk**2 * J + 1j * wk * Cmat)
+        for c in range(n):
+            x = H[:, e.crank_index[c]] * tau_hat[i] * np.exp(-0.5j * k[i] * e.tdc_rad[c])
+            S[i, c] = (-wk**2 * e.flywheel_inertia_kg_m2 * x[f]
+                       + (1j * wk * e.coupling_damping_Nms_rad + e.coupling_stiffness_Nm_rad)
+                       * (x[f] - x[g]))
+    dm_du = gain * e.injector_rate_kg_s
+    S = S * dm_du
+    start, stop = tdc_intervals(e)
+    A = np.column_stack([interval_work(S[: cfg.cutoff_harmonic + 1, c], start, stop)
+                         for c in range(n)])
+    A_true = np.diag(tab.work_comb_J_per_kg * dm_du)
+    u0 = np.full(n, np.nan)
+    return Sensitivity(A, S, A_true, u0, np.zeros(n))

@@ -1,0 +1,219 @@
+"""The monolithic closed loop: plant, sensors, estimator and balancer in one process.
+
+This is the reference that the co-simulation must reproduce, so it is written as the
+communication step of docs/architecture.md, repeated:
+
+    plant.advance(h, u) -> encoder.update(t + h, plant outputs) -> balancer.update(t + h, events) -> u
+
+with h the communication step [s]. Time is kept as an integer step count (t = t0 + i h).
+The default case is section 5.1 of the paper: engine "w7l32" at 50 % load, injector
+errors drawn with a fixed seed, four iterations of the balancing algorithm, timer-tick
+sensors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.balancer import Balancer, BalancerConfig
+from models.balancing import unbalance_std
+from models.errors import ModelError, SimulationError
+
+#: Default communication step [s] (architecture contract).
+DEFAULT_STEP_S = 2e-3
+#: Injector errors of the default case: zero-mean gains with this standard deviation, seed.
+DEFAULT_GAIN_STD = 0.04
+DEFAULT_SEED = 7
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """Per iteration k = 0..n (k = 0 the initial measurement, before any update).
+
+    E_J : (n+1, N) work estimated at the flywheel, eq. (4) [J].
+    E_true_J : (n+1, N) true indicated work per cylinder, averaged over the same window [J].
+    u_s : (n+1, N) injections in force during measurement k [s].
+    std_J, std_true_J : (n+1,) standard deviation of E_n - E_bar (estimate, truth) [J].
+    total_J, total_true_J : (n+1,) total work per cycle, 1^T E [J].
+    orders : (N-1,) engine orders below ignition (0.5 .. N/2 - 0.5).
+    order_amplitude_Nm : (n+1, N-1) their amplitudes 2 |M_hat(k)| in the reconstructed torque [N m].
+    torque_orders : (n+1, K+1) complex M_hat(k) of the reconstructed torque, eq. (18) [N m].
+    bound : (n+1, N) bool, cylinders held at an injection limit by update k.
+    step_scale : (n+1,) step scale applied by the limits (1 when they did not bind).
+    window_s : (n+1, 2) start and end of each measurement window [s].
+    law, mu : the controller used. sim_time_s: simulated time [s].
+    """
+
+    E_J: np.ndarray
+    E_true_J: np.ndarray
+    u_s: np.ndarray
+    std_J: np.ndarray
+    std_true_J: np.ndarray
+    total_J: np.ndarray
+    total_true_J: np.ndarray
+    orders: np.ndarray
+    order_amplitude_Nm: np.ndarray
+    torque_orders: np.ndarray
+    bound: np.ndarray
+    step_scale: np.ndarray
+    window_s: np.ndarray
+    law: str
+    mu: float
+    sim_time_s: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def reduction(self) -> np.ndarray:
+        """std(E_n - E_bar)(k) / std(k = 0): the normalised unbalance (Fig. 5)."""
+        return self.std_J / self.std_J[0]
+
+    @property
+    def limits_bound(self) -> bool:
+        """True if the injection limits held back any update."""
+        return bool(np.any(self.bound) or np.any(self.step_scale < 1.0))
+
+
+def injector_errors(n_cyl: int, seed: int, gain_std: float) -> np.ndarray:
+    """Per-cylinder injector gains 1 + e_n, e_n normal with std ``gain_std``, fixed seed.
+
+    The errors are made zero-mean, so that the engine's total fuel (and E_tot) at the
+    nominal injections is that of ideal injectors and the unbalance is all in P_ub.
+    """
+    if not (0.0 <= gain_std < 0.5):
+        raise ModelError(f"gain_std: must lie in [0, 0.5), got {gain_std}")
+    e = np.random.default_rng(seed).standard_normal(n_cyl)
+    e -= e.mean()
+    e *= gain_std / max(np.std(e), 1e-300)
+    return 1.0 + e
+
+
+def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
+                    h_s: float = DEFAULT_STEP_S, u0_s=None,
+                    max_time_s: float | None = None) -> ClosedLoopResult:
+    """Run the communication step until the balancer is done; return the per-iteration record.
+
+    Parameters
+    ----------
+    plant : models.plant.Plant (stepping interface of docs/architecture.md); it is advanced
+        in place from its current state.
+    encoder_config : models.sensors.EncoderConfig; the encoder starts at the plant's state.
+    balancer_config : BalancerConfig (law, mu, iterations, settle and average cycles,
+        limits, estimator configuration).
+    h_s : communication step h [s].
+    u0_s : (N,) initial injections [s]; default plant.u_nominal_s.
+    max_time_s : SimulationError if the balancer is not done by then (default: twice the
+        time its cycle counts need).
+    """
+    from models.sensors import Encoder
+
+    if not (0.0 < h_s < 0.05):
+        raise ModelError(f"h_s: communication step must lie in (0, 0.05) s, got {h_s}")
+    cfg = _with_estimator(balancer_config, encoder_config)
+    u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
+    balancer = Balancer(plant.engine, cfg, u0)
+    encoder = Encoder(encoder_config, plant.t, plant.flywheel_angle, plant.flywheel_speed,
+                      plant.generator_angle, plant.generator_speed)
+    n_rec = cfg.n_iterations + 1
+    n = balancer.n_cyl
+    cycle_s = 4.0 * np.pi / float(plant.flywheel_speed)
+    if max_time_s is None:
+        max_time_s = 2.0 * n_rec * (cfg.settle_cycles + cfg.average_cycles + 2) * cycle_s
+    n_steps_max = int(np.ceil(max_time_s / h_s))
+    t0 = float(plant.t)
+    true_sum = np.zeros((n_rec, n))
+    true_cnt = np.zeros(n_rec)
+    u = balancer.u.copy()
+    i = 0
+    while balancer.state != "done":
+        if i >= n_steps_max:
+            raise SimulationError(
+                f"t = {t0 + i * h_s:.3f} s: balancer not done after {max_time_s:.3f} s "
+                f"(state {balancer.state!r}, iteration {balancer.iteration})")
+        plant.advance(h_s, u)
+        i += 1
+        t = t0 + i * h_s
+        events = encoder.update(t, plant.flywheel_angle, plant.flywheel_speed,
+                                plant.generator_angle, plant.generator_speed)
+        k = balancer.iteration
+        measuring = balancer.state == "measuring"
+        u = balancer.update(t, events)
+        if measuring:
+            true_sum[k] += plant.indicated_work_J
+            true_cnt[k] += 1
+    E = balancer.E_history_J.copy()
+    E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
+    orders, amps = _order_table(balancer.estimates, n)
+    return ClosedLoopResult(
+        E_J=E, E_true_J=E_true, u_s=balancer.u_history_s.copy(),
+        std_J=np.array([unbalance_std(e) for e in E]),
+        std_true_J=np.array([unbalance_std(e) for e in E_true]),
+        total_J=E.sum(axis=1), total_true_J=E_true.sum(axis=1),
+        orders=orders, order_amplitude_Nm=amps,
+        torque_orders=np.array([np.asarray(e.torque_orders) for e in balancer.estimates]),
+        bound=balancer.bound_history.copy(), step_scale=balancer.step_scale.copy(),
+        window_s=balancer.window_s.copy(), law=cfg.law, mu=cfg.mu,
+        sim_time_s=i * h_s,
+    )
+
+
+def measure_steady(plant, u_s, encoder_config, estimator_config, settle_cycles: int,
+                   average_cycles: int, h_s: float = DEFAULT_STEP_S):
+    """One steady-state measurement at injections u_s: (E_J, torque_orders, E_true_J).
+
+    Runs the loop with zero balancing iterations (settle, then measure once).
+    """
+    cfg = BalancerConfig(law="diagonal", a_J_per_s=1.0, n_iterations=0,
+                         settle_cycles=settle_cycles, average_cycles=average_cycles,
+                         estimator=estimator_config)
+    r = run_closed_loop(plant, encoder_config, cfg, h_s=h_s, u0_s=u_s)
+    return r.E_J[0], r.torque_orders[0], r.E_true_J[0]
+
+
+def _with_estimator(cfg: BalancerConfig, encoder_config) -> BalancerConfig:
+    """The balancer configuration with an estimator that reads these sensors."""
+    from models.estimator import EstimatorConfig
+
+    if cfg.estimator is None:
+        return dataclasses.replace(cfg, estimator=EstimatorConfig(encoder=encoder_config))
+    enc = cfg.estimator.encoder
+    for f in ("holes", "every", "generator_pulses", "downsample"):
+        if getattr(enc, f) != getattr(encoder_config, f):
+            raise ModelError(f"estimator.encoder.{f}: {getattr(enc, f)} differs from the sensors' "
+                             f"{f} = {getattr(encoder_config, f)}; the estimator must read these sensors")
+    return cfg
+
+
+def _order_table(estimates, n_cyl):
+    from models.orders import orders_below_ignition
+    rows = [orders_below_ignition(np.asarray(e.torque_orders), n_cyl) for e in estimates]
+    return rows[0][0], np.array([r[1] for r in rows])
+
+
+#: Capture timer of the default case [Hz]: 167 kHz (section 5.2) with a 13.7 ppm crystal
+#: offset. A timer exactly commensurate with the grid-locked cycle (167 kHz x 0.16 s =
+#: 26720 counts) freezes the quantisation error, which then repeats every cycle as a bias
+#: of up to 1.6 kJ per cylinder that no averaging removes; with the offset the phase moves
+#: by 0.37 counts per cycle and the error of a 20-cycle average falls to about 70 J.
+DEFAULT_TIMER_HZ = 167e3 * (1.0 + 13.7e-6)
+
+
+def default_encoder(ideal: bool = False, **options):
+    """Sensors of section 5.2: 40 flywheel ticks, 120 generator pulses per revolution,
+    timer ticks at DEFAULT_TIMER_HZ (or ideal event times)."""
+    from models.sensors import EncoderConfig
+
+    options.setdefault("timer_hz", DEFAULT_TIMER_HZ)
+    return EncoderConfig(ideal=ideal, **options)
+
+
+def default_plant(engine="w7l32", load: float = 0.5, seed: int = DEFAULT_SEED,
+                  gain_std: float = DEFAULT_GAIN_STD, **plant_options):
+    """The plant of section 5.1: ``engine`` at ``load`` with seeded injector gain errors."""
+    from models.engine_data import load_engine
+    from models.plant import Plant
+
+    e = load_engine(engine) if isinstance(engine, str) else engine
+    return Plant(e, load, injector_gain=injector_errors(e.n_cyl, seed, gain_std), **plant_options)
