@@ -38,3 +38,26 @@ def test_libcosim_takes_the_step_from_the_annotation(loop_ssp):
     execution = CosimExecution.from_ssp_file(str(ssd_path(loop_ssp)))
     execution.step(3)
     assert execution.status().current_time == 3 * 2_000_000  # ns
+
+
+def test_default_system_equal_in_both_masters(tmp_path):
+    """Plant, encoders and balancer (issue 5 FMUs), Jacobi, 2 ms: balancer injections and
+    work estimates equal within 1e-9 relative through two balancing updates."""
+    from fmus.build import build_fmus
+    from orchestrator.default_system import write_default_ssp
+
+    built = build_fmus(tmp_path / "fmus")
+    fmus = {"plant": built["PowerBalancePlant"], "encoders": built["PowerBalanceEncoders"],
+            "balancer": built["PowerBalanceBalancer"]}
+    gains = [1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96]
+    params = {"plant": {f"injector_gain[{n}]": g for n, g in enumerate(gains, 1)},
+              "balancer": {"settle_cycles": 1, "average_cycles": 3, "n_iterations": 2}}
+    ssp = write_default_ssp(tmp_path / "default.ssp", fmus, 2.5, params)
+    record = ([("balancer", f"u[{n}]") for n in range(1, 8)]
+              + [("balancer", f"E[{n}]") for n in range(1, 8)] + [("balancer", "iteration")])
+    ours = simulate(read_ssp(ssp), "jacobi", record=record, record_interval=0.01)
+    theirs = run_libcosim(ssp, record=record, record_interval=0.01)
+    assert theirs["balancer.iteration"][-1] == 2          # both updates happened in the window
+    assert np.ptp(theirs["balancer.u[2]"]) > 1e-5         # the injections moved
+    for name in ours.dtype.names:
+        np.testing.assert_allclose(ours[name], theirs[name], rtol=1e-9, atol=0, err_msg=name)

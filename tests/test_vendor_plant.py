@@ -1,0 +1,104 @@
+"""A vendor-style plant in C (its own names and units) drops into the default system
+through a port map, and the balancing converges on it."""
+import math
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from models.cylinder import cylinder_tables, injection_for_fuel_s
+from models.engine_data import load_engine
+from orchestrator.default_system import PortMap, default_system
+from orchestrator.execution import simulate
+from orchestrator.system import Component, Connection, SystemError, build_system
+from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="no system C compiler (cc/gcc)")
+
+GAINS = np.array([1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96])   # unequal cylinders
+LOAD = 0.5
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from fmus.build import build_fmus
+
+    tmp = tmp_path_factory.mktemp("vendor")
+    engine = load_engine("w7l32")
+    tables = cylinder_tables(engine, LOAD)
+    u0_ms = 1e3 * float(injection_for_fuel_s(tables.fuel_ref_kg, engine))
+    vendor = build_vendor_plant(tmp, plant_data(engine, LOAD, GAINS, u0_ms), engine.n_cyl, u0_ms)
+    ours = build_fmus(tmp / "ours")
+    fmus = {"plant": vendor, "encoders": ours["PowerBalanceEncoders"],
+            "balancer": ours["PowerBalanceBalancer"]}
+    return engine, tables, u0_ms, fmus
+
+
+def test_vendor_fmu_is_valid_fmi2_cs_and_not_pythonfmu(setup):
+    fmus = setup[3]
+    assert validate_fmu(str(fmus["plant"])) == []
+    with zipfile.ZipFile(fmus["plant"]) as zf:
+        names = zf.namelist()
+    assert "binaries/linux64/VendorPlant.so" in names and "resources/plant_data.txt" in names
+    assert not any("pythonfmu" in n for n in names)
+
+
+def test_alone_it_holds_synchronous_speed_and_reports_table_work(setup):
+    engine, tables, u0_ms, fmus = setup
+    system = build_system("alone", [Component("plant", fmus["plant"], {"Substeps": 20})], [],
+                          0.002, 16 * engine.cycle_s)
+    res = simulate(system, record=[("plant", "FW_Angle"), ("plant", "FW_Speed"),
+                                   ("plant", "GEN_Speed"), ("plant", "Cyl2_Wi")])
+    cycles = (res["plant.FW_Angle"][-1] - res["plant.FW_Angle"][0]) / 720.0
+    assert cycles == pytest.approx(16.0, rel=1e-4)           # 750 rpm on the grid
+    assert np.mean(res["plant.GEN_Speed"]) == pytest.approx(engine.speed_rpm, rel=1e-4)
+    fuel = GAINS[1] * engine.injector_rate_kg_s * (u0_ms * 1e-3 - engine.injector_dead_time_s)
+    expected_kJ = (tables.work_motored_J + fuel * tables.work_comb_J_per_kg) / 1e3
+    assert res["plant.Cyl2_Wi"][-1] == pytest.approx(expected_kJ, rel=1e-12)
+
+
+def test_port_map_converts_units_on_the_connections(setup):
+    fmus = setup[3]
+    system = default_system(fmus, 1.0, port_map=port_map(7))
+    factors = {(c.start[1], c.end[1]): c.factor for c in system.connections}
+    assert factors[("FW_Angle", "flywheel_angle")] == pytest.approx(math.pi / 180, rel=1e-15)
+    assert factors[("GEN_Speed", "generator_speed")] == pytest.approx(math.pi / 30, rel=1e-15)
+    assert factors[("u[3]", "Cyl3_InjDur")] == pytest.approx(1000.0, rel=1e-15)
+
+
+def test_without_port_map_the_plant_is_refused_naming_each_port(setup):
+    fmus = setup[3]
+    with pytest.raises(SystemError) as info:
+        default_system(fmus, 1.0)
+    text = str(info.value)
+    for port in ("flywheel_angle", "flywheel_speed", "generator_angle", "generator_speed"):
+        assert f"plant has no output {port!r}" in text
+    assert "plant input 'Cyl1_InjDur' is not driven" in text
+    with pytest.raises(SystemError, match="'speed' is not a contract port"):
+        default_system(fmus, 1.0, port_map=PortMap({**port_map(7), "speed": "FW_Speed"}))
+
+
+def test_connecting_rpm_to_rad_per_s_without_conversion_is_refused(setup):
+    fmus = setup[3]
+    with pytest.raises(SystemError, match=r"unit mismatch, 'rpm' -> 'rad/s'"):
+        build_system("raw", [Component("plant", fmus["plant"]),
+                             Component("encoders", fmus["encoders"])],
+                     [Connection(("plant", "FW_Speed"), ("encoders", "flywheel_speed"))], 0.002, 1.0)
+
+
+def test_balancing_converges_on_the_vendor_plant(setup):
+    engine, tables, u0_ms, fmus = setup
+    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg     # dE_n/du_n [J/s]
+    params = {"encoders": {"inputs_at_step_end": True},
+              "balancer": {"settle_cycles": 2, "average_cycles": 6, "n_iterations": 4, "a": a,
+                           **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)}}}
+    system = default_system(fmus, 8.0, params, port_map=port_map(7))
+    work = [("plant", f"Cyl{n}_Wi") for n in range(1, 8)]
+    res = simulate(system, record=work + [("balancer", "state")], record_interval=0.02)
+    W = np.column_stack([res[f"plant.Cyl{n}_Wi"] for n in range(1, 8)])
+    spread = np.std(W, axis=1) / np.mean(W, axis=1)
+    assert spread[0] == pytest.approx(np.std(GAINS) / np.mean(GAINS + (
+        tables.work_motored_J / (tables.fuel_ref_kg * tables.work_comb_J_per_kg))), rel=0.05)
+    assert res["balancer.state"][-1] == 3                         # done: four updates applied
+    assert spread[-1] < 0.35 * spread[0]                          # true work spread down > 65 %
