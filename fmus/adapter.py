@@ -25,6 +25,8 @@ restores copies of it, so a state can be restored any number of times.
 from __future__ import annotations
 
 import copy
+import ctypes
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,6 +106,27 @@ def restore(obj, state: dict) -> None:
     vars(obj).update({k: copy.copy(v) for k, v in state.items()})
 
 
+def fmi_entry(method):
+    """Mark a method that pythonfmu's C layer calls: an exception it raises is kept from
+    corrupting the interpreter.
+
+    pythonfmu 0.7.0 releases its references to the instance, its class and its log queue
+    when a Python exception reaches it (then reports fmi2Fatal), and releases them again
+    when the instance is freed; that double release crashes the host later. One extra
+    reference to each, taken per exception, makes the second release harmless.
+    """
+    @functools.wraps(method)
+    def call(self, *args):
+        try:
+            return method(self, *args)
+        except Exception:
+            if self._hosted:
+                for obj in (self, type(self), self.log_queue):
+                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            raise
+    return call
+
+
 class Adapter(Fmi2Slave):
     """Base class of the FMU adapters (see the module docstring)."""
 
@@ -114,6 +137,7 @@ class Adapter(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self._hosted = "logger" in kwargs    # constructed by pythonfmu's C layer, not by Python
         self.build_config = read_build_config(self.resources)
         self.specs: list[PortSpec] = []
         self._values: list = []              # start values, by value reference
@@ -219,6 +243,7 @@ class Adapter(Fmi2Slave):
         return engine
 
     # ------------------------------------------------------------------ fast get/set
+    @fmi_entry
     def get_real(self, vrs):
         vrs = np.asarray(vrs, dtype=np.intp)
         if not self._is_real[vrs].all():
@@ -226,6 +251,7 @@ class Adapter(Fmi2Slave):
         self._refresh()
         return self._reals[vrs].tolist()
 
+    @fmi_entry
     def set_real(self, vrs, values):
         vrs = np.asarray(vrs, dtype=np.intp)
         if not self._is_real[vrs].all():
@@ -233,6 +259,7 @@ class Adapter(Fmi2Slave):
         self._check_settable(vrs)
         self._reals[vrs] = values
 
+    @fmi_entry
     def get_integer(self, vrs):
         vrs = np.asarray(vrs, dtype=np.intp)
         if not self._is_int[vrs].all():
@@ -240,12 +267,21 @@ class Adapter(Fmi2Slave):
         self._refresh()
         return self._ints[vrs].tolist()
 
+    @fmi_entry
     def set_integer(self, vrs, values):
         vrs = np.asarray(vrs, dtype=np.intp)
         if not self._is_int[vrs].all():
             raise TypeError(f"set_integer: value references {vrs[~self._is_int[vrs]].tolist()} are not Integer")
         self._check_settable(vrs)
         self._ints[vrs] = values
+
+    @fmi_entry
+    def set_boolean(self, vrs, values):
+        super().set_boolean(vrs, values)
+
+    @fmi_entry
+    def set_string(self, vrs, values):
+        super().set_string(vrs, values)
 
     def _refresh(self):
         """In initialisation mode, outputs follow the parameters set so far."""
@@ -261,6 +297,7 @@ class Adapter(Fmi2Slave):
     def enter_initialization_mode(self):
         self._in_init = True
 
+    @fmi_entry
     def exit_initialization_mode(self):
         if self._dirty:
             self._configure()
@@ -274,6 +311,7 @@ class Adapter(Fmi2Slave):
             raise ModelError(f"{type(self).__name__} '{self.instance_name}': {exc}") from None
         self._dirty = False
 
+    @fmi_entry
     def do_step(self, current_time, step_size):
         if not self._initialised:
             raise ModelError(f"{type(self).__name__}: doStep before exitInitializationMode")
@@ -308,6 +346,7 @@ class Adapter(Fmi2Slave):
                 "t": self._t, "flags": (self._initialised, self._dirty, self._in_init),
                 "model": self._save_model() if not self._dirty else None}
 
+    @fmi_entry
     def _set_fmu_state(self, state):
         self._reals = state["reals"].copy()
         self._ints = state["ints"].copy()
