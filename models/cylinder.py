@@ -131,11 +131,16 @@ def _closed_traces(theta, e: EngineData, p_ivc):
         v, dv = volume(th, e), volume_derivative(th, e)
         return np.array([-k * p[0] * dv / v, ((k - 1.0) * q_per_kg * dxb - k * p[1] * dv) / v])
 
-    sol = solve_ivp(rhs, (e.ivc_rad, theta[-1]), [p_ivc, 0.0], method="DOP853", t_eval=theta,
+    # before the start of combustion x_b = 0 and the fired trace is the motored one
+    p_b, p_r = p_mot.copy(), np.zeros_like(theta)
+    fired = theta > e.soc_rad
+    p_soc = p_ivc * (v_ivc / volume(e.soc_rad, e)) ** e.n_compression
+    sol = solve_ivp(rhs, (e.soc_rad, theta[-1]), [p_soc, 0.0], method="DOP853", t_eval=theta[fired],
                     rtol=1e-11, atol=[1e-6, 1e-3], max_step=math.radians(0.5))
     if not sol.success:
         raise ModelError(f"pressure integration failed: {sol.message}")
-    return p_mot, sol.y[0], sol.y[1]
+    p_b[fired], p_r[fired] = sol.y
+    return p_mot, p_b, p_r
 
 
 @dataclasses.dataclass(frozen=True)

@@ -96,9 +96,8 @@ class Plant:
         # ---- linear part in modal coordinates
         sm = shaft_matrices(e)
         self.matrices = sm
-        j_osc_mean = float(np.mean(tab.j_osc_kg_m2[:-1]))
         self._j_rot_c = e.inertia_kg_m2[self._cranks][:, None]
-        self._j0_c = self._j_rot_c + j_osc_mean
+        self._j0_c = sm.J[self._cranks][:, None]       # the J0 of the linear part (any J0 is exact if consistent)
         A = np.block([[np.zeros((n, n)), np.eye(n)], [-sm.K / sm.J[:, None], -sm.C / sm.J[:, None]]])
         lam, V = scipy.linalg.eig(A)
         if np.linalg.cond(V) > 1e8:
@@ -120,6 +119,11 @@ class Plant:
         # ---- operating point
         self._t_ns = 0
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
+        # cycle memory of the crank trajectories: the initial guess of the sweeps (see _block)
+        self._n_mem = max(1, round(e.cycle_s / step_s))
+        self._dt_mem = e.cycle_s / self._n_mem
+        self._mem = np.zeros((3 * nc, self._n_mem))
+        self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         x0, v0 = self._initial_state(periodic_start)
         self._phi0 = -x0[e.flywheel_index]          # phi_grid0: phi_f(0) = 0
         self._z = self._Vinv @ np.concatenate([x0, v0])
@@ -167,8 +171,8 @@ class Plant:
         x = np.repeat(x_static[:, None], nh, axis=1)
         v = np.zeros((n, nh))
         a = np.zeros((n, nh))
+        c = self._cranks
         for _ in range(4):
-            c = self._cranks
             F, jo = self._forcing(t[None, :], x[c], v[c], x[e.flywheel_index, 0])
             f = np.zeros((n, nh))
             f[c] = F - (self._j_rot_c + jo - self._j0_c) * a[c]
@@ -176,6 +180,13 @@ class Plant:
             x = np.fft.irfft(X, nh, axis=1)
             v = np.fft.irfft(1j * w * X, nh, axis=1)
             a = np.fft.irfft(-w**2 * X, nh, axis=1)
+        # resample the periodic solution onto the cycle memory
+        nm = self._n_mem
+        if nm % 2 == 0 and nm < nh:
+            Xm = X[:, : nm // 2 + 1] * (nm / nh)
+            xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
+            self._mem[:] = np.vstack([xm[c], vm[c], sm.K[c] @ xm + sm.C[c] @ vm])
+            self._mem_ok[:] = True
         return x[:, 0], v[:, 0]
 
     def _discretisation(self, dt, m):
@@ -206,7 +217,7 @@ class Plant:
         bad = ~np.isfinite(u) | (u < e.u_min_s) | (u > e.u_max_s)
         if bad.any():
             i = int(np.argmax(bad))
-            raise ModelError(f"u_s[{i + 1}] = {u[i]!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
+            raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
         h_ns = int(round(h * _NS))
         if not (h_ns > 0 and math.isfinite(h)):
             raise ModelError(f"h = {h!r}; expected a positive step [s]")
@@ -238,10 +249,22 @@ class Plant:
         z0 = self._z
         R = self._R
         y = (R @ z0).real
-        # initial guess: every mass keeps its speed over the block
-        x_c = y[:nc, None] + y[nc:2 * nc, None] * tk
-        v_c = np.repeat(y[nc:2 * nc, None], m + 1, axis=1)
-        kxc = np.repeat(y[2 * nc:3 * nc, None], m + 1, axis=1)
+        if not np.isfinite(y).all():
+            self._fail(t[:1], y[:, None], "state at the start of the step")
+        # initial guess: the trajectory one cycle earlier (cycle memory), shifted to the
+        # present start, where the memory is aligned and filled; else constant speeds
+        i0, di = t0 / self._dt_mem, dt / self._dt_mem
+        mem_idx = None
+        if abs(i0 - round(i0)) < 1e-6 and abs(di - round(di)) < 1e-9:
+            mem_idx = (round(i0) + round(di) * np.arange(m + 1)) % self._n_mem
+        if mem_idx is not None and self._mem_ok[mem_idx].all():
+            guess = self._mem[:, mem_idx]
+            guess += (y[:3 * nc] - guess[:, 0])[:, None]
+            x_c, v_c, kxc = guess[:nc], guess[nc:2 * nc], guess[2 * nc:]
+        else:
+            x_c = y[:nc, None] + y[nc:2 * nc, None] * tk
+            v_c = np.repeat(y[nc:2 * nc, None], m + 1, axis=1)
+            kxc = np.repeat(y[2 * nc:3 * nc, None], m + 1, axis=1)
         x_f0 = -self._phi0
         vel_prev = v_c
         z = np.empty((z0.size, m + 1), dtype=complex)
@@ -266,6 +289,9 @@ class Plant:
                                   f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
         self.last_sweeps = sweep
         self._z = z[:, -1].copy()
+        if mem_idx is not None:
+            self._mem[:, mem_idx] = y[:3 * nc]
+            self._mem_ok[mem_idx] = True
         vmax = np.max(np.abs(v_c))
         if vmax > 0.2 * self.w_s:
             self._fail(t, y, "speed deviation")
@@ -359,20 +385,28 @@ class Plant:
     def get_state(self) -> dict:
         """Complete state (copies), for FMU get/set state."""
         x, v = self._state
-        return {"t_ns": self._t_ns, "x": x.copy(), "v": v.copy(), "fuel_kg": self.fuel_kg.copy(),
+        return {"t_ns": self._t_ns, "x": x, "v": v, "z": self._z.copy(), "fuel_kg": self.fuel_kg.copy(),
                 "indicated_work_J": self.indicated_work_J.copy(), "mean_power_W": self.mean_power_W,
-                "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0}
+                "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0,
+                "memory": self._mem.copy(), "memory_ok": self._mem_ok.copy()}
 
     def set_state(self, s: dict) -> None:
-        """Restore a state from `get_state` of a plant with the same engine."""
+        """Restore a state from `get_state` of a plant with the same engine.
+
+        The modal state `z` is restored exactly when present; otherwise it is rebuilt from `x`, `v`.
+        """
         n, nc = self.engine.n_mass, self.engine.n_cyl
         for key, size in (("x", n), ("v", n), ("fuel_kg", nc), ("indicated_work_J", nc)):
             if np.shape(s.get(key)) != (size,):
                 raise ModelError(f"state['{key}'] has shape {np.shape(s.get(key))}; expected ({size},)")
         self._t_ns = int(s["t_ns"])
-        self._z = self._Vinv @ np.concatenate([s["x"], s["v"]])
+        z = s.get("z")
+        self._z = (np.array(z, dtype=complex) if z is not None and np.shape(z) == self._z.shape
+                   else self._Vinv @ np.concatenate([s["x"], s["v"]]))
         self.fuel_kg = np.array(s["fuel_kg"], dtype=float)
         self.indicated_work_J = np.array(s["indicated_work_J"], dtype=float)
         self.mean_power_W = float(s["mean_power_W"])
         self._cycle_energy_J = float(s["cycle_energy_J"])
         self._phi0 = float(s["phi_grid0"])
+        self._mem[:] = s["memory"]
+        self._mem_ok[:] = s["memory_ok"]

@@ -69,13 +69,21 @@ class Modes:
     names: tuple[str, ...]
 
 
+def natural_frequencies(J, K):
+    """Undamped natural frequencies [Hz] and mode shapes (largest entry +1) of J x'' + K x = 0.
+
+    J : (n,) inertias [kg m^2]; K : (n, n) stiffness matrix [N m/rad].
+    """
+    w2, phi = scipy.linalg.eigh(np.asarray(K, dtype=float), np.diag(np.asarray(J, dtype=float)))
+    big = np.argmax(np.abs(phi), axis=0)
+    return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi), phi / phi[big, np.arange(phi.shape[1])]
+
+
 def modes(e: EngineData, grid: bool = True) -> Modes:
     """Natural frequencies and mode shapes of the linearised shaft (mean oscillating inertia)."""
     m = shaft_matrices(e, grid)
-    w2, phi = scipy.linalg.eigh(m.K, np.diag(m.J))
-    w = np.sqrt(np.clip(w2, 0.0, None))
-    big = np.argmax(np.abs(phi), axis=0)
-    phi = phi / phi[big, np.arange(phi.shape[1])]
+    f, phi = natural_frequencies(m.J, m.K)
+    w = 2 * np.pi * f
     # damped eigenvalues of the first-order system, each matched to the nearest undamped mode
     n = m.J.size
     a = np.block([[np.zeros((n, n)), np.eye(n)], [-m.K / m.J[:, None], -m.C / m.J[:, None]]])
@@ -87,7 +95,7 @@ def modes(e: EngineData, grid: bool = True) -> Modes:
         j = np.argmin(np.abs(np.abs(lam) - w[k]))
         zeta[k] = -lam[j].real / max(abs(lam[j]), 1e-300) if w[k] > 0 else 0.0
         wd[k] = abs(lam[j].imag)
-    return Modes(w / (2 * np.pi), phi, zeta, wd / (2 * np.pi), e.mass_names)
+    return Modes(f, phi, zeta, wd / (2 * np.pi), e.mass_names)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,183 @@
+"""Torsional plant: operating point, plausibility, energy balance, reference accuracy, events, errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from models.engine_data import load_engine
+from models.errors import ModelError, SimulationError
+from models.plant import Plant
+from models.plant_reference import reference_speeds
+
+RPM = 30 / math.pi
+E = load_engine("w7l32")
+H = 0.002   # communication step of the co-simulation [s]
+
+
+@pytest.fixture(scope="module")
+def stationary():
+    """A half-load plant after one cycle (module scope: built once)."""
+    p = Plant(E, 0.5)
+    p.advance(E.cycle_s, p.u_nominal_s)
+    return p
+
+
+def test_start_at_operating_point_and_angle_convention():
+    p = Plant(E, 0.5)
+    assert p.t == 0.0 and abs(p.flywheel_angle) < 1e-12          # cylinder 1 firing TDC at t = 0
+    f, g = E.flywheel_index, E.generator_index
+    assert abs(p.flywheel_speed - E.omega_rad_s) * RPM < 5.0
+    start = p.speeds.copy()
+    u = p.u_nominal_s
+    p.advance(E.cycle_s, u)
+    # one cycle later: 4 pi further and the same speeds (stationary from the start)
+    assert p.flywheel_angle == pytest.approx(4 * math.pi, abs=1e-3)
+    assert np.max(np.abs(p.speeds - start)) * RPM < 2e-3
+    # mean twist flywheel - generator carries the mean torque through the coupling (static twist)
+    q = Plant(E, 0.5, periodic_start=False)
+    torque = E.n_cyl * (q.tables.work_motored_J + q.fuel_kg[0] * q.tables.work_comb_J_per_kg) / (4 * math.pi) \
+        - E.n_cyl * E.friction_torque_Nm
+    assert q.angles[f] - q.angles[g] == pytest.approx(torque / E.coupling_stiffness_Nm_rad, rel=1e-9)
+    assert q.grid_torque_Nm == pytest.approx(torque, rel=1e-9)
+    assert np.all(q.speeds == pytest.approx(E.omega_rad_s, abs=1e-12))
+    assert q.shaft_torque_Nm[-1] == pytest.approx(torque, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ["w7l32", "w6l32"])
+def test_half_load_mean_power(name):
+    e = load_engine(name)
+    p = Plant(e, 0.5)
+    p.advance(2 * e.cycle_s, p.u_nominal_s)
+    assert p.mean_power_W == pytest.approx(0.5 * e.rated_power_W, rel=0.02)
+    assert np.allclose(p.indicated_work_J, p.indicated_work_J[0])
+
+
+def test_energy_balance_over_a_stationary_cycle(stationary):
+    """Mean engine power = power into the grid + damping losses, within 0.5 %."""
+    p = Plant(E, 0.5)
+    p.set_state(stationary.get_state())
+    sm, cr = p.matrices, list(E.crank_index)
+    n = int(round(E.cycle_s / 1e-4))
+    engine, grid, loss = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
+    K, C = E.stiffness_Nm_rad, E.damping_Nms_rad
+    for k in range(n + 1):
+        w = p.speeds
+        engine[k] = np.sum((p.cylinder_torque_Nm - E.friction_torque_Nm) * w[cr])
+        grid[k] = p.grid_torque_Nm * w[E.generator_index]
+        dv = w[:-1] - w[1:]
+        loss[k] = np.sum(C * dv * dv) + E.crank_absolute_damping_Nms_rad * np.sum((w[cr] - p.w_s) * w[cr])
+        if k < n:
+            p.advance(1e-4, p.u_nominal_s)
+    mean = lambda y: np.trapezoid(y, dx=1e-4) / (n * 1e-4)
+    assert mean(engine) == pytest.approx(mean(grid) + mean(loss), rel=5e-3)
+    assert mean(grid) == pytest.approx(1.75e6, rel=0.02)
+    assert 0 < mean(loss) < 0.02 * mean(engine)
+
+
+def test_matches_tight_reference_over_five_cycles(stationary):
+    p = Plant(E, 0.5)
+    p.set_state(stationary.get_state())
+    n = int(round(5 * E.cycle_s / H))
+    t = p.t + H * np.arange(1, n + 1)
+    ref = reference_speeds(p, t, rtol=1e-10)
+    out = np.empty((E.n_mass, n))
+    for k in range(n):
+        p.advance(H, p.u_nominal_s)
+        out[:, k] = p.speeds
+    err = np.abs(out - ref) * RPM
+    assert err[E.flywheel_index].max() < 1e-3
+    assert err[E.generator_index].max() < 1e-3
+    # the speed ripple itself is much larger than the error
+    assert np.ptp(out[E.flywheel_index]) * RPM > 1.0
+
+
+def test_injection_latched_once_per_cycle_and_true_work():
+    p = Plant(E, 0.5)
+    u = p.u_nominal_s.copy()
+    p.advance(0.05, u)
+    w0, q0 = p.indicated_work_J.copy(), p.fuel_kg.copy()
+    u[0] *= 1.1
+    tab = p.tables
+    theta1 = lambda: p.crank_angles[0] - p.crank_angles[0] // (4 * math.pi) * 4 * math.pi   # in [0, 4 pi)
+    while p.fuel_kg[0] == q0[0]:
+        before = theta1()
+        p.advance(1e-3, u)
+    # latched at BDC before compression (theta = 3 pi, i.e. -pi of the next cycle), others unchanged
+    assert before < 3 * math.pi <= theta1() + 1e-2
+    assert np.all(p.fuel_kg[1:] == q0[1:])
+    dq = E.injector_rate_kg_s * 0.1 * u[0] / 1.1
+    assert p.fuel_kg[0] == pytest.approx(q0[0] + dq, rel=1e-12)
+    assert p.indicated_work_J[0] == w0[0]                     # the new cycle has not burned yet
+    p.advance(0.5 * E.cycle_s, u)                              # past its expansion stroke
+    assert p.indicated_work_J[0] == pytest.approx(w0[0] + dq * tab.work_comb_J_per_kg, rel=1e-12)
+    assert np.allclose(p.indicated_work_J[1:], w0[1:])
+
+
+def test_injector_errors_give_unequal_work():
+    gain = np.ones(E.n_cyl)
+    gain[2] = 1.05
+    offset = np.zeros(E.n_cyl)
+    offset[4] = -1e-4
+    p = Plant(E, 0.5, injector_gain=gain, injector_offset_kg=offset)
+    p.advance(E.cycle_s, p.u_nominal_s)
+    ideal = p.tables.work_motored_J + p.tables.fuel_ref_kg * p.tables.work_comb_J_per_kg
+    w = p.indicated_work_J
+    assert w[2] == pytest.approx(ideal + 0.05 * p.tables.fuel_ref_kg * p.tables.work_comb_J_per_kg, rel=1e-9)
+    assert w[4] == pytest.approx(ideal - 1e-4 * p.tables.work_comb_J_per_kg, rel=1e-9)
+    assert np.allclose(np.delete(w, [2, 4]), ideal, rtol=1e-12)
+
+
+def test_state_round_trip_is_exact(stationary):
+    p = Plant(E, 0.5)
+    p.set_state(stationary.get_state())
+    s = p.get_state()
+    u = p.u_nominal_s * np.linspace(0.95, 1.05, E.n_cyl)
+    for _ in range(30):
+        p.advance(H, u)
+    a = (p.t, p.speeds.copy(), p.angles.copy(), p.indicated_work_J.copy(), p.mean_power_W)
+    p.set_state(s)
+    for _ in range(30):
+        p.advance(H, u)
+    b = (p.t, p.speeds, p.angles, p.indicated_work_J, p.mean_power_W)
+    assert a[0] == b[0] and a[4] == b[4]
+    for x, y in zip(a[1:4], b[1:4]):
+        assert np.array_equal(x, y)
+
+
+def test_rigid_variant_and_long_steps_agree_with_reference():
+    rigid = E.with_rigid_crankshaft(100.0)
+    p = Plant(rigid, 0.5)
+    p.advance(E.cycle_s, p.u_nominal_s)
+    t = p.t + np.array([0.02, 0.05, 0.08])
+    ref = reference_speeds(p, t)
+    got = []
+    for dt in (0.02, 0.03, 0.03):
+        p.advance(dt, p.u_nominal_s)
+        got.append(p.speeds)
+    assert np.max(np.abs(np.array(got).T - ref)[[E.flywheel_index, E.generator_index]]) * RPM < 1e-3
+
+
+def test_bad_inputs_and_loud_failures(stationary):
+    p = Plant(E, 0.5)
+    with pytest.raises(ModelError, match=r"u_s\[3\]"):
+        p.advance(H, np.where(np.arange(E.n_cyl) == 2, np.nan, p.u_nominal_s))
+    with pytest.raises(ModelError, match=r"u_s\[1\] = 0.5"):
+        p.advance(H, np.where(np.arange(E.n_cyl) == 0, 0.5, p.u_nominal_s))
+    with pytest.raises(ModelError, match="shape"):
+        p.advance(H, p.u_nominal_s[:3])
+    with pytest.raises(ModelError, match="h = "):
+        p.advance(0.0, p.u_nominal_s)
+    with pytest.raises(ModelError, match="injector_gain"):
+        Plant(E, 0.5, injector_gain=np.zeros(E.n_cyl))
+    s = stationary.get_state()
+    del s["z"]
+    s["v"] = s["v"].copy()
+    s["v"][3] = np.nan
+    p.set_state(s)
+    with pytest.raises(SimulationError, match=r"t = \d+\.\d+ s: .*(state|speed)"):
+        p.advance(H, p.u_nominal_s)
+    s["v"][3] = 1e3
+    p.set_state(s)
+    with pytest.raises(SimulationError, match=r"t = "):
+        p.advance(H, p.u_nominal_s)
