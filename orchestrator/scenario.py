@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from models.closed_loop import DEFAULT_TIMER_HZ
 from orchestrator.errors import InputError
 
 SCENARIO_DIR = Path(str(resources.files("orchestrator") / "scenarios"))
@@ -65,15 +67,42 @@ class EngineSection:
         1.0, "float", "multiply the crankshaft segment stiffnesses (100: rigid, section 4)",
         lo=1.0, hi=1e4)
 
-    def engine_data(self):
-        """The models.engine_data.EngineData of this section (speed and stiffness applied)."""
+    @property
+    def modified(self) -> bool:
+        """True if the speed or the crankshaft stiffness differ from the engine file's."""
+        return self.speed_rpm is not None or self.crankshaft_stiffness_factor != 1.0
+
+    def engine_file(self, folder: Path) -> Path:
+        """The engine TOML to run: the data file itself, or a variant written into `folder`
+        with `speed_rpm` and the crankshaft stiffness applied (so that the FMUs, which
+        bundle an engine file, and the monolithic run use the same data)."""
         from models.engine_data import load_engine
-        engine = load_engine(self.data)
-        if self.crankshaft_stiffness_factor != 1.0:
-            engine = engine.with_rigid_crankshaft(self.crankshaft_stiffness_factor)
+        source = Path(load_engine(self.data).source)
+        if not self.modified:
+            return source
+        raw = tomllib.loads(source.read_text(encoding="utf-8"))
+        suffix = []
         if self.speed_rpm is not None:
-            engine = dataclasses.replace(engine, speed_rpm=self.speed_rpm)
-        return engine
+            raw["engine"]["speed_rpm"] = self.speed_rpm
+            suffix.append(f"{self.speed_rpm:g}rpm")
+        if self.crankshaft_stiffness_factor != 1.0:
+            f = self.crankshaft_stiffness_factor
+            raw["shaft"]["stiffness_Nm_rad"] = [k * f for k in raw["shaft"]["stiffness_Nm_rad"]]
+            suffix.append(f"stiff{f:g}")
+        raw["engine"]["name"] = "-".join([raw["engine"]["name"]] + suffix)
+        path = Path(folder) / f"{raw['engine']['name']}.toml"
+        path.write_text("".join(f"[{name}]\n" + "".join(f"{k} = {_toml(v)}\n"
+                                                        for k, v in table.items()) + "\n"
+                                for name, table in raw.items()), encoding="utf-8")
+        return path
+
+    def engine_data(self):
+        """The models.engine_data.EngineData to run (speed and stiffness applied)."""
+        from models.engine_data import load_engine
+        if not self.modified:
+            return load_engine(self.data)
+        with tempfile.TemporaryDirectory(prefix="powerbalance-engine-") as tmp:
+            return load_engine(self.engine_file(Path(tmp)))
 
 
 @dataclass(frozen=True)
@@ -111,30 +140,31 @@ class SensorSection:
     ideal: bool = _opt(False, "bool", "exact event times (no timer quantisation, no jitter)")
     holes: int = _opt(120, "int", "holes on the flywheel rim", lo=1, hi=10000)
     every: int = _opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
-    timer_hz: float = _opt(167e3, "float", "capture timer clock [Hz]", lo=0.0, hi=1e12,
-                           lo_open=True)
+    timer_hz: float = _opt(DEFAULT_TIMER_HZ, "float", "capture timer clock [Hz] (167 kHz "
+                           "with a 13.7 ppm crystal offset, see models.closed_loop)", lo=0.0,
+                           hi=1e12, lo_open=True)
     generator_pulses: int = _opt(7200, "int", "generator encoder pulses per revolution",
                                  lo=1, hi=10_000_000)
     downsample: int = _opt(60, "int", "keep every so many generator pulses", lo=1,
                            hi=10_000_000)
     jitter_s: float = _opt(0.0, "float", "RMS timing jitter before quantisation [s]",
                            lo=0.0, hi=1e-3)
-    mark_error_rms_rad: float = _opt(0.0, "float", "RMS angle error of the tick marks, "
-                                     "random with `seed`, fixed per mark [rad]", lo=0.0,
+    mark_error_rms_rad: float = _opt(0.0, "float", "RMS angle error of the flywheel and "
+                                     "generator marks, random with `seed` [rad]", lo=0.0,
                                      hi=0.1)
-    seed: int = _opt(0, "int", "seed of the jitter and mark errors", lo=0)
+    seed: int = _opt(0, "int", "seed of the jitter and of the mark errors", lo=0)
 
     def encoder_config(self, **options):
         """The models.sensors.EncoderConfig of these sensors (ModelError if inconsistent)."""
         from models.sensors import EncoderConfig, random_mark_errors
         marks = {}
-        if self.mark_error_rms_rad > 0:
+        if self.mark_error_rms_rad > 0:   # drawn as the encoder FMU draws them
             marks = dict(
                 flywheel_mark_error_rad=random_mark_errors(
                     self.holes // self.every, self.mark_error_rms_rad, self.seed),
                 generator_mark_error_rad=random_mark_errors(
                     self.generator_pulses // self.downsample, self.mark_error_rms_rad,
-                    self.seed + 1))
+                    self.seed))
         return EncoderConfig(holes=self.holes, every=self.every, timer_hz=self.timer_hz,
                              generator_pulses=self.generator_pulses,
                              downsample=self.downsample, jitter_s=self.jitter_s,
