@@ -12,7 +12,7 @@ of the previous communication point (libcosim's fixed-step algorithm).
 """
 from __future__ import annotations
 
-from ctypes import POINTER, c_double, c_int, c_uint
+from ctypes import POINTER, c_double, c_int, c_uint, memmove
 
 import numpy as np
 
@@ -61,6 +61,12 @@ class _Ports:
         self.set = slave.raw(set_name)
         self.get_name, self.set_name = get_name, set_name
 
+    def push(self) -> None:
+        """Get the values into ``buffer`` (for outputs: their slice of the store)."""
+        status = self.get(*self.args)
+        if status:
+            self.slave.check(status, self.get_name)
+
 
 class _Inputs(_Ports):
     """Inputs of one FMU of one type: where each comes from in the output store."""
@@ -72,14 +78,21 @@ class _Inputs(_Ports):
         identity = all(f == 1.0 for f in factors) and all(o == 0.0 for o in offsets)
         self.factors = None if identity else np.asarray(factors, dtype=np.float64)
         self.offsets = None if identity else np.asarray(offsets, dtype=np.float64)
+        self.address = self.buffer.ctypes.data
+        self.last = None  # bytes of the values last set
 
     def pull(self, force: bool = False) -> None:
-        """Gather the inputs from the store and set them if any changed (or ``force``)."""
+        """Gather the inputs from the store and set them if any changed (or ``force``).
+
+        Values are compared as bytes (cheaper than numpy comparisons on a few elements).
+        """
         new = self.store[self.sources]
         if self.factors is not None:
             new = new * self.factors + self.offsets
-        if force or (new != self.buffer).any():
-            self.buffer[:] = new
+        raw = new.tobytes()
+        if force or raw != self.last:
+            memmove(self.address, raw, len(raw))
+            self.last = raw
             status = self.set(*self.args)
             if status:
                 self.slave.check(status, self.set_name)
@@ -138,9 +151,12 @@ class Wiring:
     def push(self, name: str) -> None:
         """Get the connected outputs of component ``name`` into the store."""
         for ports in self.outputs[name]:
-            status = ports.get(*ports.args)
-            if status:
-                ports.slave.check(status, ports.get_name)
+            ports.push()
+
+    def plan(self, order, slaves) -> list[tuple]:
+        """Per component in ``order``: (input pulls, do_step, output pushes), bound once."""
+        return [(tuple(p.pull for p in self.inputs[name]), slaves[name].do_step,
+                 tuple(p.push for p in self.outputs[name])) for name in order]
 
 
 class GaussSeidel:
@@ -151,12 +167,14 @@ class GaussSeidel:
     def __init__(self, order: list[str]):
         self.order = list(order)
 
-    def step(self, wiring: Wiring, slaves, t: float, h: float) -> None:
-        """Advance every FMU from ``t`` to ``t + h`` [s]."""
-        for name in self.order:
-            wiring.pull(name)
-            slaves[name].do_step(t, h)
-            wiring.push(name)
+    def step(self, plan, t: float, h: float) -> None:
+        """Advance every FMU from ``t`` to ``t + h`` [s]; ``plan`` from `Wiring.plan`."""
+        for pulls, do_step, pushes in plan:
+            for pull in pulls:
+                pull()
+            do_step(t, h)
+            for push in pushes:
+                push()
 
 
 class Jacobi:
@@ -167,14 +185,16 @@ class Jacobi:
     def __init__(self, order: list[str]):
         self.order = list(order)
 
-    def step(self, wiring: Wiring, slaves, t: float, h: float) -> None:
-        """Advance every FMU from ``t`` to ``t + h`` [s]."""
-        for name in self.order:
-            wiring.pull(name)
-        for name in self.order:
-            slaves[name].do_step(t, h)
-        for name in self.order:
-            wiring.push(name)
+    def step(self, plan, t: float, h: float) -> None:
+        """Advance every FMU from ``t`` to ``t + h`` [s]; ``plan`` from `Wiring.plan`."""
+        for pulls, _, _ in plan:
+            for pull in pulls:
+                pull()
+        for _, do_step, _ in plan:
+            do_step(t, h)
+        for _, _, pushes in plan:
+            for push in pushes:
+                push()
 
 
 ALGORITHMS = {cls.name: cls for cls in (GaussSeidel, Jacobi)}

@@ -277,33 +277,54 @@ class Execution:
         if not self.recorder.wants(self.k):
             return
         for ports, columns in self._probes:
-            status = ports.get(*ports.args)
-            if status:
-                ports.slave.check(status, ports.get_name)
+            ports.push()
             self._row[columns] = ports.buffer
         self.recorder.record(self.time, self._row)
 
-    def step(self, count: int = 1) -> None:
-        """Advance ``count`` communication steps."""
+    def step(self, count: int = 1, stop_when=None) -> None:
+        """Advance ``count`` communication steps.
+
+        ``stop_when = (component, variable, value)`` ends the stepping early, after the
+        first step at whose end that output equals ``value``.
+        """
         self._require("running", "step")
-        algorithm_step, wiring, slaves = self.algorithm.step, self.wiring, self.slaves
+        algorithm_step, plan = self.algorithm.step, self.wiring.plan(self.algorithm.order, self.slaves)
         h = self.step_ns / 1e9
         every = self.recorder.every
+        done = self._stop_probe(stop_when)
         try:
             for _ in range(count):
-                algorithm_step(wiring, slaves, (self.start_ns + self.k * self.step_ns) / 1e9, h)
+                algorithm_step(plan, (self.start_ns + self.k * self.step_ns) / 1e9, h)
                 self.k += 1
                 if self.k % every == 0:
                     self._record()
+                if done is not None and done():
+                    break
         except BaseException as exc:
             self._abort(exc)
 
-    def run_until(self, stop_time: float) -> None:
-        """Step until ``stop_time`` [s] (rounded to a whole number of steps)."""
+    def _stop_probe(self, stop_when):
+        """A function telling whether ``(component, variable, value)`` holds, or None."""
+        if stop_when is None:
+            return None
+        comp, name, value = stop_when
+        var = self.system.variable(comp, name)
+        if var.type not in FMI_TYPES:
+            raise InputError(f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean")
+        ports = _Ports(self.slaves[comp], var.type, [var.value_reference],
+                       np.zeros(1, FMI_TYPES[var.type][1]))
+
+        def done() -> bool:
+            ports.push()
+            return ports.buffer[0] == value
+        return done
+
+    def run_until(self, stop_time: float, stop_when=None) -> None:
+        """Step until ``stop_time`` [s] (rounded to a whole number of steps) or ``stop_when``."""
         steps = round((round(stop_time * 1e9) - self.start_ns) / self.step_ns) - self.k
         if steps < 0:
             raise InputError(f"stop_time = {stop_time!r} s is before the current time {self.time} s")
-        self.step(steps)
+        self.step(steps, stop_when)
 
     def terminate(self) -> None:
         """fmi2Terminate and fmi2FreeInstance for every FMU; close the recorder."""
@@ -330,7 +351,7 @@ class Execution:
 
 
 def simulate(system, algorithm: str = "gauss-seidel", record=(), record_interval=None,
-             result_file=None, stop_time=None, order=None) -> np.ndarray:
+             result_file=None, stop_time=None, order=None, stop_when=None) -> np.ndarray:
     """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
 
     Parameters
@@ -341,10 +362,12 @@ def simulate(system, algorithm: str = "gauss-seidel", record=(), record_interval
         [s], a multiple of the step; None = every step.
     result_file : path or None
         CSV written incrementally (fmpy.util.read_csv reads it).
+    stop_when : (component, variable, value) or None
+        Stop early after the first step that ends with this output value.
     """
     recorder = Recorder(record, record_interval, result_file)
     execution = Execution(system, algorithm, recorder, order)
     execution.initialize()
-    execution.run_until(system.stop_time if stop_time is None else stop_time)
+    execution.run_until(system.stop_time if stop_time is None else stop_time, stop_when)
     execution.terminate()
     return execution.result()

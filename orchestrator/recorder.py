@@ -67,7 +67,7 @@ class Recorder:
 
     def record(self, time: float, values) -> None:
         """Append one row: ``time`` [s] and the values in the order of ``variables``."""
-        row = (float(time),) + tuple(float(v) for v in values)
+        row = (float(time), *np.asarray(values, dtype=np.float64).tolist())
         self._rows.append(row)
         if self._file is not None:
             self._file.write(",".join(map(repr, row)) + "\n")

@@ -144,3 +144,10 @@ def test_integer_nanosecond_time_does_not_drift(fmus):
     res = simulate(system, record=[("ramp", "y")], record_interval=1.0)
     assert res["time"][-1] == 10.0  # 10000 steps: exactly k * h from integer ns
     np.testing.assert_array_equal(res["ramp.y"], res["time"])
+
+
+def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
+    system = build_system("ramp", [Component("ramp", fmus["ramp"])], [], H, 1.0)
+    res = simulate(system, record=[("ramp", "steps")], stop_when=("ramp", "steps", 7))
+    assert res["time"][-1] == pytest.approx(7 * H, abs=1e-15)
+    assert res["ramp.steps"][-1] == 7 and len(res) == 8

@@ -1,0 +1,154 @@
+"""Speed of the co-simulation master on the full default case, side by side in one run.
+
+    python benchmarks/bench_master.py [--iterations 4] [--step 0.002] [--repeat 1]
+
+The default case (models.closed_loop: W7L32 at 50 % load, seeded injector gain errors,
+section 5.2 sensors, diagonal law, four iterations of 3 + 20 cycles) runs
+
+1. monolithic: ``models.closed_loop.run_closed_loop`` (plant, encoder and balancer objects
+   in one loop, no FMI);
+2. this master, Gauss-Seidel (plant -> encoders -> balancer, the monolithic order), on the
+   three FMUs of fmus/build.py, to the monolithic's simulated time;
+3. this master, Jacobi, and 4. libcosim (its fixed-step algorithm is Jacobi) on the same
+   SSP file, same FMUs, same step.
+
+Printed: wall time (best of --repeat), real-time factor (simulated / wall), master
+overhead per step (co-simulation minus monolithic wall time, per step), the ratios asked
+for (this master >= 10x real time, >= 4x faster than libcosim, <= 2x the monolithic wall
+time), the largest difference of E(k) between the Gauss-Seidel co-simulation and the
+monolithic loop per iteration in % of E_bar(k) (asked: <= 0.5 %), Jacobi against
+libcosim, and the cost per step of each master alone on three trivial test FMUs
+(tests/fmus_master), where the FMUs' own work is negligible.
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fmus.build import build_fmus
+from models.balancer import BalancerConfig
+from models.closed_loop import (DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_TIMER_HZ, default_encoder,
+                                default_plant, injector_errors, run_closed_loop)
+from orchestrator.default_system import write_default_ssp
+from orchestrator.execution import simulate
+from orchestrator.libcosim_master import run_libcosim
+from orchestrator.ssp import read_ssp, write_ssp
+from orchestrator.system import Component, Connection, build_system
+from tests.fmus_master import build_test_fmus
+
+
+def estimates_per_iteration(result, n_cyl: int) -> np.ndarray:
+    """E(0), E(1), ... from recorded balancer outputs: the distinct successive E vectors."""
+    E = np.column_stack([result[f"balancer.E[{n}]"] for n in range(1, n_cyl + 1)])
+    changed = np.any(E[1:] != E[:-1], axis=1)
+    rows = E[1:][changed]
+    return rows[np.any(rows != 0.0, axis=1)]
+
+
+def best_of(repeat: int, run):
+    """(result, best wall time [s]) of ``repeat`` calls of ``run``."""
+    best, result = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = run()
+        best = min(best, time.perf_counter() - t0)
+    return result, best
+
+
+def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[str, float]:
+    """Wall time per step [s] of each master on three trivial pythonfmu FMUs (Jacobi)."""
+    fmus = build_test_fmus(tmp / "toy")
+    system = build_system("toy", [Component("ramp", fmus["ramp"]), Component("gain", fmus["gain"]),
+                                  Component("integ", fmus["integrator"])],
+                          [Connection(("ramp", "y"), ("gain", "u")),
+                           Connection(("ramp", "steps"), ("gain", "n_in")),
+                           Connection(("gain", "y"), ("integ", "u"))], h, seconds)
+    ssp = write_ssp(system, tmp / "toy.ssp")
+    steps = round(seconds / h)
+    record = [("integ", "x")]
+    ours = best_of(repeat, lambda: simulate(read_ssp(ssp), "jacobi", record=record))[1]
+    theirs = best_of(repeat, lambda: run_libcosim(ssp, record=record))[1]
+    return {"ours": ours / steps, "libcosim": theirs / steps}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--iterations", type=int, default=4)
+    parser.add_argument("--step", type=float, default=0.002, help="communication step [s]")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per case; the best is shown")
+    args = parser.parse_args(argv)
+    h = args.step
+
+    reference = default_plant()
+    engine, n = reference.engine, reference.engine.n_cyl
+    a = engine.injector_rate_kg_s * reference.tables.work_comb_J_per_kg
+    config = BalancerConfig(law="diagonal", a_J_per_s=a, n_iterations=args.iterations,
+                            u_min_s=engine.u_min_s, u_max_s=engine.u_max_s)
+    mono, wall_mono = best_of(args.repeat, lambda: run_closed_loop(default_plant(), default_encoder(),
+                                                                   config, h_s=h))
+    sim_s = mono.sim_time_s
+    steps = round(sim_s / h)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        built = build_fmus(Path(tmp) / "fmus")
+        fmus = {"plant": built["PowerBalancePlant"], "encoders": built["PowerBalanceEncoders"],
+                "balancer": built["PowerBalanceBalancer"]}
+        gains = injector_errors(n, DEFAULT_SEED, DEFAULT_GAIN_STD)
+        params = {"plant": {f"injector_gain[{i}]": float(g) for i, g in enumerate(gains, 1)},
+                  "encoders": {"timer_hz": DEFAULT_TIMER_HZ},
+                  "balancer": {"n_iterations": args.iterations, "a": a}}
+        record = [("balancer", f"E[{i}]") for i in range(1, n + 1)] + [("balancer", "state")]
+        gs = write_default_ssp(Path(tmp) / "gs.ssp", fmus, sim_s + 0.5, {
+            **params, "encoders": {**params["encoders"], "inputs_at_step_end": True}}, h)
+        jac = write_default_ssp(Path(tmp) / "jacobi.ssp", fmus, sim_s + 4 * h, params, h)
+        every = 10 * h   # E changes only when a measurement window closes
+        runs = {}
+        runs["this master, Gauss-Seidel"] = best_of(args.repeat, lambda: simulate(
+            read_ssp(gs), "gauss-seidel", record=record, record_interval=every,
+            stop_when=("balancer", "state", 3)))
+        runs["this master, Jacobi"] = best_of(args.repeat, lambda: simulate(
+            read_ssp(jac), "jacobi", record=record, record_interval=every))
+        runs["libcosim"] = best_of(args.repeat, lambda: run_libcosim(
+            jac, record=record, record_interval=every))
+        toy = toy_costs(Path(tmp), h, args.repeat)
+
+    print(f"default case: {n} cylinders, {args.iterations} iterations, h = {h * 1e3:g} ms, "
+          f"{sim_s:.3f} s simulated ({steps} steps)")
+    print(f"{'run':32s} {'wall [s]':>9s} {'x real time':>12s} {'overhead [us/step]':>19s}")
+    rows = [("monolithic (models.closed_loop)", wall_mono)] + [
+        (label, runs[label][1]) for label in
+        ("this master, Gauss-Seidel", "this master, Jacobi", "libcosim")]
+    for label, wall in rows:
+        over = "" if label.startswith("mono") else f"{(wall - wall_mono) / steps * 1e6:19.1f}"
+        print(f"{label:32s} {wall:9.2f} {sim_s / wall:12.2f} {over}")
+    gs_res, gs_wall = runs["this master, Gauss-Seidel"]
+    jac_wall, lib_wall = runs["this master, Jacobi"][1], runs["libcosim"][1]
+    print(f"this master (GS) real-time factor: {sim_s / gs_wall:.2f} (asked >= 10)")
+    print(f"libcosim / this master (Jacobi, same FMUs and step): {lib_wall / jac_wall:.2f} "
+          f"(asked >= 4); overheads over monolithic: {(lib_wall - wall_mono) / steps * 1e6:.0f} "
+          f"vs {(jac_wall - wall_mono) / steps * 1e6:.0f} us/step")
+    print(f"this master (GS) / monolithic wall time: {gs_wall / wall_mono:.2f} (asked <= 2)")
+    print(f"trivial FMUs (ramp -> gain -> integrator), per step: this master "
+          f"{toy['ours'] * 1e6:.1f} us (Jacobi), libcosim {toy['libcosim'] * 1e6:.1f} us: "
+          f"ratio {toy['libcosim'] / toy['ours']:.1f}")
+
+    E_gs = estimates_per_iteration(gs_res, n)
+    print(f"GS co-simulation: balancer done at t = {gs_res['time'][-1]:.3f} s "
+          f"(monolithic {sim_s:.3f} s), {len(E_gs)} measurements")
+    print("k   max |E_cosim - E_mono| / E_bar [%]   std(E_n - E_bar): mono / cosim [J]")
+    for k in range(min(len(E_gs), len(mono.E_J))):
+        diff = np.max(np.abs(E_gs[k] - mono.E_J[k])) / np.mean(mono.E_J[k]) * 100
+        print(f"{k}   {diff:12.2e}                        {mono.std_J[k]:9.1f} / {np.std(E_gs[k]):9.1f}")
+    ours, theirs = runs["this master, Jacobi"][0], runs["libcosim"][0]
+    rel = max(np.max(np.abs(ours[c] - theirs[c]) / np.maximum(np.abs(theirs[c]), 1e-300))
+              for c in ours.dtype.names if c.startswith("balancer.E"))
+    print(f"Jacobi: this master vs libcosim, max relative difference of E: {rel:.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
