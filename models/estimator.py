@@ -30,7 +30,10 @@ class EstimatorConfig:
 
     cutoff_order : highest engine order kept by the stage-2 low-pass (truncation of the
         Fourier series), in engine orders (multiples of 0.5); must be below the Nyquist order
-        of the flywheel ticks (holes / every / 2 per revolution, order 20 by default).
+        of the flywheel ticks (holes / every / 2 per revolution, order 20 by default). The
+        default 3.0 keeps every order below the ignition order of the seven- and the
+        six-cylinder engine (the ignition order N/2 and its multiples add nothing to E_n,
+        eq. (21)) and cuts the crankshaft modes; measured in studies/estimator_defaults.py.
     cycles : whole cycles averaged (the last ones of the window), >= 1; None = every whole
         cycle the window holds.
     report_order : highest order of WorkEstimate.torque_orders (>= cutoff_order, default

@@ -66,7 +66,13 @@ class EncoderConfig:
     """Parameters of the measurement chain (defaults: the test engine of section 5.2).
 
     holes, every : flywheel holes per revolution and ticks every `every`-th hole (120, 3 -> 9 deg).
-    timer_hz : capture timer frequency [Hz] that quantises every event time (167 kHz).
+    timer_hz : nominal capture timer frequency [Hz] that quantises every event time (167 kHz);
+        counts are converted to seconds with it.
+    timer_error_ppm : the timer's actual frequency error [ppm] (a crystal's tolerance, 30 by
+        default). With an exact timer and an exactly synchronous speed (750 rpm is 26720.000
+        counts of 167 kHz per cycle) the quantisation repeats identically in every cycle and
+        averaging cannot reduce it (a fixed 2.5 % of E_bar error in E_n); a real timer drifts
+        against the grid (studies/estimator_defaults.py).
     generator_pulses, downsample : generator encoder pulses per revolution and the
         down-sampling factor (7200 / 60 -> 120 pulses per revolution, 3 deg).
     flywheel_mark_error_rad : (holes // every,) angle error [rad] of each tick mark, repeated
@@ -84,6 +90,7 @@ class EncoderConfig:
     holes: int = 120
     every: int = 3
     timer_hz: float = 167e3
+    timer_error_ppm: float = 30.0
     generator_pulses: int = 7200
     downsample: int = 60
     flywheel_mark_error_rad: np.ndarray | None = None
@@ -107,6 +114,8 @@ class EncoderConfig:
             )
         if not (np.isfinite(self.timer_hz) and self.timer_hz > 0):
             raise ModelError(f"timer_hz: must be a positive frequency [Hz], got {self.timer_hz!r}")
+        if not (np.isfinite(self.timer_error_ppm) and abs(self.timer_error_ppm) < 1e4):
+            raise ModelError(f"timer_error_ppm: must be finite and below 1e4 ppm in size, got {self.timer_error_ppm!r}")
         if not (np.isfinite(self.jitter_s) and self.jitter_s >= 0):
             raise ModelError(f"jitter_s: must be >= 0 [s], got {self.jitter_s!r}")
         if self.ideal and self.jitter_s > 0:
@@ -295,6 +304,7 @@ class _Channels:
         ):
             emax = 0.0 if errors is None else float(np.max(np.abs(errors)))
             self.spec[c] = (shaft, pitch, offset, errors, emax)
+        self._timer_true_hz = config.timer_hz * (1.0 + 1e-6 * config.timer_error_ppm)
 
     def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
         """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
@@ -309,7 +319,7 @@ class _Channels:
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
-                times = np.floor(times * self.config.timer_hz) / self.config.timer_hz
+                times = np.floor(times * self._timer_true_hz) / self.config.timer_hz
             out.append(times)
         return Events(*out)
 

@@ -157,3 +157,46 @@ def test_bad_parameters_and_windows_are_clear_errors():
                     window.generator_index_s)
     with pytest.raises(SimulationError, match="119 pulses between the index events"):
         estimate_work(lost_g, engine)
+
+
+# ---------------------------------------------------------------- against the plant
+from models.cylinder import delivered_fuel_kg, injection_for_fuel_s  # noqa: E402
+from models.orders import interval_work  # noqa: E402
+from models.plant import Plant  # noqa: E402
+from models.plant_measurement import measure_plant  # noqa: E402
+
+
+@pytest.mark.parametrize("name", ["w7l32", "w6l32"])
+def test_torque_reconstruction_matches_the_plant_flywheel_torque(name):
+    engine = load_engine(name)
+    plant = Plant(engine, 0.5)
+    run = measure_plant(plant, plant.u_nominal_s, 4.3 * engine.cycle_s, 1e-3, EncoderConfig(ideal=True))
+    est = estimate_work(run.window(0, 3), engine, EstimatorConfig(report_order=6.0))
+    true = run.true_torque_orders(est.speeds.t_start_s, 3, 12)
+    # every order up to 6 (the firing order and the crankshaft modes included)
+    np.testing.assert_allclose(est.torque_orders, true, rtol=0, atol=5e-4 * np.max(np.abs(true[1:])))
+    assert est.torque_orders[0].real == pytest.approx(true[0].real, rel=1e-5)
+    e_true = interval_work(true[:7], *tdc_intervals(engine))
+    np.testing.assert_allclose(est.E_J, e_true, rtol=0, atol=1e-5 * np.mean(e_true))
+    # equal cylinders, flexible crankshaft: the flywheel work still differs between cylinders
+    assert 0.02 < np.ptp(est.E_J) / np.mean(est.E_J) < 0.15
+
+
+@pytest.mark.parametrize("name, stepped", [("w7l32", 5), ("w6l32", 2)])
+def test_a_5_percent_fuel_step_raises_that_cylinder_most(name, stepped):
+    engine = load_engine(name)
+    plant = Plant(engine, 0.5)
+    u = plant.u_nominal_s.copy()
+    sensors = EncoderConfig()  # quantised ticks (167 kHz)
+    before = measure_plant(plant, u, 11.3 * engine.cycle_s, encoder=sensors)
+    w0 = plant.indicated_work_J.copy()
+    u[stepped - 1] = injection_for_fuel_s(1.05 * delivered_fuel_kg(u[stepped - 1], engine), engine)
+    measure_plant(plant, u, 5 * engine.cycle_s, encoder=sensors)  # settle
+    after = measure_plant(plant, u, 11.3 * engine.cycle_s, encoder=sensors)
+    d_true = plant.indicated_work_J - w0
+    assert np.argmax(d_true) == stepped - 1 and np.sum(np.abs(d_true)) == pytest.approx(d_true[stepped - 1])
+    d_est = (estimate_work(after.window(0, 10), engine).E_J - estimate_work(before.window(0, 10), engine).E_J)
+    others = np.delete(d_est, stepped - 1)
+    assert np.argmax(d_est) == stepped - 1
+    assert d_est[stepped - 1] > 3.0 * np.max(np.abs(others))
+    assert 0.5 < d_est[stepped - 1] / d_true[stepped - 1] < 0.9

@@ -60,7 +60,7 @@ def test_quantised_times_are_floored_to_the_timer():
     t = np.arange(0, 0.3 + 1e-12, 2e-3)
     traj = constant_speed(t)
     exact = stream(EncoderConfig(ideal=True), t, *traj)
-    quant = stream(EncoderConfig(timer_hz=167e3), t, *traj)
+    quant = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=0.0), t, *traj)
     for c in ("flywheel_s", "generator_s", "cam_s", "generator_index_s"):
         e, q = getattr(exact, c), getattr(quant, c)
         assert e.size == q.size > 0
@@ -68,6 +68,10 @@ def test_quantised_times_are_floored_to_the_timer():
         assert np.all(d >= -1e-12) and np.all(d < 1 / 167e3)
         counts = q * 167e3
         np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    # a timer running 30 ppm fast counts floor(t f (1 + 30e-6)), read back at the nominal f
+    fast = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=30.0), t, *traj)
+    np.testing.assert_allclose(fast.flywheel_s * 167e3, np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6)),
+                               rtol=0, atol=1e-6)
 
 
 def test_sinusoidal_ripple_recovered_in_amplitude_and_phase():
@@ -105,7 +109,7 @@ def test_mark_errors_shift_tick_angles_every_revolution():
 
 
 def test_jitter_spreads_times_and_stream_equals_batch():
-    cfg = EncoderConfig(jitter_s=20e-6, seed=5)
+    cfg = EncoderConfig(jitter_s=20e-6, seed=5, timer_error_ppm=0.0)
     t = np.arange(0, 2.0 + 1e-12, 2e-3)
     traj = rippled(t)
     streamed = stream(cfg, t, *traj)
@@ -170,6 +174,8 @@ def test_bad_configuration_names_the_field():
         EncoderConfig(ideal=True, jitter_s=1e-6)
     with pytest.raises(ModelError, match="slots"):
         EncoderConfig(slots=0)
+    with pytest.raises(ModelError, match="timer_error_ppm"):
+        EncoderConfig(timer_error_ppm=np.nan)
 
 
 def test_state_round_trip_reproduces_the_events():

@@ -1,0 +1,124 @@
+"""Measurements that choose the estimator's defaults (cut-off order, averaging length).
+
+1. Spread of E_n, (max - min) / E_bar, with equal cylinders and ideal sensors, against the
+   cut-off order ("raw" = every order below the Nyquist order of the ticks), next to the
+   spread of the plant's true torque into the flywheel integrated the same way and of the
+   true indicated work (zero: the cylinders are equal).
+2. Noise of E_n against the number of averaged cycles with quantised ticks (167 kHz), as
+   the RMS error against the ideal-sensor estimate of the same run, for an exact timer and
+   for timers with a crystal frequency error (what a real timer has).
+3. The response matrix to a +5 % fuel step on each cylinder in turn, estimated at the
+   flywheel (columns: stepped cylinder, rows: estimated E_n change) against the true
+   indicated work change, for a few cut-offs; and its diagonal margin.
+
+    python studies/estimator_defaults.py [--engine w7l32] [--cycles 80] [--quick]
+
+Each plant run is stationary from its first cycle (Plant starts on its periodic solution),
+and a fuel step is taken as the difference of two stationary runs.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from models.engine_data import load_engine
+from models.estimator import EstimatorConfig, estimate_work, tdc_intervals
+from models.orders import interval_work
+from models.plant import Plant
+from models.plant_measurement import measure_plant
+from models.sensors import EncoderConfig
+
+LOAD = 0.5
+IDEAL = EncoderConfig(ideal=True)
+
+
+def stationary_run(engine, n_cycles, fuel_gain=None, step_s=2e-3):
+    plant = Plant(engine, LOAD, injector_gain=fuel_gain)
+    return measure_plant(plant, plant.u_nominal_s, (n_cycles + 1.3) * engine.cycle_s, step_s, IDEAL)
+
+
+def spread(e):
+    return float(np.ptp(e) / np.mean(e))
+
+
+def spread_vs_cutoff(engine, cutoffs):
+    run = stationary_run(engine, 4)
+    window = run.window(0, 4)
+    nyquist_k = 2 * EncoderConfig().flywheel_ticks_per_rev // 2 - 1
+    print(f"\n1. Spread (max - min) / E_bar of E_n, equal cylinders, ideal sensors, {engine.name}, "
+          f"{LOAD:.0%} load (true indicated work spread {spread(run.indicated_work_J):.2e})")
+    print(f"{'cut-off order':>14} {'estimate':>10} {'true torque':>12} {'E_bar [kJ]':>11}")
+    for co in cutoffs:
+        est = estimate_work(window, engine, EstimatorConfig(cutoff_order=co))
+        true_orders = run.true_torque_orders(est.speeds.t_start_s, est.cycles, est.cutoff_harmonic)
+        e_true = interval_work(true_orders, *tdc_intervals(engine))
+        label = f"{co:g}" + (" (raw)" if est.cutoff_harmonic == nyquist_k else "")
+        print(f"{label:>14} {spread(est.E_J):10.2%} {spread(e_true):12.2%} {np.mean(est.E_J) / 1e3:11.2f}")
+
+
+def noise_vs_cycles(engine, cutoff, n_cycles, cycle_counts, timers_ppm):
+    run = stationary_run(engine, n_cycles)
+    config = EstimatorConfig(cutoff_order=cutoff)
+    ref = estimate_work(run.window(0, n_cycles), engine, config).E_J
+    e_bar = np.mean(ref)
+    print(f"\n2. RMS error of E_n against the ideal-sensor estimate, % of E_bar = {e_bar / 1e3:.2f} kJ, "
+          f"167 kHz timer, cut-off {cutoff:g}, {engine.name}; windows of C cycles from {n_cycles} cycles")
+    print(f"{'timer error':>12} " + " ".join(f"{'C=' + str(c):>8}" for c in cycle_counts))
+    for ppm in timers_ppm:
+        seen = run.with_encoder(EncoderConfig(timer_error_ppm=ppm))
+        row = []
+        for c in cycle_counts:
+            est = np.array([estimate_work(seen.window(i * c, c), engine, config).E_J
+                            for i in range(n_cycles // c)])
+            row.append(np.sqrt(np.mean((est - ref) ** 2)) / e_bar)
+        print(f"{ppm:>8g} ppm " + " ".join(f"{r:8.3%}" for r in row))
+
+
+def step_matrix(engine, cutoffs, n_cycles):
+    n = engine.n_cyl
+    base = stationary_run(engine, n_cycles)
+    steps = []
+    for j in range(n):
+        gain = np.ones(n)
+        gain[j] = 1.05
+        steps.append(stationary_run(engine, n_cycles, gain))
+    for co in cutoffs:
+        config = EstimatorConfig(cutoff_order=co)
+        e0 = estimate_work(base.window(0, n_cycles), engine, config).E_J
+        d_est = np.column_stack([estimate_work(s.window(0, n_cycles), engine, config).E_J - e0 for s in steps])
+        d_true = np.column_stack([s.indicated_work_J - base.indicated_work_J for s in steps])
+        scale = np.diag(d_true)
+        rel = d_est / scale[None, :]
+        off = rel - np.diag(np.diag(rel))
+        margin = np.min(np.diag(rel) - np.max(np.abs(off), axis=0))
+        print(f"\n3. +5 % fuel on cylinder j (columns), estimated dE_n / true dW_j (rows n), cut-off "
+              f"{co:g}, {engine.name}; true dW_j = {np.mean(scale):.0f} J, true off-diagonal "
+              f"{np.max(np.abs(d_true - np.diag(scale))):.1e} J")
+        print("      " + " ".join(f"{'j=' + str(j + 1):>7}" for j in range(n)))
+        for i in range(n):
+            print(f"n={i + 1:<3} " + " ".join(f"{rel[i, j]:7.3f}" for j in range(n)))
+        print(f"diagonal margin min_j (A_jj - max_n!=j |A_nj|) = {margin:.3f}; rises most for the "
+              f"stepped cylinder: {bool(np.all(np.argmax(d_est, axis=0) == np.arange(n)))}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--engine", default="w7l32")
+    ap.add_argument("--cycles", type=int, default=80, help="cycles of the noise run")
+    ap.add_argument("--quick", action="store_true", help="fewer cut-offs and cycles")
+    args = ap.parse_args()
+    engine = load_engine(args.engine)
+    t0 = time.perf_counter()
+    nyq = EncoderConfig().flywheel_ticks_per_rev / 2 - 0.5
+    spread_vs_cutoff(engine, [nyq, 10, 6, 4.5, 4, 3.5, 3, 2.5, 2, 1.5, 1])
+    counts = (1, 2, 5, 10, 20, 40)
+    noise_vs_cycles(engine, 3.0, 40 if args.quick else args.cycles, counts[:-1] if args.quick else counts,
+                    (0, 10, 30, 50, 100))
+    step_matrix(engine, (1.5, 3.0) if args.quick else (1.5, 2.5, 3.0, 4.5), 3)
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
