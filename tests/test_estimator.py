@@ -200,3 +200,19 @@ def test_a_5_percent_fuel_step_raises_that_cylinder_most(name, stepped):
     assert np.argmax(d_est) == stepped - 1
     assert d_est[stepped - 1] > 3.0 * np.max(np.abs(others))
     assert 0.5 < d_est[stepped - 1] / d_true[stepped - 1] < 0.9
+
+
+def test_mark_errors_touch_only_the_integer_orders():
+    from models.sensors import random_mark_errors
+
+    engine = load_engine("w7l32")
+    motion = Motion(engine, 0.08, seed=7)
+    exact, period = events_of(motion, 3, EncoderConfig(ideal=True))
+    marked, _ = events_of(motion, 3, EncoderConfig(ideal=True,
+                                                   flywheel_mark_error_rad=random_mark_errors(40, 2e-4, seed=1)))
+    config = EstimatorConfig(cutoff_order=6.0)
+    a = estimate_work(exact.between(exact.cam_s[0], exact.cam_s[0] + 2.25 * period), engine, config)
+    b = estimate_work(marked.between(marked.cam_s[0], marked.cam_s[0] + 2.25 * period), engine, config)
+    d = np.abs(b.torque_orders - a.torque_orders)
+    assert np.max(d[1::2]) < 1e-3 * np.max(d[2::2])  # half orders (odd k) stay clean
+    assert np.max(d[2::2]) > 10.0  # [N m]
