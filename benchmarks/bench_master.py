@@ -23,11 +23,14 @@ libcosim, and the cost per step of each master alone on three trivial test FMUs
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: tests.fmus_master
 
 from fmus.build import build_fmus
 from models.balancer import BalancerConfig
@@ -50,13 +53,17 @@ def estimates_per_iteration(result, n_cyl: int) -> np.ndarray:
 
 
 def best_of(repeat: int, run):
-    """(result, best wall time [s]) of ``repeat`` calls of ``run``."""
-    best, result = np.inf, None
+    """(result, best wall time [s], its CPU time [s]) of ``repeat`` calls of ``run``.
+
+    CPU time is that of the whole process (all threads): on a machine shared with other
+    work it shows the cost that wall time hides in waiting.
+    """
+    best, result = (np.inf, np.inf), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = run()
-        best = min(best, time.perf_counter() - t0)
-    return result, best
+        best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
+    return result, best[0], best[1]
 
 
 def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[str, float]:
@@ -88,7 +95,7 @@ def main(argv=None) -> int:
     a = engine.injector_rate_kg_s * reference.tables.work_comb_J_per_kg
     config = BalancerConfig(law="diagonal", a_J_per_s=a, n_iterations=args.iterations,
                             u_min_s=engine.u_min_s, u_max_s=engine.u_max_s)
-    mono, wall_mono = best_of(args.repeat, lambda: run_closed_loop(default_plant(), default_encoder(),
+    mono, wall_mono, cpu_mono = best_of(args.repeat, lambda: run_closed_loop(default_plant(), default_encoder(),
                                                                    config, h_s=h))
     sim_s = mono.sim_time_s
     steps = round(sim_s / h)
@@ -118,14 +125,15 @@ def main(argv=None) -> int:
 
     print(f"default case: {n} cylinders, {args.iterations} iterations, h = {h * 1e3:g} ms, "
           f"{sim_s:.3f} s simulated ({steps} steps)")
-    print(f"{'run':32s} {'wall [s]':>9s} {'x real time':>12s} {'overhead [us/step]':>19s}")
-    rows = [("monolithic (models.closed_loop)", wall_mono)] + [
-        (label, runs[label][1]) for label in
+    print(f"{'run':32s} {'wall [s]':>9s} {'CPU [s]':>8s} {'x real time':>12s} "
+          f"{'overhead [us/step]':>19s}")
+    rows = [("monolithic (models.closed_loop)", wall_mono, cpu_mono)] + [
+        (label, runs[label][1], runs[label][2]) for label in
         ("this master, Gauss-Seidel", "this master, Jacobi", "libcosim")]
-    for label, wall in rows:
+    for label, wall, cpu in rows:
         over = "" if label.startswith("mono") else f"{(wall - wall_mono) / steps * 1e6:19.1f}"
-        print(f"{label:32s} {wall:9.2f} {sim_s / wall:12.2f} {over}")
-    gs_res, gs_wall = runs["this master, Gauss-Seidel"]
+        print(f"{label:32s} {wall:9.2f} {cpu:8.2f} {sim_s / wall:12.2f} {over}")
+    gs_res, gs_wall, _ = runs["this master, Gauss-Seidel"]
     jac_wall, lib_wall = runs["this master, Jacobi"][1], runs["libcosim"][1]
     print(f"this master (GS) real-time factor: {sim_s / gs_wall:.2f} (asked >= 10)")
     print(f"libcosim / this master (Jacobi, same FMUs and step): {lib_wall / jac_wall:.2f} "

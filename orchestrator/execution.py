@@ -299,6 +299,8 @@ class Execution:
                 if self.k % every == 0:
                     self._record()
                 if done is not None and done():
+                    if self.k % every:
+                        self._record()  # the final state is always kept
                     break
         except BaseException as exc:
             self._abort(exc)

@@ -151,3 +151,6 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
     res = simulate(system, record=[("ramp", "steps")], stop_when=("ramp", "steps", 7))
     assert res["time"][-1] == pytest.approx(7 * H, abs=1e-15)
     assert res["ramp.steps"][-1] == 7 and len(res) == 8
+    sparse = simulate(system, record=[("ramp", "steps")], record_interval=5 * H,
+                      stop_when=("ramp", "steps", 7))
+    np.testing.assert_array_equal(sparse["ramp.steps"], [0, 5, 7])  # final state kept
