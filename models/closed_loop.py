@@ -45,6 +45,8 @@ class ClosedLoopResult:
     step_scale : (n+1,) step scale applied by the limits (1 when they did not bind).
     window_s : (n+1, 2) start and end of each measurement window [s].
     law, mu : the controller used. sim_time_s: simulated time [s].
+    E_ref_J, order_amplitude_ref_Nm : the same from ideal sensors over the same windows
+        (None without the reference run).
     """
 
     E_J: np.ndarray
@@ -63,7 +65,26 @@ class ClosedLoopResult:
     law: str
     mu: float
     sim_time_s: float
-    info: dict = field(default_factory=dict)
+    E_ref_J: np.ndarray | None = None
+    order_amplitude_ref_Nm: np.ndarray | None = None
+
+    @property
+    def std_ref_J(self) -> np.ndarray | None:
+        """std(E_n - E_bar) of the ideal-sensor estimate over the same windows [J]."""
+        return None if self.E_ref_J is None else np.array([unbalance_std(e) for e in self.E_ref_J])
+
+    def convergence_note(self) -> str:
+        """How the unbalance fell per iteration, against |1 - mu| of the full-A law."""
+        k = len(self.std_J) - 1
+        if k < 1:
+            return "no iteration"
+        per_iter = float(self.reduction[-1] ** (1.0 / k))
+        note = (f"unbalance x{per_iter:.2f} per iteration (|1 - mu| = {abs(1 - self.mu):.2f}), "
+                f"{1 - self.reduction[-1]:.0%} reduction after {k} iterations")
+        if abs(1.0 - self.mu) > 0.7:
+            note += (f"; mu = {self.mu:g} is near the stability limit 0 or 2: slow"
+                     + (" and oscillating" if self.mu > 1 else "") + " convergence")
+        return note
 
     @property
     def reduction(self) -> np.ndarray:
@@ -91,7 +112,7 @@ def injector_errors(n_cyl: int, seed: int, gain_std: float) -> np.ndarray:
 
 
 def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
-                    h_s: float = DEFAULT_STEP_S, u0_s=None,
+                    h_s: float = DEFAULT_STEP_S, u0_s=None, reference: bool = True,
                     max_time_s: float | None = None) -> ClosedLoopResult:
     """Run the communication step until the balancer is done; return the per-iteration record.
 
@@ -104,6 +125,8 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         limits, estimator configuration).
     h_s : communication step h [s].
     u0_s : (N,) initial injections [s]; default plant.u_nominal_s.
+    reference : also run ideal sensors beside the real ones and estimate E and the orders
+        from them over the same windows (the measurement error of each iteration).
     max_time_s : SimulationError if the balancer is not done by then (default: twice the
         time its cycle counts need).
     """
@@ -125,6 +148,7 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     t0 = float(plant.t)
     true_sum = np.zeros((n_rec, n))
     true_cnt = np.zeros(n_rec)
+    ref = _Reference(plant, encoder_config, cfg.estimator, n_rec) if reference else None
     u = balancer.u.copy()
     i = 0
     while balancer.state != "done":
@@ -143,6 +167,8 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         if measuring:
             true_sum[k] += plant.indicated_work_J
             true_cnt[k] += 1
+        if ref is not None:
+            ref.step(t, plant, measuring or balancer.state == "measuring", balancer, k)
     E = balancer.E_history_J.copy()
     E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
     orders, amps = _order_table(balancer.estimates, n)
@@ -156,7 +182,45 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         bound=balancer.bound_history.copy(), step_scale=balancer.step_scale.copy(),
         window_s=balancer.window_s.copy(), law=cfg.law, mu=cfg.mu,
         sim_time_s=i * h_s,
+        E_ref_J=None if ref is None else ref.E_J,
+        order_amplitude_ref_Nm=None if ref is None else ref.amplitudes(n),
     )
+
+
+class _Reference:
+    """Ideal sensors beside the real ones: estimates over the balancer's windows."""
+
+    def __init__(self, plant, encoder_config, estimator_config, n_rec):
+        from models.estimator import EstimatorConfig
+        from models.sensors import Encoder
+
+        ideal = dataclasses.replace(encoder_config, ideal=True, jitter_s=0.0, slots=None)
+        self.encoder = Encoder(ideal, plant.t, plant.flywheel_angle, plant.flywheel_speed,
+                               plant.generator_angle, plant.generator_speed)
+        self.estimator = dataclasses.replace(estimator_config, encoder=ideal)
+        self.parts = []
+        self.E_J = np.full((n_rec, plant.engine.n_cyl), np.nan)
+        self.orders = [None] * n_rec
+
+    def step(self, t, plant, in_window, balancer, k):
+        from models.estimator import estimate_work
+        from models.sensors import Events
+
+        ev = self.encoder.update(t, plant.flywheel_angle, plant.flywheel_speed,
+                                 plant.generator_angle, plant.generator_speed)
+        if in_window:
+            self.parts.append(ev)
+        if np.isfinite(balancer.E_history_J[k, 0]) and self.orders[k] is None:
+            lo, hi = balancer.window_s[k]
+            window = Events.concatenate(self.parts).between(lo, hi)
+            est = estimate_work(window, plant.engine, self.estimator)
+            self.E_J[k] = est.E_J
+            self.orders[k] = np.asarray(est.torque_orders)
+            self.parts = []
+
+    def amplitudes(self, n_cyl):
+        from models.orders import orders_below_ignition
+        return np.array([orders_below_ignition(o, n_cyl)[1] for o in self.orders])
 
 
 def measure_steady(plant, u_s, encoder_config, estimator_config, settle_cycles: int,
@@ -168,7 +232,7 @@ def measure_steady(plant, u_s, encoder_config, estimator_config, settle_cycles: 
     cfg = BalancerConfig(law="diagonal", a_J_per_s=1.0, n_iterations=0,
                          settle_cycles=settle_cycles, average_cycles=average_cycles,
                          estimator=estimator_config)
-    r = run_closed_loop(plant, encoder_config, cfg, h_s=h_s, u0_s=u_s)
+    r = run_closed_loop(plant, encoder_config, cfg, h_s=h_s, u0_s=u_s, reference=False)
     return r.E_J[0], r.torque_orders[0], r.E_true_J[0]
 
 

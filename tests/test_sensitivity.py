@@ -61,3 +61,30 @@ def test_perturbation_recovers_linear_model(central):
         assert np.count_nonzero(u - u0) <= 1
     with pytest.raises(ModelError, match="rel_step"):
         identify_by_perturbation(measure, u0, rel_step=0.0)
+
+
+def test_plant_perturbation_matches_model_and_has_paper_structure():
+    """A identified on the plant (one cylinder at a time, ideal sensors) against the model."""
+    from models.closed_loop import default_encoder, default_plant
+    from models.engine_data import load_engine
+    from models.sensitivity import identify_on_plant, model_sensitivity
+
+    e = load_engine("w7l32")
+    plant = default_plant(e, gain_std=0.0)
+    state_t = plant.t
+    ident = identify_on_plant(plant, default_encoder(ideal=True), settle_cycles=12,
+                              average_cycles=2)
+    model = model_sensitivity(e, 0.5)
+    A, Am = ident.A_J_per_s, model.A_J_per_s
+    scale = np.mean(np.diag(A))
+    assert np.max(np.abs(A - Am)) < 0.02 * scale
+    # the plant is left as it was found
+    assert plant.t == state_t
+    # section 5.1: A_nn > A_n,n-1 > 0, diagonally dominant
+    s = sensitivity_structure(A, e.firing_order)
+    assert np.all(s.diagonal > s.overlap) and np.all(s.overlap > 0) and s.dominance > 1
+    # the true indicated work responds to the own cylinder only
+    At = ident.A_true_J_per_s
+    assert np.max(np.abs(At - np.diag(np.diag(At)))) < 1e-6 * np.max(At)
+    # each column's total equals the true work change: work is conserved through the shaft
+    np.testing.assert_allclose(A.sum(axis=0), np.diag(At), rtol=0.02)
