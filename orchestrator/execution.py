@@ -273,8 +273,8 @@ class Execution:
         self._row = np.zeros(len(self.recorder.variables))
         return probes
 
-    def _record(self) -> None:
-        if not self.recorder.wants(self.k):
+    def _record(self, force: bool = False) -> None:
+        if not (force or self.recorder.wants(self.k)):
             return
         for ports, columns in self._probes:
             ports.push()
@@ -300,7 +300,7 @@ class Execution:
                     self._record()
                 if done is not None and done():
                     if self.k % every:
-                        self._record()  # the final state is always kept
+                        self._record(force=True)  # the final state is always kept
                     break
         except BaseException as exc:
             self._abort(exc)
