@@ -122,6 +122,7 @@ class Case:
     """A scenario turned into model objects: the same for every master.
 
     engine_file : the engine TOML the FMUs bundle (a variant if the scenario changes it).
+    u0_s : initial injections: u_nominal at the scenario's load, ideal injectors [s].
     a_J_per_s : diagonal sensitivity dE_n/du_n for eq. (17) [J/s].
     sensitivity : models.sensitivity.Sensitivity from the model (full-A, frequency) or None.
     orders : the torque orders the frequency-domain law drives to zero.
@@ -134,6 +135,7 @@ class Case:
     offsets_kg: np.ndarray
     encoder: object
     balancer: object
+    u0_s: np.ndarray
     a_J_per_s: float
     sensitivity: object
     orders: tuple[float, ...]
@@ -142,9 +144,9 @@ class Case:
 def build_case(scenario: Scenario, work_dir: Path) -> Case:
     """Engine, injectors, sensors and balancer configuration of `scenario`."""
     from models.balancer import BalancerConfig
+    from models.cylinder import cylinder_tables, injection_for_fuel_s
     from models.engine_data import load_engine
     from models.estimator import EstimatorConfig
-    from models.plant import Plant
     from models.sensitivity import model_sensitivity
 
     engine_file = scenario.engine.engine_file(work_dir)
@@ -153,8 +155,10 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
     c = scenario.controller
     encoder = scenario.sensors.encoder_config()
     estimator = EstimatorConfig(cutoff_order=c.cutoff_order, encoder=encoder)
-    tables = Plant(engine, scenario.engine.load).tables
-    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg   # as fmus.build's default
+    tables = cylinder_tables(engine, scenario.engine.load)
+    u0 = np.full(n, float(injection_for_fuel_s(tables.fuel_ref_kg, engine)))  # Plant.u_nominal_s
+    # eq. (17): a = dE_n/du_n of an ideal injector, k W_comb (as fmus.build's default)
+    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg
     sens, orders, extra = None, (), {}
     if c.method != "diagonal":
         sens = model_sensitivity(engine, scenario.engine.load, estimator)
@@ -168,7 +172,7 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
                             average_cycles=c.average_cycles, u_min_s=engine.u_min_s,
                             u_max_s=engine.u_max_s, estimator=estimator, **extra)
     return Case(scenario, engine, engine_file, scenario.injectors.gains(n),
-                scenario.injectors.offsets_kg(n), encoder, config, a, sens, orders)
+                scenario.injectors.offsets_kg(n), encoder, config, u0, a, sens, orders)
 
 
 def _result(case: Case, master: str, E, E_true, u, orders, amplitudes, sim_s, wall_s,
@@ -239,7 +243,7 @@ def _run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult
     watched = _ProgressPlant(plant, bar, scenario.cosim.record_interval_s, h)
     start = time.perf_counter()
     try:
-        r = run_closed_loop(watched, case.encoder, case.balancer, h_s=h)
+        r = run_closed_loop(watched, case.encoder, case.balancer, h_s=h, u0_s=case.u0_s)
     finally:
         bar.close()
     wall = time.perf_counter() - start
@@ -268,6 +272,7 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
                     settle_cycles=c.settle_cycles, average_cycles=c.average_cycles,
                     cutoff_order=c.cutoff_order, a=case.a_J_per_s,
                     sensitivity_file=str(sensitivity_file) if sensitivity_file else "")
+    balancer.update({f"u0[{i + 1}]": float(u) for i, u in enumerate(case.u0_s)})
     if sc.plant_fmu.path is not None:
         plant = {}   # a vendor plant keeps its own parameters
     return {"plant": plant, "encoders": encoders, "balancer": balancer}
@@ -434,8 +439,9 @@ def _orders_from_record(case: Case, data: np.ndarray, windows):
         idx = np.flatnonzero(window)
         sl = slice(max(idx[0] - 3, 0), min(idx[-1] + 3, len(data)))
         ev = encode_trajectory(case.encoder, data["time"][sl], *(data[n][sl] for n in names))
-        cams = ev.cam_s[ev.cam_s <= data["time"][idx[0]]][-1:]
-        cams = np.concatenate([cams, ev.cam_s[ev.cam_s > cams[0]]])
+        # the opening cam event is the one reported in the step of the first measuring
+        # sample (its timer-quantised time may lie just after that sample)
+        cams = ev.cam_s[np.argmin(np.abs(ev.cam_s - data["time"][idx[0]])):]
         last = cams[cfg.average_cycles]
         start, end = cams[0], last + cfg.close_margin * (last - cams[cfg.average_cycles - 1])
         kept = [x[(x >= start) & (x <= end)] for x in

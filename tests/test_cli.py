@@ -98,8 +98,8 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
     assert 25e3 < E0.mean() < 60e3
     # one update with mu = 0.5 must reduce the unbalance
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
-    assert s["std_reduction"] > 0.2
-    assert s["iterations"][0]["E_true_J"] is not None
+    T0, T1 = (np.array(it["E_true_J"]) for it in s["iterations"])
+    assert np.std(T1) < np.std(T0)          # the true unbalance falls too
     u0, u1 = (np.array(it["u"]) for it in s["iterations"])
     assert not np.allclose(u0, u1)
     assert s["simulated_time_s"] > 0 and s["real_time_factor"] > 0
@@ -113,15 +113,21 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
     assert (out / "fig2_work.png").is_file() and (out / "fig5_std.png").is_file()
 
 
-def test_run_monolithic_matches_the_fmu_run(short_run, tmp_path, capsys):
+@pytest.mark.parametrize("master", ["monolithic", "libcosim"])
+def test_every_master_gives_the_fmpy_result(master, short_run, tmp_path):
+    """The FMU system in fmpy (Gauss-Seidel), in libcosim (Jacobi) and the models in one
+    process follow the same communication step: the same work estimates and injections."""
     _, fmu_out = short_run
     scenario = tmp_path / "short.toml"
     scenario.write_text(SHORT)
-    code = main(["run", str(scenario), "--out", str(tmp_path / "mono"), "--master",
-                 "monolithic", "--quiet", "--no-figures"])
+    code = main(["run", str(scenario), "--out", str(tmp_path / master), "--master", master,
+                 "--quiet", "--no-figures"])
     assert code == 0
-    mono = json.loads((tmp_path / "mono" / "summary.json").read_text())
+    other = json.loads((tmp_path / master / "summary.json").read_text())
     fmu = json.loads((fmu_out / "summary.json").read_text())
-    for a, b in zip(mono["iterations"], fmu["iterations"]):
-        np.testing.assert_allclose(a["E_J"], b["E_J"], rtol=1e-6)
-        np.testing.assert_allclose(a["u"], b["u"], rtol=1e-9)
+    assert other["master"] == master
+    for a, b in zip(other["iterations"], fmu["iterations"]):
+        np.testing.assert_allclose(a["E_J"], b["E_J"], rtol=1e-9)
+        np.testing.assert_allclose(a["u"], b["u"], rtol=1e-12)
+        np.testing.assert_allclose(a["E_true_J"], b["E_true_J"], rtol=1e-9)
+    np.testing.assert_allclose(other["orders"]["after_Nm"], fmu["orders"]["after_Nm"], rtol=1e-9)
