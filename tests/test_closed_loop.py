@@ -29,7 +29,7 @@ def sens(engine):
 @pytest.fixture(scope="module")
 def default_run(engine, sens):
     cfg = BalancerConfig(law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=2,
-                         settle_cycles=3, average_cycles=8)
+                         settle_cycles=3, average_cycles=30)
     return run_closed_loop(default_plant(engine), default_encoder(), cfg)
 
 
