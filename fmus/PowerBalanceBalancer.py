@@ -7,7 +7,10 @@ and ``state`` (0 settling, 1 measuring, 2 updating, 3 done; fmus.ports.BALANCER_
 
 Per step doStep(t, h) the events set as inputs are handed to ``Balancer.update(t, events)``
 (the events carry their own times; t only closes a measurement window) and the returned
-injections become the outputs.
+injections become the outputs. With ``inputs_at_step_end`` (a Gauss-Seidel master that
+steps the encoders first) the events are complete up to t + h and the call is
+``update(t + h, events)``: with the encoders' flag of the same name, such a master
+reproduces the monolithic loop of models.closed_loop step for step.
 
 Parameters: ``method`` ("diagonal" eq. (17), "full" eq. (14) with A, "orders" the
 frequency-domain law), ``mu``, ``n_iterations``, ``settle_cycles``, ``average_cycles``,
@@ -61,6 +64,8 @@ class PowerBalanceBalancer(Adapter):
         for name in ("holes", "every", "generator_pulses", "downsample"):
             p(name, "Integer", "parameter", start=getattr(de, name),
               description=f"sensor tick geometry: {name} (as in the encoder)")
+        p("inputs_at_step_end", "Boolean", "parameter", start=False,
+          description="inputs set before doStep(t, h) are the events up to t + h (Gauss-Seidel master)")
         u0 = cfg.get("u_nominal_s", [0.0] * self.n_cyl)
         self._vr_u0 = np.array([p(name, "Real", "parameter", start=float(u), unit="s",
                                   description="initial injection duration")
@@ -108,11 +113,12 @@ class PowerBalanceBalancer(Adapter):
             u_min_s=engine.u_min_s, u_max_s=engine.u_max_s,
             estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder), **sens)
         self.balancer = Balancer(engine, config, self.values(self._vr_u0))
+        self.at_end = bool(v("inputs_at_step_end"))
         self._publish()
 
     def _step(self, t, h):
-        b = self.balancer
-        b.update(t, Events(*(self._slot_times(ch) for ch in CHANNELS)))
+        events = Events(*(self._slot_times(ch) for ch in CHANNELS))
+        self.balancer.update(t + h if self.at_end else t, events)
         self._publish()
 
     def _slot_times(self, ch):

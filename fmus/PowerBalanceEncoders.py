@@ -7,15 +7,17 @@ events found in the step and their times ``<ch>_t[1..S]`` [s] (unused slots 0). 
 events than S slots in one step is an error naming the channel.
 
 Inputs set before doStep(t, h) are the plant's values at t (FMI semantics, Jacobi masters
-such as libcosim); with ``inputs_at_step_end`` they are taken at t + h (a Gauss-Seidel
-master that steps the plant first). The encoder starts from the first sample it is
-given, so the first step reports no events; every later step reports the events crossed
-between the previous sample and this one (`models.sensors.Encoder.update`).
+such as libcosim): the encoder starts from the sample of the first step, which reports
+no events, and every later step reports the events crossed between the previous sample
+and this one (`models.sensors.Encoder.update`), one step late. With ``inputs_at_step_end``
+(a Gauss-Seidel master that steps the plant first) they are the values at t + h and the
+encoder starts at exitInitializationMode from the inputs set then, which must be the
+plant's initial outputs; each step then reports the events of (t, t + h].
 """
 
 import numpy as np
 
-from fmus.adapter import Adapter
+from fmus.adapter import Adapter, fmi_entry
 from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
 from models.errors import SimulationError
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
@@ -33,7 +35,9 @@ class PowerBalanceEncoders(Adapter):
         p("holes", "Integer", "parameter", start=d.holes, description="flywheel holes per revolution")
         p("every", "Integer", "parameter", start=d.every, description="a timer tick every `every`-th hole")
         p("timer_hz", "Real", "parameter", start=d.timer_hz, unit="Hz",
-          description="capture timer frequency that quantises the event times")
+          description="nominal capture timer frequency that quantises the event times")
+        p("timer_error_ppm", "Real", "parameter", start=d.timer_error_ppm,
+          description="actual frequency error of the timer [ppm]")
         p("generator_pulses", "Integer", "parameter", start=d.generator_pulses,
           description="generator encoder pulses per revolution")
         p("downsample", "Integer", "parameter", start=d.downsample,
@@ -71,11 +75,18 @@ class PowerBalanceEncoders(Adapter):
             rms = v(f"{shaft}_mark_error_rms")
             if rms != 0.0:
                 marks[f"{shaft}_mark_error_rad"] = random_mark_errors(per_rev, rms, v("mark_seed"))
-        self.config = EncoderConfig(**cfg, **marks, timer_hz=v("timer_hz"), jitter_s=v("jitter"),
+        self.config = EncoderConfig(**cfg, **marks, timer_hz=v("timer_hz"),
+                                    timer_error_ppm=v("timer_error_ppm"), jitter_s=v("jitter"),
                                     ideal=v("ideal"), seed=v("seed"), slots=self.slots)
         self.at_end = bool(v("inputs_at_step_end"))
         self.encoder = None
         self._publish(None)
+
+    @fmi_entry
+    def exit_initialization_mode(self):
+        super().exit_initialization_mode()
+        if self.at_end:
+            self.encoder = Encoder(self.config, self._t, *self._reals[self._vr_in])
 
     def _step(self, t, h):
         ts = t + h if self.at_end else t

@@ -117,6 +117,9 @@ def fmi_entry(method):
     """
     @functools.wraps(method)
     def call(self, *args):
+        if self._in_entry:                   # an entry point called by another one
+            return method(self, *args)
+        self._in_entry = True
         try:
             return method(self, *args)
         except Exception:
@@ -124,6 +127,8 @@ def fmi_entry(method):
                 for obj in (self, type(self), self.log_queue):
                     ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
             raise
+        finally:
+            self._in_entry = False
     return call
 
 
@@ -290,6 +295,7 @@ class Adapter(Fmi2Slave):
 
     # ------------------------------------------------------------------ lifecycle
     _in_init = False
+    _in_entry = False
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._t = float(start_time)

@@ -90,15 +90,19 @@ def test_encoder_reports_the_events_of_the_previous_sample_interval():
 
 
 def test_encoder_inputs_at_step_end_take_the_sample_time_t_plus_h():
-    enc = initialised(PowerBalanceEncoders(instance_name="e"), {}, strings={"inputs_at_step_end": True})
-    ref = Encoder(EncoderConfig(), 0.002, *shaft_trajectory(0.002))
-    for k, t in enumerate(np.arange(50) * 0.002):
+    enc = PowerBalanceEncoders(instance_name="e")
+    enc.setup_experiment(0.0)
+    enc.vars[enc._by_name["inputs_at_step_end"]].setter(True)
+    enc.enter_initialization_mode()
+    enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))        # the plant's initial outputs
+    enc.exit_initialization_mode()
+    ref = Encoder(EncoderConfig(), 0.0, *shaft_trajectory(0.0))
+    for t in np.arange(50) * 0.002:
         enc.set_real(vrs(enc, SHAFT), shaft_trajectory(t + 0.002))
         enc.do_step(t, 0.002)
-        if k:
-            ev = ref.update(t + 0.002, *shaft_trajectory(t + 0.002))
-            n = enc.get_integer(vrs(enc, ["gen_n"]))[0]
-            assert enc.get_real(vrs(enc, slot_times("gen", 8)))[:n] == ev.generator_s.tolist()
+        ev = ref.update(t + 0.002, *shaft_trajectory(t + 0.002))
+        n = enc.get_integer(vrs(enc, ["gen_n"]))[0]
+        assert n > 0 and enc.get_real(vrs(enc, slot_times("gen", 8)))[:n] == ev.generator_s.tolist()
 
 
 def test_encoder_slot_overflow_names_the_channel():

@@ -196,3 +196,46 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          cwd=FMUS_DIR.parent, timeout=120)
     assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
+
+
+def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(built_fmus):
+    """Plant, then encoders, then balancer, each fed its predecessor's outputs at t + h
+    (``inputs_at_step_end`` on encoders and balancer): the same per-step calls as
+    models.closed_loop.run_closed_loop, so the same result to the last bit. The step is a
+    binary fraction so that t + h in the FMU equals the loop's t0 + i h exactly."""
+    from models.closed_loop import injector_errors, run_closed_loop
+    h = 2.0 ** -9                                              # 1.953125 ms
+    gain = injector_errors(7, seed=3, gain_std=0.05)
+    cfg = build_config(built_fmus["PowerBalanceBalancer"])
+    engine = load_engine("w7l32")
+    result = run_closed_loop(
+        Plant(engine, 0.5, injector_gain=gain), EncoderConfig(),
+        BalancerConfig(mu=0.5, n_iterations=1, settle_cycles=0, average_cycles=1, a_J_per_s=cfg["a_J_per_s"],
+                       u_min_s=engine.u_min_s, u_max_s=engine.u_max_s), h_s=h, reference=False)
+
+    plant = Slave(built_fmus["PowerBalancePlant"], "plant")
+    enc = Slave(built_fmus["PowerBalanceEncoders"], "enc")
+    bal = Slave(built_fmus["PowerBalanceBalancer"], "bal")
+    plant.initialise(dict(zip(names("injector_gain", 7), gain)))
+    enc.initialise({"inputs_at_step_end": True}, dict(zip(SHAFT, plant.real(SHAFT))))
+    bal.initialise({"inputs_at_step_end": True, "settle_cycles": 0, "average_cycles": 1,
+                    "n_iterations": 1, "mu": 0.5})
+    slots = [slot_count(ch) for ch in CHANNELS], [t for ch in CHANNELS for t in slot_times(ch, 8)]
+    E_rows, u_rows, steps = [], [bal.real(names("u", 7))], 0
+    while bal.integer(["state"])[0] != 3:
+        plant.set_values(dict(zip(names("u", 7), bal.real(names("u", 7)))))
+        plant.step(h)
+        enc.set_values(dict(zip(SHAFT, plant.real(SHAFT))))
+        enc.step(h)
+        bal.set_values({**dict(zip(slots[0], enc.integer(slots[0]))), **dict(zip(slots[1], enc.real(slots[1])))})
+        bal.step(h)
+        steps += 1
+        if bal.integer(["state"])[0] in (2, 3):               # a window closed in this step
+            E_rows.append(bal.real(names("E", 7)))
+            u_rows.append(bal.real(names("u", 7)))
+    np.testing.assert_array_equal(np.array(E_rows), result.E_J)
+    np.testing.assert_array_equal(np.array(u_rows[:-1]), result.u_s)
+    assert steps * h == result.sim_time_s
+    assert not np.array_equal(result.u_s[0], result.u_s[1])
+    for s in (plant, enc, bal):
+        s.free()
