@@ -107,6 +107,7 @@ class Slave:
         self.component = None
         self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=_extract_once(info.path),
                              modelIdentifier=info.model_identifier, instanceName=name)
+        self._do_step = self.raw("fmi2DoStep")
 
     def raw(self, function: str):
         """The ctypes function ``function`` (argument types set by fmpy, status returned)."""
@@ -171,10 +172,6 @@ class Slave:
                     detail = f"last successful time {last.value:.9g} s"
             self.check(status, f"fmi2DoStep(h = {h:.9g} s)", detail)
 
-    def bind(self) -> None:
-        """Look up the hot-path functions once."""
-        self._do_step = self.raw("fmi2DoStep")
-
     def release(self) -> None:
         """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises."""
         if self.component is not None:
@@ -216,6 +213,11 @@ class Execution:
         self.system = system
         self.algorithm = ALGORITHMS[algorithm](order)
         self.recorder = recorder if recorder is not None else Recorder([])
+        for comp, name in self.recorder.variables:
+            var = system.variable(comp, name)
+            if var.type not in FMI_TYPES:
+                raise InputError(f"cannot record {comp}.{name}: it is a {var.type}; "
+                                 f"recordable types: {', '.join(FMI_TYPES)}")
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
         self.start_ns = round(system.start_time * 1e9)
@@ -244,7 +246,6 @@ class Execution:
                     self.slaves[comp.name].set_value(system.variable(comp.name, name), value)
             for slave in self.slaves.values():
                 slave.enter_initialization_mode()
-                slave.bind()
             self.wiring = Wiring(system, self.slaves)
             initialize(self.wiring, self.algorithm.order)
             for slave in self.slaves.values():
@@ -262,8 +263,6 @@ class Execution:
         groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
         for column, (comp, name) in enumerate(self.recorder.variables):
             var = self.system.variable(comp, name)
-            if var.type not in FMI_TYPES:
-                raise InputError(f"cannot record {comp}.{name}: type {var.type}")
             groups.setdefault((comp, var.type), []).append((var.value_reference, column))
         probes = []
         for (comp, kind), rows in groups.items():

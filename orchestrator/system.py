@@ -17,6 +17,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+import fmpy
 from fmpy.model_description import read_model_description
 
 from orchestrator.errors import InputError
@@ -101,7 +102,6 @@ class FMUInfo:
     guid: str
     model_identifier: str
     variables: Mapping[str, Variable]
-    can_handle_variable_step: bool
     once_per_process: bool
 
 
@@ -199,8 +199,11 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
         for v in md.modelVariables
     }
     cs = md.coSimulation
+    binary = f"binaries/{fmpy.platform}/{cs.modelIdentifier}{fmpy.sharedLibraryExtension}"
+    with zipfile.ZipFile(path) as zf:
+        if binary not in zf.namelist():
+            return None, [f"FMU {path.name!r} has no {binary} for this platform"]
     return FMUInfo(path, md.guid, cs.modelIdentifier, MappingProxyType(variables),
-                   bool(cs.canHandleVariableCommunicationStepSize),
                    bool(cs.canBeInstantiatedOnlyOncePerProcess)), []
 
 

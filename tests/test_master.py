@@ -5,7 +5,7 @@ import pytest
 from fmpy.util import read_csv, write_csv
 
 from orchestrator.algorithm import dependency_order
-from orchestrator.errors import CosimError
+from orchestrator.errors import CosimError, InputError
 from orchestrator.execution import Execution, FMUCallError, simulate
 from orchestrator.recorder import Recorder
 from orchestrator.system import Component, Connection, build_system
@@ -154,3 +154,8 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
     sparse = simulate(system, record=[("ramp", "steps")], record_interval=5 * H,
                       stop_when=("ramp", "steps", 7))
     np.testing.assert_array_equal(sparse["ramp.steps"], [0, 5, 7])  # final state kept
+
+
+def test_unknown_recorded_variable_is_refused_before_instantiation(fmus):
+    with pytest.raises(InputError, match="component 'integ' has no variable 'nope'"):
+        Execution(loop_system(fmus), recorder=Recorder([("integ", "nope")]))

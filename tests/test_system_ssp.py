@@ -40,7 +40,8 @@ def test_a_system_that_does_not_fit_is_refused_with_every_problem(fmus, tmp_path
              Component("ramp", fmus["ramp"]),
              Component("gone", tmp_path / "missing.fmu"),
              Component("old", fake_fmu(tmp_path / "fmi1.fmu", "1.0")),
-             Component("me", fake_fmu(tmp_path / "me.fmu", co_simulation=False))]
+             Component("me", fake_fmu(tmp_path / "me.fmu", co_simulation=False)),
+             Component("nobin", fake_fmu(tmp_path / "nobin.fmu"))]
     cons = [Connection(("integ", "x"), ("gain", "nonexistent")),     # missing port
             Connection(("gain", "y"), ("ramp", "y")),                 # output -> output
             Connection(("ramp", "steps"), ("integ", "u")),            # Integer -> Real
@@ -56,7 +57,8 @@ def test_a_system_that_does_not_fit_is_refused_with_every_problem(fmus, tmp_path
                 "'u' = 'text' is str; the variable is Real", "has no port 'nonexistent'",
                 "ramp.y has causality 'output'; the end of a connection must be input",
                 "type mismatch, Integer -> Real", "input gain.u is driven by 3 connections",
-                "a linear transformation needs Real ports", "component 'nobody' does not exist"]
+                "a linear transformation needs Real ports", "component 'nobody' does not exist",
+                "'nobin.fmu' has no binaries/linux64/Fake.so for this platform"]
     for fragment in expected:
         assert fragment in text, fragment
     assert len(info.value.problems) == len(expected)

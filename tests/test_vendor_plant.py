@@ -102,3 +102,16 @@ def test_balancing_converges_on_the_vendor_plant(setup):
         tables.work_motored_J / (tables.fuel_ref_kg * tables.work_comb_J_per_kg))), rel=0.05)
     assert res["balancer.state"][-1] == 3                         # done: four updates applied
     assert spread[-1] < 0.35 * spread[0]                          # true work spread down > 65 %
+
+
+def test_an_fmu_error_names_fmu_call_time_and_the_fmu_log(setup):
+    from orchestrator.execution import FMUCallError
+
+    fmus = setup[3]
+    system = build_system("bad", [Component("plant", fmus["plant"], {"Substeps": 0})], [],
+                          0.002, 1.0)
+    with pytest.raises(FMUCallError) as info:
+        simulate(system)
+    text = str(info.value)
+    assert info.value.status == "Error" and "plant: fmi2SetInteger('Substeps')" in text
+    assert "t = 0 s" in text and "Substeps must be >= 1" in text
