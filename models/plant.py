@@ -11,16 +11,25 @@ with J0 the cycle-mean inertia, the left side is linear with constant coefficien
 discretised exactly in modal coordinates (matrix exponential, first-order hold on f over
 each internal step). The right side holds everything nonlinear: cylinder gas torques
 (tabulated in crank angle, linear in the fuel of the cycle, models/cylinder.py),
-friction, the oscillating inertia J(theta) and its 1/2 J'(theta) phi'^2 term. It is
-handled over a block of internal steps by fixed-point sweeps (waveform relaxation),
-vectorised over the block: in modal coordinates the exact recursion of every mode is
-z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one cumulative sum per sweep.
+friction, the oscillating inertia J(theta) and its 1/2 J'(theta) phi'^2 term. With
+x'' = (F - C v - K x) / J(theta) from eq. (1) itself, f = rho (F - K x - C v) + K x + C v,
+rho = J0 / J(theta). f is found over a block of internal steps by fixed-point sweeps
+(waveform relaxation) vectorised over the block: in modal coordinates the exact
+recursion of every mode is z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one cumulative
+sum per sweep. The first guess of a block is the trajectory one cycle earlier (a cycle
+memory), so that a stationary run needs one or two sweeps per block.
 
 Injection: each cylinder's fuel is latched once per cycle at BDC before compression
-(theta_n = -pi), where its combustion part is zero, so a change of u acts from the next
-cycle on, like a real injector, and the true indicated work of a cycle is exactly
-W_motored + m_f W_comb_per_kg. The work of a cycle is published when its expansion
-stroke ends (theta_n = pi); the rest of the cycle does not depend on the fuel.
+(nominal crank angle theta_n = -pi), where its combustion part is zero, so a change of u
+acts from the next cycle on, like a real injector, and the true indicated work of a cycle
+is exactly W_motored + m_f W_comb_per_kg. The work of a cycle is published when its
+expansion stroke ends (theta_n = pi); the rest of the cycle does not depend on the fuel.
+
+Co-simulation steps: `advance(h)` with h a multiple of the internal step solves blocks
+of `block_s` ahead with the latest injection command and serves the following calls from
+that block while the command for the latches still ahead in it is unchanged (otherwise
+the block is solved again from the present). Every output is the state at the present
+time; results do not depend on the call pattern beyond the sweep tolerance.
 
 Angles follow docs/architecture.md: phi_f = 0 at t = 0 is cylinder 1's firing TDC, the
 flywheel turns 4 pi per cycle, generator angle with the same zero. Speeds [rad/s].
@@ -32,8 +41,9 @@ import math
 
 import numpy as np
 import scipy.linalg
+from scipy.interpolate import CubicSpline
 
-from models.cylinder import CYCLE, cylinder_tables, delivered_fuel_kg, injection_for_fuel_s
+from models.cylinder import CYCLE, THETA0, cylinder_tables, delivered_fuel_kg, injection_for_fuel_s
 from models.engine_data import EngineData, load_engine
 from models.errors import ModelError, SimulationError
 from models.shaft import shaft_matrices
@@ -51,6 +61,14 @@ def _phi12(x):
     return p1, p2
 
 
+class _Block:
+    """Solution over internal steps t0 + k dt, k = 0..m, and the events inside it."""
+
+    __slots__ = ("t0_ns", "dt", "m", "z", "fuel_start", "fuel_block", "fuel_cmd", "latch_k", "work_start",
+                 "work_block", "report_k", "power_start", "power_new", "boundary_k", "energy_start", "cum",
+                 "energy_at_boundary", "sweeps")
+
+
 class Plant:
     """Engine-generator plant stepped from t to t + h with given injection durations.
 
@@ -60,9 +78,10 @@ class Plant:
     load : fraction of rated power in (0, 1.1]; sets charge pressure and `u_nominal_s`
     injector_gain, injector_offset_kg : per-cylinder injector errors (n_cyl,), delivered
         fuel m_f = gain k (u - u_dead) + offset; ideal (1, 0) when None
-    step_s : internal step [s] (the step is h / ceil(h / step_s) inside `advance(h)`)
-    block_s : longest span solved by one set of fixed-point sweeps [s]
-    tol_speed : convergence of the sweeps, largest change of any speed [rad/s]
+    step_s : internal step [s]; a call advance(h) with h not a multiple of it uses
+        ceil(h / step_s) equal steps of h / ceil(h / step_s)
+    block_s : span solved by one set of fixed-point sweeps (and looked ahead) [s]
+    tol_speed : convergence of the sweeps, largest change of any crank speed [rad/s]
     max_sweeps : sweeps per block before a SimulationError
     n_grid : crank-angle grid points per cycle of the cylinder tables
     periodic_start : start on the periodic solution (harmonic balance) rather than at
@@ -70,7 +89,7 @@ class Plant:
     """
 
     def __init__(self, engine: EngineData | str, load: float, injector_gain=None, injector_offset_kg=None,
-                 *, step_s: float = 1e-4, block_s: float = 0.01, tol_speed: float = 1e-9,
+                 *, step_s: float = 1e-4, block_s: float = 0.01, tol_speed: float = 1e-7,
                  max_sweeps: int = 40, n_grid: int = 14401, periodic_start: bool = True):
         e = load_engine(engine) if isinstance(engine, str) else engine
         if not isinstance(e, EngineData):
@@ -80,56 +99,105 @@ class Plant:
         nc, n = e.n_cyl, e.n_mass
         self.gain = self._per_cylinder("injector_gain", injector_gain, 1.0, positive=True)
         self.offset_kg = self._per_cylinder("injector_offset_kg", injector_offset_kg, 0.0, positive=False)
-        if not (0 < step_s <= 1e-3):
-            raise ModelError(f"step_s = {step_s!r}; expected 0 < step_s <= 1e-3 s")
+        if not (1e-6 <= step_s <= 1e-3):
+            raise ModelError(f"step_s = {step_s!r}; expected 1e-6 <= step_s <= 1e-3 s")
         if not (step_s <= block_s <= 0.25 * e.cycle_s):
             raise ModelError(f"block_s = {block_s!r}; expected step_s <= block_s <= a quarter cycle ({0.25 * e.cycle_s:.4f} s)")
         if not (tol_speed > 0 and max_sweeps >= 2):
             raise ModelError(f"tol_speed = {tol_speed!r}, max_sweeps = {max_sweeps!r}; expected > 0 and >= 2")
         self.step_s, self.block_s, self.tol_speed, self.max_sweeps = step_s, block_s, tol_speed, max_sweeps
+        self._step_ns = int(round(step_s * _NS))
+        self._block_steps = max(1, int(block_s / step_s + 1e-9))
         self.tables = tab = cylinder_tables(e, load, n_grid)
         self.u_nominal_s = np.full(nc, float(injection_for_fuel_s(tab.fuel_ref_kg, e)))
-        self.w_s = e.omega_rad_s
-        self._cranks = np.array(e.crank_index)
+        self.w_s = w_s = e.omega_rad_s
+        self._cranks = cr = np.array(e.crank_index)
         self._tdc = e.tdc_rad
         self._fric = e.friction_torque_Nm
-        # ---- linear part in modal coordinates
+        # ---- linear part, modal coordinates: one mode of each complex-conjugate pair (weight 2)
         sm = shaft_matrices(e)
         self.matrices = sm
-        self._j_rot_c = e.inertia_kg_m2[self._cranks][:, None]
-        self._j0_c = sm.J[self._cranks][:, None]       # the J0 of the linear part (any J0 is exact if consistent)
         A = np.block([[np.zeros((n, n)), np.eye(n)], [-sm.K / sm.J[:, None], -sm.C / sm.J[:, None]]])
         lam, V = scipy.linalg.eig(A)
         if np.linalg.cond(V) > 1e8:
             raise ModelError(f"{e.source}: shaft state matrix is nearly defective (cond(V) = {np.linalg.cond(V):.1e})")
-        self._lam, self._V = lam, V
-        self._Vinv = np.linalg.inv(V)
+        upper, real = lam.imag > 0, lam.imag == 0
+        if upper.sum() != (lam.imag < 0).sum():
+            raise ModelError(f"{e.source}: shaft eigenvalues are not in conjugate pairs")
+        sel = upper | real
+        Vinv = np.linalg.inv(V)
+        self._lam = lam[sel]
+        self._V = V[:, sel] * np.where(real[sel], 1.0, 2.0)       # s = Re(V z) over the kept modes
+        self._Vinv = Vinv[sel]
         B = np.zeros((2 * n, nc))
-        B[n + self._cranks, np.arange(nc)] = 1.0 / sm.J[self._cranks]
+        B[n + cr, np.arange(nc)] = 1.0 / sm.J[cr]
         self._Wc = self._Vinv @ B
         g = e.generator_index
-        kc = np.hstack([sm.K[self._cranks], sm.C[self._cranks]])
-        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks, generator x, v
-        self._R = np.vstack([V[self._cranks], V[n + self._cranks], kc @ V, V[[g, n + g]]])
-        self._max_decay = float(np.max(-lam.real))
+        kc = np.hstack([sm.K[cr], sm.C[cr]])
+        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks; generator x, v after
+        self._R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V])
+        self._Rg = self._V[[g, n + g]]
         self._disc = {}
         self._grid_K, self._grid_C = e.grid_stiffness_Nm_rad, e.grid_damping_Nms_rad
-        seg_k, seg_c = e.stiffness_Nm_rad, e.damping_Nms_rad
-        self._seg_k, self._seg_c = seg_k, seg_c
+        self._seg_k, self._seg_c = e.stiffness_Nm_rad, e.damping_Nms_rad
+        # ---- per-cylinder tables in crank angle: T' = T_mot - friction - 1/2 J' w_s^2 + m_f T_comb,
+        #      J', rho = J0 / J(theta); cubic coefficients scaled to the unit interval
+        th = tab.theta
+        dth = float(th[1] - th[0])
+        self._inv_dth = 1.0 / dth
+        ns = th.size - 1
+        self._n_seg = ns
+        j0 = sm.J[cr]
+        j_rot = e.inertia_kg_m2[cr]
+
+        def coefs(values):
+            values = np.append(values[:-1], values[0])          # exactly periodic, as in the tables
+            c = CubicSpline(th, values, bc_type="periodic").c * (dth ** np.arange(3, -1, -1))[:, None]
+            return np.concatenate([c, c[:, :1]], axis=1)        # one spare segment for theta = 3 pi
+
+        self._c_base = coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2)
+        self._c_comb = coefs(tab.torque_comb_Nm_per_kg)
+        c_dj = coefs(tab.dj_osc_kg_m2)
+        self._coef = np.empty((12, nc * (ns + 1)))
+        for k in range(nc):
+            seg = slice(k * (ns + 1), (k + 1) * (ns + 1))
+            self._coef[1::3, seg] = c_dj
+            self._coef[2::3, seg] = coefs(j0[k] / (j_rot[k] + tab.j_osc_kg_m2))
+        self._cyl_offset = (np.arange(nc) * (ns + 1))[:, None]
+        self._coef_fuel = np.full(nc, np.nan)
+        # ---- cycle memory of the crank trajectories: the first guess of the sweeps
+        cycle_ns = e.cycle_s * _NS
+        self._n_mem = int(round(cycle_ns / self._step_ns))
+        self._mem_aligned = abs(self._n_mem * self._step_ns - cycle_ns) < 1e-3
+        self._mem = np.zeros((3 * nc, self._n_mem))
+        self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         # ---- operating point
         self._t_ns = 0
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
-        # cycle memory of the crank trajectories: the initial guess of the sweeps (see _block)
-        self._n_mem = max(1, round(e.cycle_s / step_s))
-        self._dt_mem = e.cycle_s / self._n_mem
-        self._mem = np.zeros((3 * nc, self._n_mem))
-        self._mem_ok = np.zeros(self._n_mem, dtype=bool)
+        self._phi0 = 0.0
         x0, v0 = self._initial_state(periodic_start)
         self._phi0 = -x0[e.flywheel_index]          # phi_grid0: phi_f(0) = 0
-        self._z = self._Vinv @ np.concatenate([x0, v0])
+        self._restart(self._Vinv @ np.concatenate([x0, v0]))
+        if periodic_start:
+            # shooting on the plant's own stepping: z(0) <- z(0) + (z(T) - z(0)) / (1 - mu(T)) per mode,
+            # so that the discrete solution starts on its periodic orbit (phi_f(0) stays within ~1e-6 rad)
+            mu_t = np.exp(self._lam * e.cycle_s)
+            for _ in range(2):
+                z_init = self._z.copy()
+                self.advance(e.cycle_s, self.u_nominal_s)
+                self._restart(z_init + (self._z - z_init) / (1.0 - mu_t))
+
+    def _restart(self, z):
+        """Set the state at t = 0 with the nominal fuel latched in every cylinder."""
+        e, tab = self.engine, self.tables
+        self._t_ns = 0
+        self._z = z
+        self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
         self.indicated_work_J = tab.work_motored_J + self.fuel_kg * tab.work_comb_J_per_kg
-        self.mean_power_W = float(np.sum(self.indicated_work_J) / e.cycle_s - nc * self._fric * CYCLE / e.cycle_s)
+        self.mean_power_W = float(np.sum(self.indicated_work_J) / e.cycle_s - e.n_cyl * self._fric * CYCLE / e.cycle_s)
         self._cycle_energy_J = 0.0        # grid energy since the start of the current cycle
+        self._blk = None                  # block being served and the present index in it
+        self._k = 0
         self.last_sweeps = 0
 
     # ------------------------------------------------------------ setup helpers
@@ -143,46 +211,53 @@ class Plant:
         bad = ~np.isfinite(a) | ((a <= 0) if positive else False)
         if np.any(bad):
             i = int(np.argmax(bad))
-            raise ModelError(f"{field}[{i + 1}] = {a[i]!r}; expected a {'positive ' if positive else ''}finite value")
+            raise ModelError(f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value")
         return a.copy()
 
-    def _forcing(self, t, x_c, v_c, x_f0):
-        """Right side f at the cranks for trajectories (n_cyl, m): gas, friction, inertia terms."""
-        theta = self.w_s * t - self._tdc[:, None] - x_f0 + x_c
-        tv = self.tables.evaluate(theta)
-        tm, tcb, jo, djo = tv[..., 0], tv[..., 1], tv[..., 2], tv[..., 3]
-        F = tm + self.fuel_kg[:, None] * tcb - self._fric - 0.5 * djo * (self.w_s + v_c) ** 2
-        return F, jo
+    def _set_fuel_tables(self, fuel):
+        """Fold the fuel of each cylinder into its torque table (only where it changed)."""
+        ns1 = self._n_seg + 1
+        for k in np.flatnonzero(fuel != self._coef_fuel):
+            self._coef[0::3, k * ns1:(k + 1) * ns1] = self._c_base + fuel[k] * self._c_comb
+        self._coef_fuel = fuel.copy()
+
+    def _forcing(self, theta, v_c, kxc):
+        """Right side f = rho (F - K x - C v) + K x + C v at the cranks for crank angles `theta` (n_cyl, m)."""
+        u = np.mod(theta - THETA0, CYCLE) * self._inv_dth
+        i = u.astype(np.intp)
+        s = u - i
+        c = np.take(self._coef, i + self._cyl_offset, axis=1)
+        tp, dj, rho = ((c[0:3] * s + c[3:6]) * s + c[6:9]) * s + c[9:12]
+        F = tp - dj * v_c * (self.w_s + 0.5 * v_c)
+        return rho * (F - kxc) + kxc
 
     def _initial_state(self, periodic):
         """Static twist under the mean torque, plus (if `periodic`) the periodic response by harmonic balance."""
         e, sm = self.engine, self.matrices
-        n, nc = e.n_mass, e.n_cyl
+        n = e.n_mass
+        c = self._cranks
         mean_t = (self.tables.work_motored_J + self.fuel_kg * self.tables.work_comb_J_per_kg) / CYCLE - self._fric
         f0 = np.zeros(n)
-        f0[self._cranks] = mean_t
+        f0[c] = mean_t
         x_static = np.linalg.solve(sm.K, f0)
         if not periodic:
             return x_static, np.zeros(n)
+        self._set_fuel_tables(self.fuel_kg)
         nh = 4096
         t = np.arange(nh) * (e.cycle_s / nh)
         w = 2 * np.pi * np.fft.rfftfreq(nh, e.cycle_s / nh)
         H = -w[:, None, None] ** 2 * np.diag(sm.J) + 1j * w[:, None, None] * sm.C + sm.K
         x = np.repeat(x_static[:, None], nh, axis=1)
         v = np.zeros((n, nh))
-        a = np.zeros((n, nh))
-        c = self._cranks
-        for _ in range(4):
-            F, jo = self._forcing(t[None, :], x[c], v[c], x[e.flywheel_index, 0])
+        for _ in range(5):
+            theta = self.w_s * t - self._tdc[:, None] + x[c] - x[e.flywheel_index, 0]
             f = np.zeros((n, nh))
-            f[c] = F - (self._j_rot_c + jo - self._j0_c) * a[c]
+            f[c] = self._forcing(theta, v[c], sm.K[c] @ x + sm.C[c] @ v)
             X = np.linalg.solve(H, np.fft.rfft(f, axis=1).T[:, :, None])[:, :, 0].T
             x = np.fft.irfft(X, nh, axis=1)
             v = np.fft.irfft(1j * w * X, nh, axis=1)
-            a = np.fft.irfft(-w**2 * X, nh, axis=1)
-        # resample the periodic solution onto the cycle memory
         nm = self._n_mem
-        if nm % 2 == 0 and nm < nh:
+        if self._mem_aligned and nm % 2 == 0 and nm < nh:        # fill the cycle memory
             Xm = X[:, : nm // 2 + 1] * (nm / nh)
             xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
             self._mem[:] = np.vstack([xm[c], vm[c], sm.K[c] @ xm + sm.C[c] @ vm])
@@ -190,16 +265,21 @@ class Plant:
         return x[:, 0], v[:, 0]
 
     def _discretisation(self, dt, m):
-        """Cached (P, Q, beta0, beta1) for m internal steps of dt: mu^k, mu^-(j+1) and first-order-hold weights."""
-        key = (round(dt * 1e15), m)
+        """Cached mu^k (k = 0..m), beta0 mu^-(j+1), beta1 mu^-(j+1) (j < m) and k dt for m steps of dt."""
+        key = (dt, m)
         d = self._disc.get(key)
         if d is None:
             x = self._lam * dt
             p1, p2 = _phi12(x)
             k = np.arange(m + 1)
             P = np.exp(np.outer(x, k))
+            if np.max(np.abs(P[:, -1])) < 1e-12:
+                raise ModelError(f"block of {m} steps of {dt:.3e} s is too long for the fastest decaying mode; "
+                                 "reduce block_s")
             Q = np.exp(-np.outer(x, k[1:]))
-            d = (P, Q, (dt * (p1 - p2))[:, None], (dt * p2)[:, None], dt * k)
+            d = (P[:, 1:], (dt * (p1 - p2))[:, None] * Q, (dt * p2)[:, None] * Q, dt * k)
+            if len(self._disc) > 64:
+                self._disc.clear()
             self._disc[key] = d
         return d
 
@@ -207,117 +287,169 @@ class Plant:
     def advance(self, h: float, u_s) -> None:
         """Advance the plant from t to t + h [s] with injection durations `u_s` (n_cyl,) [s].
 
-        Raises ModelError for bad h or u, SimulationError (with the simulated time and the
-        quantity) if the state becomes non-finite, diverges or the sweeps do not converge.
+        The command applies to the fuel latches in (t, t + h]. Raises ModelError for bad h
+        or u, SimulationError (with the simulated time and the quantity) if the state becomes
+        non-finite, diverges or the sweeps do not converge.
         """
         e = self.engine
         u = np.asarray(u_s, dtype=float)
         if u.shape != (e.n_cyl,):
             raise ModelError(f"u_s has shape {u.shape}; expected ({e.n_cyl},), one injection duration per cylinder")
-        bad = ~np.isfinite(u) | (u < e.u_min_s) | (u > e.u_max_s)
-        if bad.any():
-            i = int(np.argmax(bad))
+        if not (np.all(u >= e.u_min_s) and np.all(u <= e.u_max_s)):      # also catches NaN
+            i = int(np.argmax(~((u >= e.u_min_s) & (u <= e.u_max_s))))
             raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
-        h_ns = int(round(h * _NS))
-        if not (h_ns > 0 and math.isfinite(h)):
+        h_ns = int(round(h * _NS)) if math.isfinite(h) else 0
+        if h_ns <= 0:
             raise ModelError(f"h = {h!r}; expected a positive step [s]")
         fuel_cmd = delivered_fuel_kg(u, e, self.gain, self.offset_kg)
-        n_steps = max(1, math.ceil(h_ns / (self.step_s * _NS) - 1e-9))
-        dt = h_ns / n_steps / _NS
-        per_block = max(1, min(n_steps, int(self.block_s / dt + 1e-9)))
-        done = 0
-        while done < n_steps:
-            m = min(per_block, n_steps - done)
-            t0 = (self._t_ns + round(done * h_ns / n_steps)) / _NS
-            self._block(t0, dt, m, fuel_cmd)
-            done += m
-        self._t_ns += h_ns
+        if h_ns % self._step_ns == 0:
+            steps = h_ns // self._step_ns
+            dt = self._step_ns / _NS
+            while steps:
+                blk, k = self._blk, self._k
+                if blk is None or blk.dt != dt or k == blk.m or self._stale(blk, k, fuel_cmd):
+                    self._blk = blk = self._solve(self._present(), dt, self._block_steps, fuel_cmd)
+                    self._k = k = 0
+                take = min(steps, blk.m - k)
+                self._k = k + take
+                self._t_ns += take * self._step_ns
+                steps -= take
+        else:
+            n_steps = math.ceil(h_ns / self._step_ns)
+            dt = h_ns / n_steps / _NS
+            t_start, done = self._t_ns, 0
+            while done < n_steps:
+                m = min(self._block_steps, n_steps - done)
+                self._blk = self._solve(self._present(), dt, m, fuel_cmd)
+                self._k = m
+                done += m
+                self._t_ns = t_start + round(done * h_ns / n_steps)
+            self._t_ns = t_start + h_ns
+        self._publish()
 
-    def _block(self, t0, dt, m, fuel_cmd):
-        e = self.engine
-        nc = e.n_cyl
-        P, Q, b0, b1, tk = self._discretisation(dt, m)
+    def _stale(self, blk, k, fuel_cmd):
+        """True if a latch still ahead in the block was solved with another command."""
+        ahead = blk.latch_k > k
+        return bool(ahead.any()) and bool(np.any(blk.fuel_cmd[ahead] != fuel_cmd[ahead]))
+
+    def _present(self):
+        """(t [ns], z, fuel, work, mean power, cycle energy) now: the start of a new block."""
+        if self._blk is not None:
+            self._publish()
+        return (self._t_ns, self._z, self.fuel_kg, self.indicated_work_J, self.mean_power_W,
+                self._cycle_energy_J)
+
+    def _publish(self):
+        """Set the visible state from the block at the present index."""
+        blk, k = self._blk, self._k
+        self._z = blk.z[:, k]
+        self.fuel_kg = np.where(blk.latch_k <= k, blk.fuel_block, blk.fuel_start)
+        self.indicated_work_J = np.where(blk.report_k <= k, blk.work_block, blk.work_start)
+        if k >= blk.boundary_k:
+            self.mean_power_W = blk.power_new
+            self._cycle_energy_J = float(blk.cum[k] - blk.energy_at_boundary)
+        else:
+            self.mean_power_W = blk.power_start
+            self._cycle_energy_J = float(blk.energy_start + blk.cum[k])
+
+    def _event_index(self, t0, dt, m, angle):
+        """Grid index (1..m) of the first point at or after the nominal crank angle `angle` (mod 4 pi)
+        of each cylinder in (t0, t0 + m dt]; m + 1 where it is not crossed."""
+        th0 = self.w_s * t0 - self._tdc - angle
+        th1 = th0 + self.w_s * m * dt
+        j = np.floor(th1 / CYCLE)
+        crossed = j > np.floor(th0 / CYCLE)
+        tc = (j * CYCLE - th0) / self.w_s
+        k = np.clip(np.ceil(tc / dt - 1e-9), 1, m).astype(np.intp)
+        return np.where(crossed, k, m + 1)
+
+    def _solve(self, present, dt, m, fuel_cmd):
+        """Solve one block of m steps of dt from the present state with command `fuel_cmd`."""
+        t0_ns, z0, fuel_start, work_start, power_start, energy_start = present
+        t0 = t0_ns / _NS
+        e, nc = self.engine, self.engine.n_cyl
+        P1, Qb0, Qb1, tk = self._discretisation(dt, m)
         t = t0 + tk
-        t1 = t[-1]
-        # fuel latch at theta_n = -pi and work report at theta_n = pi (nominal angles w_s t - tdc)
-        th0 = self.w_s * t0 - self._tdc
-        th1 = self.w_s * t1 - self._tdc
-        latch = np.floor((th1 + math.pi) / CYCLE) > np.floor((th0 + math.pi) / CYCLE)
-        report = np.floor((th1 - math.pi) / CYCLE) > np.floor((th0 - math.pi) / CYCLE)
-        if latch.any():
-            self.fuel_kg = np.where(latch, fuel_cmd, self.fuel_kg)
-        z0 = self._z
+        blk = _Block()
+        blk.t0_ns, blk.dt, blk.m = t0_ns, dt, m
+        blk.fuel_start, blk.fuel_cmd, blk.work_start = fuel_start, fuel_cmd, work_start
+        blk.power_start, blk.energy_start = power_start, energy_start
+        blk.latch_k = self._event_index(t0, dt, m, -math.pi)
+        blk.report_k = self._event_index(t0, dt, m, math.pi)
+        fuel = np.where(blk.latch_k <= m, fuel_cmd, fuel_start)
+        blk.fuel_block = fuel
+        tab = self.tables
+        blk.work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
+        self._set_fuel_tables(fuel)
         R = self._R
         y = (R @ z0).real
         if not np.isfinite(y).all():
             self._fail(t[:1], y[:, None], "state at the start of the step")
-        # initial guess: the trajectory one cycle earlier (cycle memory), shifted to the
-        # present start, where the memory is aligned and filled; else constant speeds
-        i0, di = t0 / self._dt_mem, dt / self._dt_mem
+        base = self.w_s * t - self._tdc[:, None] + self._phi0
+        # first guess: the trajectory one cycle earlier, shifted to the present start; else constant speeds
         mem_idx = None
-        if abs(i0 - round(i0)) < 1e-6 and abs(di - round(di)) < 1e-9:
-            mem_idx = (round(i0) + round(di) * np.arange(m + 1)) % self._n_mem
+        if self._mem_aligned and round(dt * _NS) == self._step_ns:
+            i0 = t0_ns // self._step_ns
+            mem_idx = (i0 + np.arange(m + 1)) % self._n_mem
         if mem_idx is not None and self._mem_ok[mem_idx].all():
             guess = self._mem[:, mem_idx]
-            guess += (y[:3 * nc] - guess[:, 0])[:, None]
+            guess += (y - guess[:, 0])[:, None]
             x_c, v_c, kxc = guess[:nc], guess[nc:2 * nc], guess[2 * nc:]
         else:
             x_c = y[:nc, None] + y[nc:2 * nc, None] * tk
             v_c = np.repeat(y[nc:2 * nc, None], m + 1, axis=1)
-            kxc = np.repeat(y[2 * nc:3 * nc, None], m + 1, axis=1)
-        x_f0 = -self._phi0
-        vel_prev = v_c
+            kxc = np.repeat(y[2 * nc:, None], m + 1, axis=1)
         z = np.empty((z0.size, m + 1), dtype=complex)
         z[:, 0] = z0
+        z0c = z0[:, None]
         for sweep in range(1, self.max_sweeps + 1):
-            F, jo = self._forcing(t, x_c, v_c, x_f0)
-            r = (jo + self._j_rot_c - self._j0_c) / (jo + self._j_rot_c)
-            f = F - r * (F - kxc)
+            f = self._forcing(base + x_c, v_c, kxc)
             g = self._Wc @ f
-            w = b0 * g[:, :-1] + b1 * g[:, 1:]
-            z[:, 1:] = P[:, 1:] * (z0[:, None] + np.cumsum(Q * w, axis=1))
+            acc = np.cumsum(Qb0 * g[:, :-1] + Qb1 * g[:, 1:], axis=1)
+            acc += z0c
+            np.multiply(P1, acc, out=z[:, 1:])
             y = (R @ z).real
-            x_c, v_c, kxc = y[:nc], y[nc:2 * nc], y[2 * nc:3 * nc]
-            change = np.max(np.abs(v_c - vel_prev))
-            if not math.isfinite(change):
-                self._fail(t, y, "state")
-            if change < self.tol_speed:
-                break
-            vel_prev = v_c
+            change = np.max(np.abs(y[nc:2 * nc] - v_c))
+            x_c, v_c, kxc = y[:nc], y[nc:2 * nc], y[2 * nc:]
+            if not change < self.tol_speed:
+                if not math.isfinite(change):
+                    self._fail(t, y, "crank state")
+                continue
+            break
         else:
-            raise SimulationError(f"t = {t1:.6f} s: fixed-point sweeps on the crank speeds did not converge "
+            raise SimulationError(f"t = {t[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
                                   f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
-        self.last_sweeps = sweep
-        self._z = z[:, -1].copy()
+        blk.sweeps = self.last_sweeps = sweep
+        if np.max(np.abs(v_c)) > 0.2 * self.w_s:
+            self._fail(t, y, "crank speed deviation")
+        blk.z = z
         if mem_idx is not None:
-            self._mem[:, mem_idx] = y[:3 * nc]
+            self._mem[:, mem_idx] = y
             self._mem_ok[mem_idx] = True
-        vmax = np.max(np.abs(v_c))
-        if vmax > 0.2 * self.w_s:
-            self._fail(t, y, "speed deviation")
         # energy into the grid (trapezoid over the block) and the cycle mean power
-        xg, vg = y[3 * nc], y[3 * nc + 1]
+        xg, vg = (self._Rg @ z).real
         p_grid = (self._grid_K * xg + self._grid_C * vg) * (self.w_s + vg)
-        cum = np.concatenate(([0.0], np.cumsum(0.5 * (p_grid[1:] + p_grid[:-1]) * dt)))
+        cum = np.empty(m + 1)
+        cum[0] = 0.0
+        np.cumsum(0.5 * dt * (p_grid[1:] + p_grid[:-1]), out=cum[1:])
+        blk.cum = cum
         cyc = e.cycle_s
-        k0, k1 = math.floor(t0 / cyc + 1e-12), math.floor(t1 / cyc + 1e-12)
-        if k1 > k0:
-            tb = k1 * cyc
+        j0, j1 = math.floor(t0 / cyc + 1e-12), math.floor(t[-1] / cyc + 1e-12)
+        if j1 > j0:
+            tb = j1 * cyc
             at_b = float(np.interp(tb, t, cum))
-            self.mean_power_W = (self._cycle_energy_J + at_b) / cyc
-            self._cycle_energy_J = cum[-1] - at_b
+            blk.boundary_k = min(m, max(1, math.ceil((tb - t0) / dt - 1e-9)))
+            blk.power_new = (energy_start + at_b) / cyc
+            blk.energy_at_boundary = at_b
         else:
-            self._cycle_energy_J += cum[-1]
-        if report.any():
-            tab = self.tables
-            self.indicated_work_J = np.where(report, tab.work_motored_J + self.fuel_kg * tab.work_comb_J_per_kg,
-                                             self.indicated_work_J)
+            blk.boundary_k, blk.power_new, blk.energy_at_boundary = m + 1, power_start, 0.0
+        return blk
 
     def _fail(self, t, y, what):
         bad = ~np.isfinite(y) | (np.abs(y) > 0.2 * self.w_s)
         k = int(np.argmax(bad.any(axis=0)))
-        raise SimulationError(f"t = {t[k]:.6f} s: {what} is not finite or diverged (largest |value| "
-                              f"{np.nanmax(np.abs(np.where(np.isfinite(y), y, np.inf)[:, k])):.3e})")
+        col = np.abs(np.where(np.isfinite(y[:, k]), y[:, k], np.inf))
+        raise SimulationError(f"t = {t[k]:.6f} s: {what} is not finite or diverged (largest |value| {col.max():.3e})")
 
     # ------------------------------------------------------------ outputs
     @property
@@ -383,15 +515,16 @@ class Plant:
         return tv[:, 0] + self.fuel_kg * tv[:, 1]
 
     def get_state(self) -> dict:
-        """Complete state (copies), for FMU get/set state."""
+        """Complete state (copies), for FMU get/set state; restoring it reproduces a run exactly."""
         x, v = self._state
         return {"t_ns": self._t_ns, "x": x, "v": v, "z": self._z.copy(), "fuel_kg": self.fuel_kg.copy(),
                 "indicated_work_J": self.indicated_work_J.copy(), "mean_power_W": self.mean_power_W,
                 "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0,
+                "block": self._blk, "block_index": self._k,
                 "memory": self._mem.copy(), "memory_ok": self._mem_ok.copy()}
 
     def set_state(self, s: dict) -> None:
-        """Restore a state from `get_state` of a plant with the same engine.
+        """Restore a state from `get_state` of a plant with the same engine and options.
 
         The modal state `z` is restored exactly when present; otherwise it is rebuilt from `x`, `v`.
         """
@@ -408,5 +541,9 @@ class Plant:
         self.mean_power_W = float(s["mean_power_W"])
         self._cycle_energy_J = float(s["cycle_energy_J"])
         self._phi0 = float(s["phi_grid0"])
-        self._mem[:] = s["memory"]
-        self._mem_ok[:] = s["memory_ok"]
+        # a block is never modified after it is solved, so it can be shared
+        self._blk = s.get("block") if z is not None else None
+        self._k = int(s.get("block_index", 0)) if self._blk is not None else 0
+        if "memory" in s:
+            self._mem[:] = s["memory"]
+            self._mem_ok[:] = s["memory_ok"]
