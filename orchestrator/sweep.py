@@ -33,7 +33,6 @@ same draws, so grid values are compared on the same random cases).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import dataclasses
 import difflib
@@ -400,7 +399,8 @@ def execute_run(task: dict) -> dict:
     """Run one sweep run on whatever process calls it (a dask worker); never raises.
 
     Validates the scenario table, runs it in the chosen master inside a temporary folder
-    and returns ``{"row": ..., "summary": ...}``: the result row (see
+    (the master builds the FMUs on this host or takes them from the build cache, whose
+    concurrent builds are safe) and returns ``{"row": ..., "summary": ...}``: the result row (see
     :mod:`orchestrator.sweep_results`) and the run's summary.json contents (None if it
     failed). Any exception becomes ``status = "failed"`` with its message, so one bad run
     does not stop the sweep. Nothing is written outside the temporary folder, so the
@@ -413,9 +413,6 @@ def execute_run(task: dict) -> dict:
 
         scenario = scn.scenario_from_dict(task["scenario"], name=task["name"],
                                           source=task["name"], base_dir=Path(task["base_dir"]))
-        if task["master"] != "monolithic":
-            with _fmu_build_lock():
-                runner.build_fmus()        # built once per host, then taken from the cache
         with tempfile.TemporaryDirectory(prefix="powerbalance-sweep-") as tmp:
             runner.run_scenario(scenario, Path(tmp), master=task["master"], progress=False,
                                 figures=False)
@@ -427,18 +424,6 @@ def execute_run(task: dict) -> dict:
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     row["run_wall_s"] = time.perf_counter() - started
     return {"row": row, "summary": summary}
-
-
-def _fmu_build_lock():
-    """A cluster-wide lock per host around the FMU build, so that the worker processes of
-    one machine do not build into the same cache at once; no lock outside a dask worker."""
-    from distributed import Lock, get_worker
-
-    try:
-        get_worker()
-    except ValueError:
-        return contextlib.nullcontext()
-    return Lock(f"powerbalance-fmu-build-{socket.gethostname()}")
 
 
 # ----------------------------------------------------------------------------- the sweep

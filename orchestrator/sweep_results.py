@@ -109,7 +109,8 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
     reduction = np.array([r["std_reduction"] for r in ok])
     files = []
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(reduction, bins=min(30, max(5, len(ok) // 3)), color="tab:blue", alpha=0.8)
+    ax.hist(reduction, bins=min(30, max(5, len(ok) // 3)), color="tab:blue", alpha=0.8,
+            edgecolor="white")
     ax.axvline(np.median(reduction), color="k", ls="--",
                label=f"median {np.median(reduction):.3f}")
     ax.axvline(PAPER_REDUCTION, color="tab:red", ls=":",

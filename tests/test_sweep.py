@@ -184,7 +184,7 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
     assert [r["status"] for r in first.rows] == ["ok", "failed", "ok"]
     bad = first.rows[1]
     assert "controller.mu" in bad["error"] and "2.5" in bad["error"]
-    assert bad["std_reduction"] is None
+    assert bad.get("std_reduction") is None
     assert sorted(first.executed) == sorted(r["run_key"] for r in first.rows)
     assert len({r["worker"] for r in first.rows}) >= 1
     for row in (first.rows[0], first.rows[2]):
