@@ -109,9 +109,9 @@ def main(argv=None) -> int:
                   "encoders": {"timer_hz": DEFAULT_TIMER_HZ},
                   "balancer": {"n_iterations": args.iterations, "a": a}}
         record = [("balancer", f"E[{i}]") for i in range(1, n + 1)] + [("balancer", "state")]
-        gs = write_default_ssp(Path(tmp) / "gs.ssp", fmus, sim_s + 0.5, {
-            **params, "encoders": {**params["encoders"], "inputs_at_step_end": True}}, h)
-        jac = write_default_ssp(Path(tmp) / "jacobi.ssp", fmus, sim_s + 4 * h, params, h)
+        gs = write_default_ssp(Path(tmp) / "gs.ssp", fmus, sim_s + 0.5, params, h)
+        jac = write_default_ssp(Path(tmp) / "jacobi.ssp", fmus, sim_s + 4 * h, params, h,
+                                algorithm="jacobi")
         every = 10 * h   # E changes only when a measurement window closes
         runs = {}
         runs["this master, Gauss-Seidel"] = best_of(args.repeat, lambda: simulate(

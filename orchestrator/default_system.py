@@ -26,6 +26,9 @@ from orchestrator.system import (Component, Connection, SystemError, build_syste
 
 ROLES = ("plant", "encoders", "balancer")
 
+#: Boolean parameter of our encoders and balancer FMUs: inputs are values at t + h
+TIMING_PARAMETER = "inputs_at_step_end"
+
 #: default communication step [s] (the co-simulation contract, docs/architecture.md)
 DEFAULT_STEP_S = 0.002
 
@@ -68,7 +71,7 @@ def _transformed(start, end, start_var, end_var, port_map, start_is_plant) -> Co
 
 def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
                    step_size: float = DEFAULT_STEP_S, port_map: PortMap | None = None,
-                   name: str = "powerbalance"):
+                   name: str = "powerbalance", algorithm: str = "gauss-seidel"):
     """Build and validate the default system.
 
     Parameters
@@ -83,6 +86,12 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
         Communication step [s].
     port_map : PortMap, mapping or None
         Renames and unit conversions for a third-party plant (a mapping is the names).
+    algorithm : {"gauss-seidel", "jacobi"}
+        The master algorithm the system is for. Our encoders and balancer FMUs take their
+        inputs as values at t (Jacobi, FMI semantics) unless their Boolean parameter
+        ``TIMING_PARAMETER`` is set, which Gauss-Seidel (plant -> encoders -> balancer,
+        inputs at t + h) needs; it is set here unless ``parameters`` set it.
+        libcosim and other SSP tools run Jacobi: write their systems with "jacobi".
 
     Raises
     ------
@@ -131,12 +140,18 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
                  for v in plant.values() if v.causality == "input" and v.name not in driven]
     if problems:
         raise SystemError(name, problems)
-    components = [Component(role, Path(fmus[role]), dict(parameters.get(role, {})))
-                  for role in ROLES]
-    return build_system(name, components, connections, step_size, stop_time)
+    components = []
+    for role in ROLES:
+        values = dict(parameters.get(role, {}))
+        if TIMING_PARAMETER in infos[role].variables:
+            values.setdefault(TIMING_PARAMETER, algorithm == "gauss-seidel")
+        components.append(Component(role, Path(fmus[role]), values))
+    return build_system(name, components, connections, step_size, stop_time,
+                        algorithm=algorithm)
 
 
 def write_default_ssp(path, fmus, stop_time, parameters=None, step_size=DEFAULT_STEP_S,
-                      port_map=None) -> Path:
+                      port_map=None, algorithm: str = "gauss-seidel") -> Path:
     """Build the default system and write it as an SSP 1.0 archive at ``path``."""
-    return write_ssp(default_system(fmus, stop_time, parameters, step_size, port_map), path)
+    return write_ssp(default_system(fmus, stop_time, parameters, step_size, port_map,
+                                    algorithm=algorithm), path)

@@ -2,7 +2,7 @@
 
 Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error)::
 
-    ex = Execution(system, algorithm="gauss-seidel", recorder=Recorder(...))
+    ex = Execution(system, algorithm=None, recorder=Recorder(...))  # None: system.algorithm
     ex.initialize()   # instantiate, setupExperiment, parameters and start values,
                       # enterInitializationMode, input propagation, exitInitializationMode
     ex.run_until(t)   # doStep(t_k, h) with t_k = k h from integer nanoseconds
@@ -196,14 +196,16 @@ class Execution:
     Parameters
     ----------
     system : System
-    algorithm : {"gauss-seidel", "jacobi"}
+    algorithm : {"gauss-seidel", "jacobi"} or None
+        None: the one the system is built for (``system.algorithm``).
     recorder : Recorder or None
     order : list of str or None
         Stepping order; default `orchestrator.algorithm.dependency_order`.
     """
 
-    def __init__(self, system, algorithm: str = "gauss-seidel", recorder: Recorder | None = None,
+    def __init__(self, system, algorithm: str | None = None, recorder: Recorder | None = None,
                  order=None):
+        algorithm = system.algorithm if algorithm is None else algorithm
         if algorithm not in ALGORITHMS:
             raise InputError(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
         names = [c.name for c in system.components]
@@ -351,7 +353,7 @@ class Execution:
         return self.recorder.result()
 
 
-def simulate(system, algorithm: str = "gauss-seidel", record=(), record_interval=None,
+def simulate(system, algorithm: str | None = None, record=(), record_interval=None,
              result_file=None, stop_time=None, order=None, stop_when=None) -> np.ndarray:
     """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
 

@@ -13,6 +13,7 @@ C++ (step 0 is the initialised state), so no Python runs between steps.
 from __future__ import annotations
 
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32, c_void_p
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,8 @@ from libcosimpy.CosimObserver import CosimObserver
 from orchestrator.errors import CosimError, InputError
 from orchestrator.recorder import Recorder
 from orchestrator.ssp import SSD_NAME, read_ssp, unpack_ssp
+
+log = logging.getLogger(__name__)
 
 _SAMPLES = {
     "Real": ("cosim_observer_slave_get_real_samples", c_double, CosimVariableType.REAL),
@@ -69,6 +72,9 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
     """
     ssd = ssd_path(path)
     system = read_ssp(ssd, stop_time=stop_time)  # validates, gives types and value references
+    if system.algorithm != "jacobi":
+        log.warning("%s is built for %s; libcosim's fixed-step algorithm is Jacobi",
+                    ssd, system.algorithm)
     recorder = Recorder(record, record_interval)
     recorder.open(system.step_size)
     n_steps = round((system.stop_time - system.start_time) / system.step_size)

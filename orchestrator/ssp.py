@@ -8,7 +8,8 @@ in ``ssd:Units``. SSP 1.0 has no element for the communication step, so it is wr
 twice as annotations of ``ssd:DefaultExperiment``: libcosim's
 ``osp:FixedStepAlgorithm baseStepSize`` under ``com.opensimulationplatform`` (so that
 ``libcosimpy.CosimExecution.from_ssp_file`` runs it) and this project's own
-``pb:Master stepSize`` under ``org.powerbalance``.
+``pb:Master stepSize algorithm`` under ``org.powerbalance`` (with the algorithm the system
+is built for: gauss-seidel or jacobi).
 """
 from __future__ import annotations
 
@@ -140,7 +141,8 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
     algorithm = ET.SubElement(osp, _q("osp", "Algorithm"))
     ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=repr(system.step_size))
     own = ET.SubElement(annotations, _q("ssc", "Annotation"), type="org.powerbalance")
-    ET.SubElement(own, _q("pb", "Master"), stepSize=repr(system.step_size))
+    ET.SubElement(own, _q("pb", "Master"), stepSize=repr(system.step_size),
+                  algorithm=system.algorithm)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
@@ -200,6 +202,11 @@ def _read_parameter_set(root) -> dict:
     return values
 
 
+def _algorithm(root) -> str:
+    el = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/pb:Master", NS)
+    return el.get("algorithm", "gauss-seidel") if el is not None else "jacobi"
+
+
 def _step_size(root) -> float | None:
     for xpath, attr in (("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/pb:Master", "stepSize"),
                         ("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
@@ -215,7 +222,9 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
     """Read a .ssp archive, an unpacked directory or its SystemStructure.ssd into a System.
 
     ``step_size`` and ``stop_time`` [s] override the file's annotation and
-    DefaultExperiment. The system is validated (`orchestrator.system.build_system`).
+    DefaultExperiment. The algorithm is the file's ``pb:Master`` one, Jacobi for a file
+    without it (another tool's: Jacobi is what libcosim and fmpy's simulate_ssp run).
+    The system is validated (`orchestrator.system.build_system`).
     """
     path = Path(path)
     if path.is_dir():
@@ -265,4 +274,4 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
             raise InputError(f"{str(ssd)!r} has no step size annotation "
                              "(osp:FixedStepAlgorithm baseStepSize); pass step_size")
     return build_system(system_el.get("name") or root.get("name"), components, connections,
-                        step_size, stop_time, start)
+                        step_size, stop_time, start, _algorithm(root))

@@ -22,6 +22,9 @@ from fmpy.model_description import read_model_description
 
 from orchestrator.errors import InputError
 
+#: Master algorithms (orchestrator.algorithm); a system names the one it is built for.
+ALGORITHM_NAMES = ("gauss-seidel", "jacobi")
+
 #: FMI 2.0 scalar types the master exchanges and the Python type of their values.
 VALUE_TYPES = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 
@@ -154,6 +157,7 @@ class System:
     step_size: float
     start_time: float
     stop_time: float
+    algorithm: str = "gauss-seidel"
 
     @property
     def step_ns(self) -> int:
@@ -268,7 +272,8 @@ def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[s
 
 
 def build_system(name: str, components, connections, step_size: float,
-                 stop_time: float, start_time: float = 0.0) -> System:
+                 stop_time: float, start_time: float = 0.0,
+                 algorithm: str = "gauss-seidel") -> System:
     """Validate a system description and return the :class:`System`.
 
     Parameters
@@ -281,6 +286,8 @@ def build_system(name: str, components, connections, step_size: float,
         Communication step [s], a whole number of nanoseconds.
     stop_time, start_time : float
         Simulated interval [s].
+    algorithm : {"gauss-seidel", "jacobi"}
+        The master algorithm the system is meant for (the default of an execution).
 
     Raises
     ------
@@ -294,6 +301,8 @@ def build_system(name: str, components, connections, step_size: float,
         problems.append(f"component name {dup!r} is used {names.count(dup)} times")
     if not (step_size > 0) or abs(step_size * 1e9 - round(step_size * 1e9)) > 1e-6:
         problems.append(f"step_size = {step_size!r} s; must be > 0 and a whole number of ns")
+    if algorithm not in ALGORITHM_NAMES:
+        problems.append(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHM_NAMES)}")
     if not (stop_time > start_time):
         problems.append(f"stop_time = {stop_time!r} s must be > start_time = {start_time!r} s")
     fmus: dict[str, FMUInfo] = {}
@@ -318,4 +327,4 @@ def build_system(name: str, components, connections, step_size: float,
     if problems:
         raise SystemError(name, problems)
     return System(name, components, connections, MappingProxyType(fmus), float(step_size),
-                  float(start_time), float(stop_time))
+                  float(start_time), float(stop_time), algorithm)

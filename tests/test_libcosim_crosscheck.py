@@ -52,10 +52,12 @@ def test_default_system_equal_in_both_masters(tmp_path):
     gains = [1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96]
     params = {"plant": {f"injector_gain[{n}]": g for n, g in enumerate(gains, 1)},
               "balancer": {"settle_cycles": 1, "average_cycles": 3, "n_iterations": 2}}
-    ssp = write_default_ssp(tmp_path / "default.ssp", fmus, 2.5, params)
+    ssp = write_default_ssp(tmp_path / "default.ssp", fmus, 2.5, params, algorithm="jacobi")
     record = ([("balancer", f"u[{n}]") for n in range(1, 8)]
               + [("balancer", f"E[{n}]") for n in range(1, 8)] + [("balancer", "iteration")])
-    ours = simulate(read_ssp(ssp), "jacobi", record=record, record_interval=0.01)
+    system = read_ssp(ssp)
+    assert system.algorithm == "jacobi"
+    ours = simulate(system, record=record, record_interval=0.01)
     theirs = run_libcosim(ssp, record=record, record_interval=0.01)
     assert theirs["balancer.iteration"][-1] == 2          # both updates happened in the window
     assert np.ptp(theirs["balancer.u[2]"]) > 1e-5         # the injections moved

@@ -97,6 +97,7 @@ def test_ssp_round_trip(fmus, tmp_path):
     back = read_ssp(write_ssp(system, tmp_path / "s.ssp"))
     assert back.name == system.name
     assert (back.step_size, back.start_time, back.stop_time) == (0.002, 0.0, 3.0)
+    assert back.algorithm == "gauss-seidel"
     assert back.connections == system.connections
     for a, b in zip(system.components, back.components):
         assert (a.name, dict(a.parameters)) == (b.name, dict(b.parameters))
@@ -127,7 +128,8 @@ def test_read_refuses_a_missing_step_and_accepts_an_override(fmus, tmp_path):
     ssd.write_text(text[:start] + text[end:])
     with pytest.raises(InputError, match="no step size annotation"):
         read_ssp(ssd)
-    assert read_ssp(ssd, step_size=0.004).step_size == 0.004
+    foreign = read_ssp(ssd, step_size=0.004)
+    assert foreign.step_size == 0.004 and foreign.algorithm == "jacobi"  # another tool's file
     (ssd.parent / "resources" / "MtGain.fmu").unlink()
     with pytest.raises(SystemError, match="MtGain.fmu' does not exist"):
         read_ssp(ssd, step_size=0.004)

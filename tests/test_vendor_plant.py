@@ -90,10 +90,10 @@ def test_connecting_rpm_to_rad_per_s_without_conversion_is_refused(setup):
 def test_balancing_converges_on_the_vendor_plant(setup):
     engine, tables, u0_ms, fmus = setup
     a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg     # dE_n/du_n [J/s]
-    params = {"encoders": {"inputs_at_step_end": True},
-              "balancer": {"settle_cycles": 2, "average_cycles": 6, "n_iterations": 4, "a": a,
+    params = {"balancer": {"settle_cycles": 2, "average_cycles": 6, "n_iterations": 4, "a": a,
                            **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)}}}
-    system = default_system(fmus, 8.0, params, port_map=port_map(7))
+    system = default_system(fmus, 8.0, params, port_map=port_map(7))   # Gauss-Seidel
+    assert system.component("encoders").parameters["inputs_at_step_end"] is True
     work = [("plant", f"Cyl{n}_Wi") for n in range(1, 8)]
     res = simulate(system, record=work + [("balancer", "state")], record_interval=0.02)
     W = np.column_stack([res[f"plant.Cyl{n}_Wi"] for n in range(1, 8)])
