@@ -197,3 +197,20 @@ def test_model_description_has_units_and_no_direct_feedthrough():
     speed = next(sv for sv in xml.find("ModelVariables") if sv.get("name") == "flywheel_speed")
     assert speed.find("Real").get("unit") == "rad/s" and speed.get("description")
     assert "generationDateAndTime" not in xml.attrib
+
+
+def test_balancer_reads_the_full_sensitivity_from_a_file(tmp_path):
+    A = 5e6 * np.eye(7) + 4e5
+    good, bad = tmp_path / "A.npz", tmp_path / "bad.npz"
+    np.savez(good, A_J_per_s=A)
+    np.savez(bad, A_J_per_s=A[:6, :6])
+    b = initialised(PowerBalanceBalancer(instance_name="b"),
+                    strings={"method": "full", "sensitivity_file": str(good)})
+    assert b.balancer.config.law == "full"
+    np.testing.assert_array_equal(b.balancer.config.A, A)
+    with pytest.raises(ModelError, match=r"sensitivity_file: .*needs A_J_per_s of shape \(7, 7\), got \(6, 6\)"):
+        initialised(PowerBalanceBalancer(instance_name="b"),
+                    strings={"method": "full", "sensitivity_file": str(bad)})
+    with pytest.raises(ModelError, match="sensitivity_file: cannot read"):
+        initialised(PowerBalanceBalancer(instance_name="b"),
+                    strings={"method": "full", "sensitivity_file": str(tmp_path / "missing.npz")})
