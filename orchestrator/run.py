@@ -257,14 +257,15 @@ ROLE_FMUS = {"plant": "PowerBalancePlant", "encoders": "PowerBalanceEncoders",
 
 def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) -> dict:
     """Parameters of the three FMUs (role -> {variable: value}) for `case`."""
-    sc, n = case.scenario, case.engine.n_cyl
+    sc = case.scenario
     sen, c = sc.sensors, sc.controller
     geometry = dict(holes=sen.holes, every=sen.every, generator_pulses=sen.generator_pulses,
                     downsample=sen.downsample)
     plant = {"load": sc.engine.load}
     plant.update({f"injector_gain[{i + 1}]": float(g) for i, g in enumerate(case.gains)})
     plant.update({f"injector_offset[{i + 1}]": float(o) for i, o in enumerate(case.offsets_kg)})
-    encoders = dict(geometry, timer_hz=sen.timer_hz, jitter=sen.jitter_s, ideal=sen.ideal,
+    encoders = dict(geometry, timer_hz=sen.timer_hz, timer_error_ppm=sen.timer_error_ppm,
+                    jitter=sen.jitter_s, ideal=sen.ideal,
                     seed=sen.seed, flywheel_mark_error_rms=sen.mark_error_rms_rad,
                     generator_mark_error_rms=sen.mark_error_rms_rad, mark_seed=sen.seed,
                     inputs_at_step_end=algorithm == "gauss-seidel")

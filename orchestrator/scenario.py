@@ -33,15 +33,16 @@ from typing import Any
 
 import numpy as np
 
-from models.closed_loop import DEFAULT_TIMER_HZ
 from orchestrator.errors import InputError
 
 SCENARIO_DIR = Path(str(resources.files("orchestrator") / "scenarios"))
 METHODS = ("diagonal", "full-A", "frequency")
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
-# The paper's initial unbalance: each cylinder off by 3 to 6 % of the mean, zero mean.
-PAPER_INJECTOR_GAIN = (1.05, 0.96, 1.06, 0.97, 0.95, 1.04, 0.97)
+# Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
+# 6 % of E_bar in every cylinder (section 5.1), with the total fuel unchanged; solved and
+# checked by studies/paper_injector_gains.py.
+PAPER_INJECTOR_GAIN = (1.0965, 0.9688, 1.0522, 0.9312, 0.9022, 1.0865, 0.9624)
 
 
 def _opt(default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False,
@@ -140,9 +141,11 @@ class SensorSection:
     ideal: bool = _opt(False, "bool", "exact event times (no timer quantisation, no jitter)")
     holes: int = _opt(120, "int", "holes on the flywheel rim", lo=1, hi=10000)
     every: int = _opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
-    timer_hz: float = _opt(DEFAULT_TIMER_HZ, "float", "capture timer clock [Hz] (167 kHz "
-                           "with a 13.7 ppm crystal offset, see models.closed_loop)", lo=0.0,
+    timer_hz: float = _opt(167e3, "float", "capture timer clock, nominal [Hz]", lo=0.0,
                            hi=1e12, lo_open=True)
+    timer_error_ppm: float = _opt(30.0, "float", "the timer's actual frequency error [ppm] "
+                                  "(an exact timer repeats its quantisation every cycle)",
+                                  lo=-1e4, hi=1e4, lo_open=True, hi_open=True)
     generator_pulses: int = _opt(7200, "int", "generator encoder pulses per revolution",
                                  lo=1, hi=10_000_000)
     downsample: int = _opt(60, "int", "keep every so many generator pulses", lo=1,
@@ -166,6 +169,7 @@ class SensorSection:
                     self.generator_pulses // self.downsample, self.mark_error_rms_rad,
                     self.seed))
         return EncoderConfig(holes=self.holes, every=self.every, timer_hz=self.timer_hz,
+                             timer_error_ppm=self.timer_error_ppm,
                              generator_pulses=self.generator_pulses,
                              downsample=self.downsample, jitter_s=self.jitter_s,
                              ideal=self.ideal, seed=self.seed, **marks, **options)
@@ -177,7 +181,7 @@ class ControllerSection:
     the frequency-domain law (section 4)."""
 
     method: str = _opt("diagonal", "choice", "balancing law", choices=METHODS)
-    mu: float = _opt(0.5, "float", "step length mu, convergence for 0 < mu < 2 [-]",
+    mu: float = _opt(0.8, "float", "step length mu, convergence for 0 < mu < 2 [-]",
                      lo=0.0, hi=2.0, lo_open=True, hi_open=True)
     settle_cycles: int = _opt(10, "int", "engine cycles to wait after an update", lo=0,
                               hi=10000)
@@ -192,8 +196,8 @@ class ControllerSection:
 class CosimSection:
     """Co-simulation master settings."""
 
-    step_s: float = _opt(1e-3, "float", "communication step h [s]", lo=0.0, hi=0.05,
-                         lo_open=True)
+    step_s: float = _opt(2e-3, "float", "communication step h [s] (the contract's default)",
+                         lo=0.0, hi=0.05, lo_open=True)
     algorithm: str = _opt("gauss-seidel", "choice", "coupling of the FMUs in a step",
                           choices=ALGORITHMS)
     record_interval_s: float = _opt(0.01, "float", "interval of timeseries.csv rows [s]",
