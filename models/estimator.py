@@ -79,7 +79,7 @@ class WorkEstimate:
     E_J : (n_cyl,) work of eq. (4) per cylinder number (index n - 1) [J].
     torque_orders : (K+1,) complex M_hat(k), k = 0..K, of eq. (18) [N m]; orders = k / 2.
     cutoff_harmonic : harmonics up to this index are integrated into E_J.
-    speeds : the cycle-averaged speed orders the torque came from.
+    speeds : the cycle-averaged flywheel motion and twist the torque came from.
     """
 
     E_J: np.ndarray

@@ -15,6 +15,20 @@
 
 Each plant run is stationary from its first cycle (Plant starts on its periodic solution),
 and a fuel step is taken as the difference of two stationary runs.
+
+What it showed (w7l32 and w6l32, 50 % load) and the defaults taken from it:
+- cut-off 3.0 orders (EstimatorConfig.cutoff_order): the equal-cylinder spread falls from
+  22 % raw to 5.5 % (w7l32; 40 % to 10 % for w6l32), the estimate follows the true flywheel
+  torque at every cut-off, the response matrix keeps its largest diagonal margin (0.60;
+  0.66 for w6l32), and 3.0 holds every order below the ignition order of both engines
+  (the ignition order adds nothing to E_n). Higher cut-offs bring in the crankshaft modes
+  (spread 14 % at 4.0, 25 % at 6.0), lower ones spread each cylinder's work over its
+  neighbours (margin 0.45 at 1.5).
+- 20 averaged cycles: with quantised ticks the RMS error of E_n falls from about 2.6 % of
+  E_bar for one cycle to 0.3 % for 20 (timer with a crystal error of 10 to 100 ppm), about a
+  tenth of the response to a 5 % fuel step (0.72 x 2.16 kJ). An exact 167 kHz timer is
+  commensurate with the synchronous cycle and keeps a fixed 2.5 % error whatever the
+  averaging, hence EncoderConfig.timer_error_ppm = 30 by default.
 """
 from __future__ import annotations
 
