@@ -73,7 +73,8 @@ def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[s
                                   Component("integ", fmus["integrator"])],
                           [Connection(("ramp", "y"), ("gain", "u")),
                            Connection(("ramp", "steps"), ("gain", "n_in")),
-                           Connection(("gain", "y"), ("integ", "u"))], h, seconds)
+                           Connection(("gain", "y"), ("integ", "u"))], h, seconds,
+                          algorithm="jacobi")
     ssp = write_ssp(system, tmp / "toy.ssp")
     steps = round(seconds / h)
     record = [("integ", "x")]

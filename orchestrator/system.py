@@ -328,3 +328,16 @@ def build_system(name: str, components, connections, step_size: float,
         raise SystemError(name, problems)
     return System(name, components, connections, MappingProxyType(fmus), float(step_size),
                   float(start_time), float(stop_time), algorithm)
+
+
+def with_parameters(system: System, overrides: Mapping[str, Mapping[str, object]]) -> System:
+    """``system`` with parameters and start values overridden per component (e.g. from a
+    scenario), validated again: {component: {variable: value}}."""
+    unknown = [name for name in overrides if name not in {c.name for c in system.components}]
+    if unknown:
+        raise SystemError(system.name, [f"parameter overrides for unknown component {n!r}"
+                                        for n in unknown])
+    components = [Component(c.name, c.source, {**c.parameters, **overrides.get(c.name, {})})
+                  for c in system.components]
+    return build_system(system.name, components, system.connections, system.step_size,
+                        system.stop_time, system.start_time, system.algorithm)

@@ -133,3 +133,16 @@ def test_read_refuses_a_missing_step_and_accepts_an_override(fmus, tmp_path):
     (ssd.parent / "resources" / "MtGain.fmu").unlink()
     with pytest.raises(SystemError, match="MtGain.fmu' does not exist"):
         read_ssp(ssd, step_size=0.004)
+
+
+def test_parameter_overrides_are_validated_and_applied(fmus, tmp_path):
+    from orchestrator.system import with_parameters
+
+    system = read_ssp(write_ssp(_system(fmus), tmp_path / "s.ssp"))
+    changed = with_parameters(system, {"gain": {"k": 3.0}})
+    assert changed.component("gain").parameters == {"k": 3.0}
+    assert changed.component("integ").parameters == system.component("integ").parameters
+    with pytest.raises(SystemError, match="parameter .kk. is not a variable"):
+        with_parameters(system, {"gain": {"kk": 3.0}})
+    with pytest.raises(SystemError, match="unknown component 'gian'"):
+        with_parameters(system, {"gian": {"k": 3.0}})
