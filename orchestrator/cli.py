@@ -1,6 +1,7 @@
 """powerbalance: cylinder power balancing of a medium-speed diesel as an FMI 2.0 co-simulation.
 
-Exit status: 0 success, 2 usage or input error, 1 simulation failure.
+Exit status: 0 success, 2 usage or input error, 1 simulation failure,
+130 / 143 interrupted by SIGINT / SIGTERM (FMUs terminated, results so far kept).
 """
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ import sys
 from pathlib import Path
 
 from orchestrator.errors import CosimError, InputError
+from orchestrator.signals import exit_status, signals_as_exceptions
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 
-EPILOG = "Exit status: 0 success, 2 usage or input error, 1 simulation failure.\n" \
+EPILOG = "Exit status: 0 success, 2 usage or input error, 1 simulation failure,\n" \
+    "130 / 143 interrupted by SIGINT / SIGTERM.\n" \
     "`powerbalance COMMAND --help` describes each command."
 
 
@@ -92,16 +95,17 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return COMMANDS[args.command](args)
+        with signals_as_exceptions():
+            return COMMANDS[args.command](args)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CosimError as exc:
         print(f"simulation failed: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print(f"interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        return exit_status(exc)
 
 
 def cmd_scenarios(args) -> int:
