@@ -96,8 +96,8 @@ def main(argv=None) -> int:
     a = engine.injector_rate_kg_s * reference.tables.work_comb_J_per_kg
     config = BalancerConfig(law="diagonal", a_J_per_s=a, n_iterations=args.iterations,
                             u_min_s=engine.u_min_s, u_max_s=engine.u_max_s)
-    mono, wall_mono, cpu_mono = best_of(args.repeat, lambda: run_closed_loop(default_plant(), default_encoder(),
-                                                                   config, h_s=h))
+    mono, wall_mono, cpu_mono = best_of(
+        args.repeat, lambda: run_closed_loop(default_plant(), default_encoder(), config, h_s=h))
     sim_s = mono.sim_time_s
     steps = round(sim_s / h)
 
