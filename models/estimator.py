@@ -30,10 +30,11 @@ class EstimatorConfig:
 
     cutoff_order : highest engine order kept by the stage-2 low-pass (truncation of the
         Fourier series), in engine orders (multiples of 0.5); must be below the Nyquist order
-        of the flywheel ticks (holes / every / 2 per revolution, order 20 by default). The
-        default 3.0 keeps every order below the ignition order of the seven- and the
-        six-cylinder engine (the ignition order N/2 and its multiples add nothing to E_n,
-        eq. (21)) and cuts the crankshaft modes; measured in studies/estimator_defaults.py.
+        of the ticks (holes / every / 2 per revolution, order 20 by default, or the generator's
+        pulses per revolution / 2 if coarser). The default 3.0 keeps every order below the
+        ignition order of the seven- and the six-cylinder engine (the ignition order N/2 and
+        its multiples add nothing to E_n, eq. (21)) and cuts the crankshaft modes; measured in
+        studies/estimator_defaults.py.
     cycles : whole cycles averaged (the last ones of the window), >= 1; None = every whole
         cycle the window holds.
     report_order : highest order of WorkEstimate.torque_orders (>= cutoff_order, default
@@ -47,11 +48,12 @@ class EstimatorConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
 
     def __post_init__(self):
-        nyquist = self.encoder.flywheel_ticks_per_rev / 2.0
+        ticks = min(self.encoder.flywheel_ticks_per_rev, self.encoder.generator_ticks_per_rev)
+        nyquist = ticks / 2.0
         if not (np.isfinite(self.cutoff_order) and 0.5 <= self.cutoff_order < nyquist):
             raise ModelError(
                 f"cutoff_order: {self.cutoff_order!r} must lie in [0.5, {nyquist:g}), below the Nyquist "
-                f"order of {self.encoder.flywheel_ticks_per_rev} flywheel ticks per revolution"
+                f"order of {ticks} ticks per revolution (the coarser of flywheel and generator)"
             )
         if self.cycles is not None and (
             not isinstance(self.cycles, (int, np.integer)) or isinstance(self.cycles, bool) or self.cycles < 1

@@ -140,6 +140,8 @@ def test_bad_parameters_and_windows_are_clear_errors():
         EstimatorConfig(cutoff_order=20.0)
     with pytest.raises(ModelError, match="cutoff_order.*Nyquist"):
         EstimatorConfig(cutoff_order=3.0, encoder=EncoderConfig(holes=12, every=2))
+    with pytest.raises(ModelError, match="cutoff_order.*Nyquist order of 6 ticks"):
+        EstimatorConfig(cutoff_order=3.0, encoder=EncoderConfig(generator_pulses=12, downsample=2))
     with pytest.raises(ModelError, match="cycles"):
         EstimatorConfig(cycles=0)
     with pytest.raises(ModelError, match="report_order"):
