@@ -62,8 +62,8 @@ class BalancerConfig:
     S_orders: np.ndarray | None = None
     orders: tuple[float, ...] = ()
     n_iterations: int = 4
-    settle_cycles: int = 3
-    average_cycles: int = 20
+    settle_cycles: int = 3          # defaults chosen from measurements: studies/balancer_defaults.py
+    average_cycles: int = 40
     close_margin: float = 0.25
     u_min_s: float | np.ndarray = 0.0
     u_max_s: float | np.ndarray = np.inf

@@ -25,7 +25,7 @@ from models.errors import ModelError, SimulationError
 #: Default communication step [s] (architecture contract).
 DEFAULT_STEP_S = 2e-3
 #: Injector errors of the default case: zero-mean gains with this standard deviation, seed.
-DEFAULT_GAIN_STD = 0.04
+DEFAULT_GAIN_STD = 0.05
 DEFAULT_SEED = 7
 
 
@@ -79,8 +79,10 @@ class ClosedLoopResult:
         if k < 1:
             return "no iteration"
         per_iter = float(self.reduction[-1] ** (1.0 / k))
-        note = (f"unbalance x{per_iter:.2f} per iteration (|1 - mu| = {abs(1 - self.mu):.2f}), "
-                f"{1 - self.reduction[-1]:.0%} reduction after {k} iterations")
+        note = f"unbalance x{per_iter:.2f} per iteration"
+        if self.law == "full":
+            note += f" (linear prediction |1 - mu| = {abs(1 - self.mu):.2f})"
+        note += f", {1 - self.reduction[-1]:.0%} reduction after {k} iterations"
         if abs(1.0 - self.mu) > 0.7:
             note += (f"; mu = {self.mu:g} is near the stability limit 0 or 2: slow"
                      + (" and oscillating" if self.mu > 1 else "") + " convergence")
@@ -256,12 +258,14 @@ def _order_table(estimates, n_cyl):
     return rows[0][0], np.array([r[1] for r in rows])
 
 
-#: Capture timer of the default case [Hz]: 167 kHz (section 5.2) with a 13.7 ppm crystal
-#: offset. A timer exactly commensurate with the grid-locked cycle (167 kHz x 0.16 s =
-#: 26720 counts) freezes the quantisation error, which then repeats every cycle as a bias
-#: of up to 1.6 kJ per cylinder that no averaging removes; with the offset the phase moves
-#: by 0.37 counts per cycle and the error of a 20-cycle average falls to about 70 J.
-DEFAULT_TIMER_HZ = 167e3 * (1.0 + 13.7e-6)
+#: Capture timer of the default case [Hz]: 167 kHz (section 5.2) with a 23.1 ppm crystal
+#: offset (within a usual +-50 ppm). A timer exactly commensurate with the grid-locked
+#: cycle (167 kHz x 0.16 s = 26720 counts) freezes the quantisation error, which then
+#: repeats every cycle as a bias of up to 1.6 kJ per cylinder that no averaging removes;
+#: with the offset the quantisation phase moves by 0.618 counts per cycle (golden ratio,
+#: evenly spread phases) and the error of a 40-cycle average falls to about 50 J rms,
+#: 0.1 % of E_bar (studies/balancer_defaults.py).
+DEFAULT_TIMER_HZ = 167e3 * (1.0 + 23.1e-6)
 
 
 def default_encoder(ideal: bool = False, **options):
