@@ -66,7 +66,7 @@ class _Block:
 
     __slots__ = ("t0_ns", "dt", "m", "z", "fuel_start", "fuel_block", "fuel_cmd", "latch_k", "work_start",
                  "work_block", "report_k", "power_start", "power_new", "boundary_k", "energy_start", "cum",
-                 "energy_at_boundary", "sweeps")
+                 "energy_at_boundary", "sweeps", "first_event_k")
 
 
 class Plant:
@@ -131,45 +131,59 @@ class Plant:
         self._Vinv = Vinv[sel]
         B = np.zeros((2 * n, nc))
         B[n + cr, np.arange(nc)] = 1.0 / sm.J[cr]
-        self._Wc = self._Vinv @ B
+        Wc = self._Vinv @ B
         g = e.generator_index
         kc = np.hstack([sm.K[cr], sm.C[cr]])
-        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks; generator x, v after
-        self._R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V])
-        self._Rg = self._V[[g, n + g]]
+        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks, generator x and v.
+        # Arrays are time-major, (step, row); complex products as real matrix products on the
+        # interleaved (re, im) view: g = f @ W (complex g), y = Re(z @ R^T) = z.view(float) @ Rr.
+        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g]]])
+        self._Rr = np.empty((2 * R.shape[1], R.shape[0]))
+        self._Rr[0::2], self._Rr[1::2] = R.real.T, -R.imag.T
+        self._W = np.empty((nc, 2 * Wc.shape[0]))
+        self._W[:, 0::2], self._W[:, 1::2] = Wc.real.T, Wc.imag.T
         self._disc = {}
         self._grid_K, self._grid_C = e.grid_stiffness_Nm_rad, e.grid_damping_Nms_rad
         self._seg_k, self._seg_c = e.stiffness_Nm_rad, e.damping_Nms_rad
         # ---- per-cylinder tables in crank angle: T' = T_mot - friction - 1/2 J' w_s^2 + m_f T_comb,
-        #      J', rho = J0 / J(theta); cubic coefficients scaled to the unit interval
+        #      J', rho = J0 / J(theta); cubic coefficients on the unit interval of each segment,
+        #      layout (segment, table, power 3..0), padded periodically so that no modulo is
+        #      needed inside a block
         th = tab.theta
         dth = float(th[1] - th[0])
         self._inv_dth = 1.0 / dth
         ns = th.size - 1
-        self._n_seg = ns
+        self._pad_lo = pad_lo = 0.5                                  # [rad] room for crank deviations
+        lo = int(math.ceil(pad_lo / dth))
+        hi = int(math.ceil((w_s * block_s + pad_lo) / dth)) + 1
+        wrap = np.arange(-lo, ns + hi) % ns
+        self._n_pad = n_pad = wrap.size
+        self._u_lo = lo
         j0 = sm.J[cr]
         j_rot = e.inertia_kg_m2[cr]
 
         def coefs(values):
             values = np.append(values[:-1], values[0])          # exactly periodic, as in the tables
             c = CubicSpline(th, values, bc_type="periodic").c * (dth ** np.arange(3, -1, -1))[:, None]
-            return np.concatenate([c, c[:, :1]], axis=1)        # one spare segment for theta = 3 pi
+            return c.T[wrap]                                     # (n_pad, 4)
 
         self._c_base = coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2)
         self._c_comb = coefs(tab.torque_comb_Nm_per_kg)
         c_dj = coefs(tab.dj_osc_kg_m2)
-        self._coef = np.empty((12, nc * (ns + 1)))
+        self._coef = np.empty((nc * n_pad, 3, 4))
         for k in range(nc):
-            seg = slice(k * (ns + 1), (k + 1) * (ns + 1))
-            self._coef[1::3, seg] = c_dj
-            self._coef[2::3, seg] = coefs(j0[k] / (j_rot[k] + tab.j_osc_kg_m2))
-        self._cyl_offset = (np.arange(nc) * (ns + 1))[:, None]
+            seg = slice(k * n_pad, (k + 1) * n_pad)
+            self._coef[seg, 1] = c_dj
+            self._coef[seg, 2] = coefs(j0[k] / (j_rot[k] + tab.j_osc_kg_m2))
+        self._cyl_offset = np.arange(nc) * n_pad
         self._coef_fuel = np.full(nc, np.nan)
+        # nominal crank angles of the fuel latch (-pi) and the work report (pi) in flywheel angle
+        self._event_angle = np.vstack([self._tdc - math.pi, self._tdc + math.pi])
         # ---- cycle memory of the crank trajectories: the first guess of the sweeps
         cycle_ns = e.cycle_s * _NS
         self._n_mem = int(round(cycle_ns / self._step_ns))
         self._mem_aligned = abs(self._n_mem * self._step_ns - cycle_ns) < 1e-3
-        self._mem = np.zeros((3 * nc, self._n_mem))
+        self._mem = np.zeros((self._n_mem, 3 * nc))
         self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         # ---- operating point
         self._t_ns = 0
@@ -192,6 +206,8 @@ class Plant:
         e, tab = self.engine, self.tables
         self._t_ns = 0
         self._z = z
+        self._s = None
+        self._u_key, self._fuel_cmd = None, None
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
         self.indicated_work_J = tab.work_motored_J + self.fuel_kg * tab.work_comb_J_per_kg
         self.mean_power_W = float(np.sum(self.indicated_work_J) / e.cycle_s - e.n_cyl * self._fric * CYCLE / e.cycle_s)
@@ -216,20 +232,31 @@ class Plant:
 
     def _set_fuel_tables(self, fuel):
         """Fold the fuel of each cylinder into its torque table (only where it changed)."""
-        ns1 = self._n_seg + 1
+        npad = self._n_pad
         for k in np.flatnonzero(fuel != self._coef_fuel):
-            self._coef[0::3, k * ns1:(k + 1) * ns1] = self._c_base + fuel[k] * self._c_comb
+            self._coef[k * npad:(k + 1) * npad, 0] = self._c_base + fuel[k] * self._c_comb
         self._coef_fuel = fuel.copy()
 
-    def _forcing(self, theta, v_c, kxc):
-        """Right side f = rho (F - K x - C v) + K x + C v at the cranks for crank angles `theta` (n_cyl, m)."""
-        u = np.mod(theta - THETA0, CYCLE) * self._inv_dth
+    def _forcing(self, u, v_c, kxc):
+        """Right side f = rho (F - K x - C v) + K x + C v at the cranks.
+
+        u : table position of each crank angle (segments, padded, with the cylinder offset)
+        """
         i = u.astype(np.intp)
-        s = u - i
-        c = np.take(self._coef, i + self._cyl_offset, axis=1)
-        tp, dj, rho = ((c[0:3] * s + c[3:6]) * s + c[6:9]) * s + c[9:12]
+        s = (u - i)[..., None]
+        try:
+            c = np.take(self._coef, i, axis=0)
+        except IndexError:
+            raise SimulationError(f"t = {self.t:.6f} s: a crank angle left the tabulated range "
+                                  f"(crank deviation beyond {self._pad_lo} rad)") from None
+        v = ((c[..., 0] * s + c[..., 1]) * s + c[..., 2]) * s + c[..., 3]
+        tp, dj, rho = v[..., 0], v[..., 1], v[..., 2]
         F = tp - dj * v_c * (self.w_s + 0.5 * v_c)
         return rho * (F - kxc) + kxc
+
+    def _table_position(self, theta):
+        """Table position u of crank angles `theta` (..., n_cyl) [rad] for `_forcing`."""
+        return (np.mod(theta - THETA0, CYCLE)) * self._inv_dth + (self._u_lo + self._cyl_offset)
 
     def _initial_state(self, periodic):
         """Static twist under the mean torque, plus (if `periodic`) the periodic response by harmonic balance."""
@@ -250,9 +277,9 @@ class Plant:
         x = np.repeat(x_static[:, None], nh, axis=1)
         v = np.zeros((n, nh))
         for _ in range(5):
-            theta = self.w_s * t - self._tdc[:, None] + x[c] - x[e.flywheel_index, 0]
+            theta = (self.w_s * t)[:, None] - self._tdc + (x[c] - x[e.flywheel_index, 0]).T
             f = np.zeros((n, nh))
-            f[c] = self._forcing(theta, v[c], sm.K[c] @ x + sm.C[c] @ v)
+            f[c] = self._forcing(self._table_position(theta), v[c].T, (sm.K[c] @ x + sm.C[c] @ v).T).T
             X = np.linalg.solve(H, np.fft.rfft(f, axis=1).T[:, :, None])[:, :, 0].T
             x = np.fft.irfft(X, nh, axis=1)
             v = np.fft.irfft(1j * w * X, nh, axis=1)
@@ -260,7 +287,7 @@ class Plant:
         if self._mem_aligned and nm % 2 == 0 and nm < nh:        # fill the cycle memory
             Xm = X[:, : nm // 2 + 1] * (nm / nh)
             xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
-            self._mem[:] = np.vstack([xm[c], vm[c], sm.K[c] @ xm + sm.C[c] @ vm])
+            self._mem[:] = np.vstack([xm[c], vm[c], sm.K[c] @ xm + sm.C[c] @ vm]).T
             self._mem_ok[:] = True
         return x[:, 0], v[:, 0]
 
@@ -272,12 +299,12 @@ class Plant:
             x = self._lam * dt
             p1, p2 = _phi12(x)
             k = np.arange(m + 1)
-            P = np.exp(np.outer(x, k))
-            if np.max(np.abs(P[:, -1])) < 1e-12:
+            P = np.exp(np.outer(k, x))
+            if np.max(np.abs(P[-1])) < 1e-12:
                 raise ModelError(f"block of {m} steps of {dt:.3e} s is too long for the fastest decaying mode; "
                                  "reduce block_s")
-            Q = np.exp(-np.outer(x, k[1:]))
-            d = (P[:, 1:], (dt * (p1 - p2))[:, None] * Q, (dt * p2)[:, None] * Q, dt * k)
+            Q = np.exp(-np.outer(k[1:], x))
+            d = (P[1:], dt * (p1 - p2) * Q, dt * p2 * Q, dt * k)
             if len(self._disc) > 64:
                 self._disc.clear()
             self._disc[key] = d
@@ -293,15 +320,20 @@ class Plant:
         """
         e = self.engine
         u = np.asarray(u_s, dtype=float)
-        if u.shape != (e.n_cyl,):
-            raise ModelError(f"u_s has shape {u.shape}; expected ({e.n_cyl},), one injection duration per cylinder")
-        if not (np.all(u >= e.u_min_s) and np.all(u <= e.u_max_s)):      # also catches NaN
-            i = int(np.argmax(~((u >= e.u_min_s) & (u <= e.u_max_s))))
-            raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
+        key = (u.shape, u.tobytes())
+        if key == self._u_key:                   # same command as the last call: already checked
+            fuel_cmd = self._fuel_cmd
+        else:
+            if u.shape != (e.n_cyl,):
+                raise ModelError(f"u_s has shape {u.shape}; expected ({e.n_cyl},), one injection duration per cylinder")
+            if not (np.all(u >= e.u_min_s) and np.all(u <= e.u_max_s)):      # also catches NaN
+                i = int(np.argmax(~((u >= e.u_min_s) & (u <= e.u_max_s))))
+                raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
+            fuel_cmd = delivered_fuel_kg(u, e, self.gain, self.offset_kg)
+            self._u_key, self._fuel_cmd = key, fuel_cmd
         h_ns = int(round(h * _NS)) if math.isfinite(h) else 0
         if h_ns <= 0:
             raise ModelError(f"h = {h!r}; expected a positive step [s]")
-        fuel_cmd = delivered_fuel_kg(u, e, self.gain, self.offset_kg)
         if h_ns % self._step_ns == 0:
             steps = h_ns // self._step_ns
             dt = self._step_ns / _NS
@@ -329,6 +361,8 @@ class Plant:
 
     def _stale(self, blk, k, fuel_cmd):
         """True if a latch still ahead in the block was solved with another command."""
+        if fuel_cmd is blk.fuel_cmd:
+            return False
         ahead = blk.latch_k > k
         return bool(ahead.any()) and bool(np.any(blk.fuel_cmd[ahead] != fuel_cmd[ahead]))
 
@@ -342,9 +376,13 @@ class Plant:
     def _publish(self):
         """Set the visible state from the block at the present index."""
         blk, k = self._blk, self._k
-        self._z = blk.z[:, k]
-        self.fuel_kg = np.where(blk.latch_k <= k, blk.fuel_block, blk.fuel_start)
-        self.indicated_work_J = np.where(blk.report_k <= k, blk.work_block, blk.work_start)
+        self._z = blk.z[k]
+        self._s = None
+        if k < blk.first_event_k:
+            self.fuel_kg, self.indicated_work_J = blk.fuel_start, blk.work_start
+        else:
+            self.fuel_kg = np.where(blk.latch_k <= k, blk.fuel_block, blk.fuel_start)
+            self.indicated_work_J = np.where(blk.report_k <= k, blk.work_block, blk.work_start)
         if k >= blk.boundary_k:
             self.mean_power_W = blk.power_new
             self._cycle_energy_J = float(blk.cum[k] - blk.energy_at_boundary)
@@ -352,16 +390,12 @@ class Plant:
             self.mean_power_W = blk.power_start
             self._cycle_energy_J = float(blk.energy_start + blk.cum[k])
 
-    def _event_index(self, t0, dt, m, angle):
-        """Grid index (1..m) of the first point at or after the nominal crank angle `angle` (mod 4 pi)
-        of each cylinder in (t0, t0 + m dt]; m + 1 where it is not crossed."""
-        th0 = self.w_s * t0 - self._tdc - angle
-        th1 = th0 + self.w_s * m * dt
-        j = np.floor(th1 / CYCLE)
-        crossed = j > np.floor(th0 / CYCLE)
-        tc = (j * CYCLE - th0) / self.w_s
-        k = np.clip(np.ceil(tc / dt - 1e-9), 1, m).astype(np.intp)
-        return np.where(crossed, k, m + 1)
+    def _event_index(self, t0, dt, m):
+        """Grid indices (1..m) of the first point at or after each cylinder's fuel latch (row 0) and
+        work report (row 1) in (t0, t0 + m dt], from nominal crank angles; m + 1 where none."""
+        wait = np.mod(self._event_angle - self.w_s * t0, CYCLE) / self.w_s      # time to the next event
+        k = np.ceil(wait / dt - 1e-9)
+        return np.where((wait > 0) & (k <= m), np.maximum(k, 1), m + 1).astype(np.intp)
 
     def _solve(self, present, dt, m, fuel_cmd):
         """Solve one block of m steps of dt from the present state with command `fuel_cmd`."""
@@ -369,75 +403,78 @@ class Plant:
         t0 = t0_ns / _NS
         e, nc = self.engine, self.engine.n_cyl
         P1, Qb0, Qb1, tk = self._discretisation(dt, m)
-        t = t0 + tk
         blk = _Block()
         blk.t0_ns, blk.dt, blk.m = t0_ns, dt, m
         blk.fuel_start, blk.fuel_cmd, blk.work_start = fuel_start, fuel_cmd, work_start
         blk.power_start, blk.energy_start = power_start, energy_start
-        blk.latch_k = self._event_index(t0, dt, m, -math.pi)
-        blk.report_k = self._event_index(t0, dt, m, math.pi)
+        blk.latch_k, blk.report_k = self._event_index(t0, dt, m)
+        blk.first_event_k = min(blk.latch_k.min(), blk.report_k.min())
         fuel = np.where(blk.latch_k <= m, fuel_cmd, fuel_start)
         blk.fuel_block = fuel
         tab = self.tables
         blk.work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
         self._set_fuel_tables(fuel)
-        R = self._R
-        y = (R @ z0).real
-        if not np.isfinite(y).all():
-            self._fail(t[:1], y[:, None], "state at the start of the step")
-        base = self.w_s * t - self._tdc[:, None] + self._phi0
+        Rr = self._Rr
+        y0 = z0.view(float) @ Rr
+        if not np.isfinite(y0).all():
+            self._fail(np.array([t0]), y0[None, :], "state at the start of the step")
+        # table position of the nominal crank angles plus phi_grid0; the sweep adds x_c
+        th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
+        ubase = (th0 + self.w_s * tk[:, None]) * self._inv_dth + (self._u_lo + self._cyl_offset)
+        inv = self._inv_dth
         # first guess: the trajectory one cycle earlier, shifted to the present start; else constant speeds
+        nc3 = 3 * nc
         mem_idx = None
         if self._mem_aligned and round(dt * _NS) == self._step_ns:
             i0 = t0_ns // self._step_ns
-            mem_idx = (i0 + np.arange(m + 1)) % self._n_mem
+            mem_idx = np.arange(i0, i0 + m + 1) % self._n_mem
         if mem_idx is not None and self._mem_ok[mem_idx].all():
-            guess = self._mem[:, mem_idx]
-            guess += (y - guess[:, 0])[:, None]
-            x_c, v_c, kxc = guess[:nc], guess[nc:2 * nc], guess[2 * nc:]
+            guess = self._mem[mem_idx]
+            guess += y0[:nc3] - guess[0]
         else:
-            x_c = y[:nc, None] + y[nc:2 * nc, None] * tk
-            v_c = np.repeat(y[nc:2 * nc, None], m + 1, axis=1)
-            kxc = np.repeat(y[2 * nc:, None], m + 1, axis=1)
-        z = np.empty((z0.size, m + 1), dtype=complex)
-        z[:, 0] = z0
-        z0c = z0[:, None]
+            guess = np.repeat(y0[None, :nc3], m + 1, axis=0)
+            guess[:, :nc] += tk[:, None] * y0[nc:2 * nc]
+        x_c, v_c, kxc = guess[:, :nc], guess[:, nc:2 * nc], guess[:, 2 * nc:]
+        z = np.empty((m + 1, z0.size), dtype=complex)
+        z[0] = z0
+        zf = z.view(float)
+        W = self._W
         for sweep in range(1, self.max_sweeps + 1):
-            f = self._forcing(base + x_c, v_c, kxc)
-            g = self._Wc @ f
-            acc = np.cumsum(Qb0 * g[:, :-1] + Qb1 * g[:, 1:], axis=1)
-            acc += z0c
-            np.multiply(P1, acc, out=z[:, 1:])
-            y = (R @ z).real
-            change = np.max(np.abs(y[nc:2 * nc] - v_c))
-            x_c, v_c, kxc = y[:nc], y[nc:2 * nc], y[2 * nc:]
-            if not change < self.tol_speed:
-                if not math.isfinite(change):
-                    self._fail(t, y, "crank state")
-                continue
-            break
+            f = self._forcing(ubase + x_c * inv, v_c, kxc)
+            g = (f @ W).view(complex)
+            acc = np.cumsum(Qb0 * g[:-1] + Qb1 * g[1:], axis=0)
+            acc += z0
+            np.multiply(P1, acc, out=z[1:])
+            y = zf @ Rr
+            change = np.abs(y[:, nc:2 * nc] - v_c).max()
+            x_c, v_c, kxc = y[:, :nc], y[:, nc:2 * nc], y[:, 2 * nc:nc3]
+            if change < self.tol_speed:
+                break
+            if not math.isfinite(change):
+                self._fail(t0 + tk, y, "crank state")
         else:
-            raise SimulationError(f"t = {t[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
+            raise SimulationError(f"t = {t0 + tk[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
                                   f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
         blk.sweeps = self.last_sweeps = sweep
-        if np.max(np.abs(v_c)) > 0.2 * self.w_s:
-            self._fail(t, y, "crank speed deviation")
+        if np.abs(v_c).max() > 0.2 * self.w_s:
+            self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
         if mem_idx is not None:
-            self._mem[:, mem_idx] = y
+            self._mem[mem_idx] = y[:, :nc3]
             self._mem_ok[mem_idx] = True
         # energy into the grid (trapezoid over the block) and the cycle mean power
-        xg, vg = (self._Rg @ z).real
+        xg, vg = y[:, nc3], y[:, nc3 + 1]
         p_grid = (self._grid_K * xg + self._grid_C * vg) * (self.w_s + vg)
         cum = np.empty(m + 1)
         cum[0] = 0.0
         np.cumsum(0.5 * dt * (p_grid[1:] + p_grid[:-1]), out=cum[1:])
         blk.cum = cum
         cyc = e.cycle_s
-        j0, j1 = math.floor(t0 / cyc + 1e-12), math.floor(t[-1] / cyc + 1e-12)
+        t1 = t0 + tk[-1]
+        j0, j1 = math.floor(t0 / cyc + 1e-12), math.floor(t1 / cyc + 1e-12)
         if j1 > j0:
             tb = j1 * cyc
-            at_b = float(np.interp(tb, t, cum))
+            at_b = float(np.interp(tb, t0 + tk, cum))
             blk.boundary_k = min(m, max(1, math.ceil((tb - t0) / dt - 1e-9)))
             blk.power_new = (energy_start + at_b) / cyc
             blk.energy_at_boundary = at_b
@@ -446,9 +483,10 @@ class Plant:
         return blk
 
     def _fail(self, t, y, what):
+        """Raise a SimulationError at the first time of `y` (time, row) that is not finite or too large."""
         bad = ~np.isfinite(y) | (np.abs(y) > 0.2 * self.w_s)
-        k = int(np.argmax(bad.any(axis=0)))
-        col = np.abs(np.where(np.isfinite(y[:, k]), y[:, k], np.inf))
+        k = int(np.argmax(bad.any(axis=1)))
+        col = np.abs(np.where(np.isfinite(y[k]), y[k], np.inf))
         raise SimulationError(f"t = {t[k]:.6f} s: {what} is not finite or diverged (largest |value| {col.max():.3e})")
 
     # ------------------------------------------------------------ outputs
@@ -459,9 +497,12 @@ class Plant:
 
     @property
     def _state(self):
-        s = (self._V @ self._z).real
-        n = self.engine.n_mass
-        return s[:n], s[n:]
+        """(x, v) now, computed once per step."""
+        if self._s is None:
+            s = (self._V @ self._z).real
+            n = self.engine.n_mass
+            self._s = (s[:n], s[n:])
+        return self._s
 
     @property
     def angles(self) -> np.ndarray:
@@ -517,7 +558,7 @@ class Plant:
     def get_state(self) -> dict:
         """Complete state (copies), for FMU get/set state; restoring it reproduces a run exactly."""
         x, v = self._state
-        return {"t_ns": self._t_ns, "x": x, "v": v, "z": self._z.copy(), "fuel_kg": self.fuel_kg.copy(),
+        return {"t_ns": self._t_ns, "x": x.copy(), "v": v.copy(), "z": self._z.copy(), "fuel_kg": self.fuel_kg.copy(),
                 "indicated_work_J": self.indicated_work_J.copy(), "mean_power_W": self.mean_power_W,
                 "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0,
                 "block": self._blk, "block_index": self._k,
@@ -536,6 +577,7 @@ class Plant:
         z = s.get("z")
         self._z = (np.array(z, dtype=complex) if z is not None and np.shape(z) == self._z.shape
                    else self._Vinv @ np.concatenate([s["x"], s["v"]]))
+        self._s = None
         self.fuel_kg = np.array(s["fuel_kg"], dtype=float)
         self.indicated_work_J = np.array(s["indicated_work_J"], dtype=float)
         self.mean_power_W = float(s["mean_power_W"])
