@@ -10,6 +10,9 @@
 3. The response matrix to a +5 % fuel step on each cylinder in turn, estimated at the
    flywheel (columns: stepped cylinder, rows: estimated E_n change) against the true
    indicated work change, for a few cut-offs; and its diagonal margin.
+4. The encoder's interpolation error against the communication step: ticks found by cubic
+   Hermite interpolation between plant samples h apart, against those from 0.5 ms samples
+   of the same run (largest tick time error, and the change of E_n).
 
     python studies/estimator_defaults.py [--engine w7l32] [--cycles 80] [--quick]
 
@@ -33,6 +36,7 @@ What it showed (w7l32 and w6l32, 50 % load) and the defaults taken from it:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -117,6 +121,26 @@ def step_matrix(engine, cutoffs, n_cycles):
               f"stepped cylinder: {bool(np.all(np.argmax(d_est, axis=0) == np.arange(n)))}")
 
 
+def step_error(engine, steps_ms):
+    run = stationary_run(engine, 3, step_s=5e-4)
+    config = EstimatorConfig()
+    e_ref = estimate_work(run.window(0, 3), engine, config).E_J
+    print(f"\n4. Encoder interpolation error against the communication step h, {engine.name} "
+          "(reference: samples 0.5 ms apart)")
+    print(f"{'h [ms]':>7} {'tick error [s]':>15} {'max |dE_n| / E_bar':>19}")
+    for h_ms in steps_ms:
+        sub = int(round(h_ms / 0.5))
+        coarse = dataclasses.replace(
+            run, t_s=run.t_s[::sub], flywheel_angle_rad=run.flywheel_angle_rad[::sub],
+            flywheel_speed_rad_s=run.flywheel_speed_rad_s[::sub],
+            generator_angle_rad=run.generator_angle_rad[::sub],
+            generator_speed_rad_s=run.generator_speed_rad_s[::sub]).with_encoder(IDEAL)
+        n = min(coarse.events.flywheel_s.size, run.events.flywheel_s.size)
+        tick = np.max(np.abs(coarse.events.flywheel_s[:n] - run.events.flywheel_s[:n]))
+        e = estimate_work(coarse.window(0, 3), engine, config).E_J
+        print(f"{h_ms:7g} {tick:15.2e} {np.max(np.abs(e - e_ref)) / np.mean(e_ref):19.2e}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--engine", default="w7l32")
@@ -131,6 +155,7 @@ def main():
     noise_vs_cycles(engine, 3.0, 40 if args.quick else args.cycles, counts[:-1] if args.quick else counts,
                     (0, 10, 30, 50, 100))
     step_matrix(engine, (1.5, 3.0) if args.quick else (1.5, 2.5, 3.0, 4.5), 3)
+    step_error(engine, (1, 2, 4, 5))
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 
