@@ -14,6 +14,8 @@ the error names the FMU, the FMI call and the simulated time.
 
 FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
 :class:`FMUCallError`, whose ``result`` holds the results recorded up to that point.
+SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions` are deferred while FMU
+code runs and raised between communication steps, then unwind the same way.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from orchestrator.algorithm import ALGORITHMS, FMI_TYPES, Wiring, _Ports, dependency_order, initialize
 from orchestrator.errors import CosimError, InputError
 from orchestrator.recorder import Recorder
+from orchestrator.signals import PENDING, deferred, raise_pending
 
 log = logging.getLogger(__name__)
 
@@ -240,24 +243,25 @@ class Execution:
         self._require("created", "initialize")
         system = self.system
         try:
-            for comp in system.components:
-                self.slaves[comp.name] = Slave(comp.name, system.fmus[comp.name])
-                self.slaves[comp.name].instantiate(system.start_time, system.stop_time)
-            for comp in system.components:
-                for name, value in comp.parameters.items():
-                    self.slaves[comp.name].set_value(system.variable(comp.name, name), value)
-            for slave in self.slaves.values():
-                slave.enter_initialization_mode()
-            self.wiring = Wiring(system, self.slaves)
-            initialize(self.wiring, self.algorithm.order)
-            for slave in self.slaves.values():
-                slave.exit_initialization_mode()
-            for name in self.algorithm.order:
-                self.wiring.push(name)
-            self._probes = self._make_probes()
-            self.recorder.open(system.step_size)
-            self.state = "running"
-            self._record()
+            with deferred():
+                for comp in system.components:
+                    self.slaves[comp.name] = Slave(comp.name, system.fmus[comp.name])
+                    self.slaves[comp.name].instantiate(system.start_time, system.stop_time)
+                for comp in system.components:
+                    for name, value in comp.parameters.items():
+                        self.slaves[comp.name].set_value(system.variable(comp.name, name), value)
+                for slave in self.slaves.values():
+                    slave.enter_initialization_mode()
+                self.wiring = Wiring(system, self.slaves)
+                initialize(self.wiring, self.algorithm.order)
+                for slave in self.slaves.values():
+                    slave.exit_initialization_mode()
+                for name in self.algorithm.order:
+                    self.wiring.push(name)
+                self._probes = self._make_probes()
+                self.recorder.open(system.step_size)
+                self.state = "running"
+                self._record()
         except BaseException as exc:
             self._abort(exc)
 
@@ -294,15 +298,18 @@ class Execution:
         every = self.recorder.every
         done = self._stop_probe(stop_when)
         try:
-            for _ in range(count):
-                algorithm_step(plan, (self.start_ns + self.k * self.step_ns) / 1e9, h)
-                self.k += 1
-                if self.k % every == 0:
-                    self._record()
-                if done is not None and done():
-                    if self.k % every:
-                        self._record(force=True)  # the final state is always kept
-                    break
+            with deferred():  # SIGINT/SIGTERM wait for the end of the step (orchestrator.signals)
+                for _ in range(count):
+                    algorithm_step(plan, (self.start_ns + self.k * self.step_ns) / 1e9, h)
+                    self.k += 1
+                    if self.k % every == 0:
+                        self._record()
+                    if done is not None and done():
+                        if self.k % every:
+                            self._record(force=True)  # the final state is always kept
+                        break
+                    if PENDING:
+                        raise_pending()
         except BaseException as exc:
             self._abort(exc)
 

@@ -159,3 +159,26 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
 def test_unknown_recorded_variable_is_refused_before_instantiation(fmus):
     with pytest.raises(InputError, match="component 'integ' has no variable 'nope'"):
         Execution(loop_system(fmus), recorder=Recorder([("integ", "nope")]))
+
+
+def test_sigint_is_deferred_to_a_step_boundary_and_unwinds_cleanly(fmus, tmp_path):
+    import os
+    import signal
+    import threading
+
+    from orchestrator.signals import Terminated, signals_as_exceptions
+
+    path = tmp_path / "signalled.csv"
+    execution = Execution(loop_system(fmus, stop=1000.0), recorder=Recorder([("integ", "x")],
+                                                                            0.1, path))
+    execution.initialize()
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    with signals_as_exceptions():
+        timer.start()
+        with pytest.raises(Terminated):
+            execution.run_until(1000.0)
+    timer.join()
+    assert 0.0 < execution.time < 1000.0 and execution.state == "failed"
+    assert all(s.component is None for s in execution.slaves.values())
+    rows = read_csv(path)
+    assert len(rows) == execution.k // 10 + 1  # every row up to the interruption is on disk
