@@ -163,21 +163,21 @@ class Balancer:
         self.window_s = np.full((n_rec, 2), np.nan)   # (start, end) of each measurement window
         self.bound_history = np.zeros((n_rec, n), dtype=bool)
         self.step_scale = np.ones(n_rec)
-        self.estimates: list = []            # WorkEstimate per measurement (analysis only)
+        self.torque_orders = np.zeros((n_rec, 0), dtype=complex)   # M_hat(k) per measurement
+        self.t_last_s = -np.inf
         self._buf = {c: np.empty(0) for c in _CHANNELS}
 
     # ------------------------------------------------------------------ state save/restore
     _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
-                "last_cam_s", "cycle_period_s")
+                "last_cam_s", "cycle_period_s", "t_last_s")
     _ARRAYS = ("u", "E_J", "E_history_J", "u_history_s", "window_s", "bound_history",
-               "step_scale")
+               "step_scale", "torque_orders")
 
     def get_state(self) -> dict:
         """A deep copy of the complete controller state (numbers and numpy arrays)."""
         s = {k: getattr(self, k) for k in self._SCALARS}
         s.update({k: getattr(self, k).copy() for k in self._ARRAYS})
         s.update({"buf_" + c: v.copy() for c, v in self._buf.items()})
-        s["estimates"] = list(self.estimates)
         return s
 
     def set_state(self, s: dict) -> None:
@@ -189,11 +189,15 @@ class Balancer:
         for k in self._ARRAYS:
             setattr(self, k, np.array(s[k], copy=True))
         self._buf = {c: np.array(s["buf_" + c], copy=True) for c in _CHANNELS}
-        self.estimates = list(s["estimates"])
 
     # ------------------------------------------------------------------ streaming
     def update(self, t: float, events) -> np.ndarray:
         """Consume the events of (t_prev, t] and return the injections u [s] to apply next."""
+        t = float(t)
+        if not t > self.t_last_s:
+            raise ModelError(f"t: update at t = {t!r} s after t = {self.t_last_s!r} s; "
+                             "time must increase from call to call")
+        self.t_last_s = t
         if self.state == "updating":
             self.state = "settling"
         if self.state == "done":
@@ -242,7 +246,10 @@ class Balancer:
         self.E_J = E.copy()
         self.E_history_J[k] = E
         self.window_s[k] = (self.window_start_s, self.close_at_s)
-        self.estimates.append(est)
+        M = np.asarray(est.torque_orders, dtype=complex)
+        if self.torque_orders.shape[1] != M.size:
+            self.torque_orders = np.full((self.E_history_J.shape[0], M.size), np.nan + 0j)
+        self.torque_orders[k] = M
         self._buf = {c: np.empty(0) for c in _CHANNELS}
         self.cycles = 0
         self.close_at_s = np.nan

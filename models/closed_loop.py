@@ -173,14 +173,14 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
             ref.step(t, plant, measuring or balancer.state == "measuring", balancer, k)
     E = balancer.E_history_J.copy()
     E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
-    orders, amps = _order_table(balancer.estimates, n)
+    orders, amps = _order_table(balancer.torque_orders, n)
     return ClosedLoopResult(
         E_J=E, E_true_J=E_true, u_s=balancer.u_history_s.copy(),
         std_J=np.array([unbalance_std(e) for e in E]),
         std_true_J=np.array([unbalance_std(e) for e in E_true]),
         total_J=E.sum(axis=1), total_true_J=E_true.sum(axis=1),
         orders=orders, order_amplitude_Nm=amps,
-        torque_orders=np.array([np.asarray(e.torque_orders) for e in balancer.estimates]),
+        torque_orders=balancer.torque_orders.copy(),
         bound=balancer.bound_history.copy(), step_scale=balancer.step_scale.copy(),
         window_s=balancer.window_s.copy(), law=cfg.law, mu=cfg.mu,
         sim_time_s=i * h_s,
@@ -252,9 +252,9 @@ def _with_estimator(cfg: BalancerConfig, encoder_config) -> BalancerConfig:
     return cfg
 
 
-def _order_table(estimates, n_cyl):
+def _order_table(torque_orders, n_cyl):
     from models.orders import orders_below_ignition
-    rows = [orders_below_ignition(np.asarray(e.torque_orders), n_cyl) for e in estimates]
+    rows = [orders_below_ignition(m, n_cyl) for m in torque_orders]
     return rows[0][0], np.array([r[1] for r in rows])
 
 

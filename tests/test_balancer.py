@@ -131,9 +131,12 @@ def test_done_holds_u_and_state():
                                 average_cycles=1), plant, t_end=3.0, stop_when_done=False)
     assert bal.state == "done"
     u_end = bal.u.copy()
-    for _ in range(200):
-        np.testing.assert_array_equal(bal.update(5.0, plant.events(4.0, 4.5)), u_end)
+    for i in range(200):
+        t = 5.0 + i * H
+        np.testing.assert_array_equal(bal.update(t, plant.events(t - H, t)), u_end)
     assert len(plant.windows) == 2
+    with pytest.raises(ModelError, match="time must increase"):
+        bal.update(t, plant.events(t, t))
 
 
 def test_get_set_state_reproduces_the_run():
