@@ -124,3 +124,13 @@ def test_bad_step_refused(engine, sens):
     cfg = BalancerConfig(law="diagonal", A=sens.A_J_per_s, n_iterations=0)
     with pytest.raises(ModelError, match="h_s"):
         run_closed_loop(default_plant(engine, gain_std=0.0), default_encoder(), cfg, h_s=0.0)
+
+
+def test_communication_step_does_not_change_the_result(engine, sens):
+    """The loop is one communication step repeated: h = 1 ms and 2 ms give the same run."""
+    cfg = BalancerConfig(law="full", A=sens.A_J_per_s, n_iterations=1, settle_cycles=2,
+                         average_cycles=2)
+    runs = [run_closed_loop(default_plant(engine), default_encoder(ideal=True), cfg, h_s=h,
+                            reference=False) for h in (1e-3, 2e-3)]
+    np.testing.assert_allclose(runs[0].E_J, runs[1].E_J, rtol=0, atol=0.05)
+    np.testing.assert_allclose(runs[0].u_s, runs[1].u_s, rtol=1e-7)
