@@ -51,14 +51,25 @@ from models.shaft import shaft_matrices
 _NS = 1_000_000_000
 
 
-def _phi12(x):
-    """phi_1(x) = (e^x - 1)/x and phi_2(x) = (e^x - 1 - x)/x^2 for complex x, stable near 0."""
-    small = np.abs(x) < 1e-3
-    xs = np.where(small, 1.0, x)
-    em1 = np.expm1(xs)
-    p1 = np.where(small, 1 + x / 2 + x * x / 6 + x**3 / 24, em1 / xs)
-    p2 = np.where(small, 0.5 + x / 6 + x * x / 24 + x**3 / 120, (em1 - xs) / (xs * xs))
-    return p1, p2
+_GL_NODE, _GL_WEIGHT = np.polynomial.legendre.leggauss(24)
+_GL_NODE, _GL_WEIGHT = 0.5 * (_GL_NODE + 1.0), 0.5 * _GL_WEIGHT
+
+
+def _hold_weights(x, nodes):
+    """Weights b_s of the exact step z(1) = mu z(0) + dt sum_s b_s g(nodes_s) for an input g that is
+    the Lagrange polynomial through `nodes` (in steps, the step runs from 0 to 1).
+
+    b_s = int_0^1 exp(x (1 - sigma)) L_s(sigma) d sigma, x = lambda dt (complex, per mode), by
+    Gauss-Legendre quadrature (exact to rounding for |x| of a few). Returns (len(nodes), modes).
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    basis = np.ones((nodes.size, _GL_NODE.size))
+    for s, ns in enumerate(nodes):
+        for r, nr in enumerate(nodes):
+            if r != s:
+                basis[s] *= (_GL_NODE - nr) / (ns - nr)
+    kernel = np.exp(np.outer(1.0 - _GL_NODE, x)) * _GL_WEIGHT[:, None]       # (quadrature, modes)
+    return basis @ kernel
 
 
 class _Block:
@@ -89,7 +100,7 @@ class Plant:
     """
 
     def __init__(self, engine: EngineData | str, load: float, injector_gain=None, injector_offset_kg=None,
-                 *, step_s: float = 1e-4, block_s: float = 0.01, tol_speed: float = 1e-7,
+                 *, step_s: float = 2.5e-4, block_s: float = 0.02, tol_speed: float = 1e-7,
                  max_sweeps: int = 40, n_grid: int = 14401, periodic_start: bool = True):
         e = load_engine(engine) if isinstance(engine, str) else engine
         if not isinstance(e, EngineData):
@@ -292,19 +303,32 @@ class Plant:
         return x[:, 0], v[:, 0]
 
     def _discretisation(self, dt, m):
-        """Cached mu^k (k = 0..m), beta0 mu^-(j+1), beta1 mu^-(j+1) (j < m) and k dt for m steps of dt."""
+        """Cached exact discretisation of m steps of dt: mu^k (k = 1..m), the hold groups and k dt.
+
+        The right side f is held by the cubic through four neighbouring points (one-sided at
+        the block ends; linear for blocks of fewer than 4 steps). A group is (first row, last
+        row + 1, first point offset, weights (points, rows, modes)) with the factor
+        mu^-(j+1) of the cumulative-sum recursion folded in.
+        """
         key = (dt, m)
         d = self._disc.get(key)
         if d is None:
             x = self._lam * dt
-            p1, p2 = _phi12(x)
             k = np.arange(m + 1)
             P = np.exp(np.outer(k, x))
             if np.max(np.abs(P[-1])) < 1e-12:
                 raise ModelError(f"block of {m} steps of {dt:.3e} s is too long for the fastest decaying mode; "
                                  "reduce block_s")
-            Q = np.exp(-np.outer(k[1:], x))
-            d = (P[1:], dt * (p1 - p2) * Q, dt * p2 * Q, dt * k)
+            Q = dt * np.exp(-np.outer(k[1:], x))          # (m, modes), row j for step j -> j + 1
+            if m >= 4:
+                stencils = [(0, 1, 0, (0, 1, 2, 3)), (1, m - 1, -1, (-1, 0, 1, 2)), (m - 1, m, -2, (-2, -1, 0, 1))]
+            else:
+                stencils = [(0, m, 0, (0, 1))]
+            groups = []
+            for r0, r1, off, nodes in stencils:
+                b = _hold_weights(x, nodes)
+                groups.append((r0, r1, r0 + off, b[:, None, :] * Q[None, r0:r1]))
+            d = (P[1:], groups, dt * k)
             if len(self._disc) > 64:
                 self._disc.clear()
             self._disc[key] = d
@@ -402,7 +426,7 @@ class Plant:
         t0_ns, z0, fuel_start, work_start, power_start, energy_start = present
         t0 = t0_ns / _NS
         e, nc = self.engine, self.engine.n_cyl
-        P1, Qb0, Qb1, tk = self._discretisation(dt, m)
+        P1, groups, tk = self._discretisation(dt, m)
         blk = _Block()
         blk.t0_ns, blk.dt, blk.m = t0_ns, dt, m
         blk.fuel_start, blk.fuel_cmd, blk.work_start = fuel_start, fuel_cmd, work_start
@@ -438,11 +462,21 @@ class Plant:
         z = np.empty((m + 1, z0.size), dtype=complex)
         z[0] = z0
         zf = z.view(float)
+        hold = np.empty((m, z0.size), dtype=complex)
         W = self._W
         for sweep in range(1, self.max_sweeps + 1):
             f = self._forcing(ubase + x_c * inv, v_c, kxc)
             g = (f @ W).view(complex)
-            acc = np.cumsum(Qb0 * g[:-1] + Qb1 * g[1:], axis=0)
+            for r0, r1, p0, b in groups:
+                n_rows = r1 - r0
+                if n_rows == 1:
+                    hold[r0] = (b[:, 0] * g[p0:p0 + b.shape[0]]).sum(axis=0)
+                    continue
+                term = b[0] * g[p0:p0 + n_rows]
+                for s in range(1, b.shape[0]):
+                    term += b[s] * g[p0 + s:p0 + s + n_rows]
+                hold[r0:r1] = term
+            acc = np.cumsum(hold, axis=0)
             acc += z0
             np.multiply(P1, acc, out=z[1:])
             y = zf @ Rr
