@@ -164,7 +164,7 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
         sens = model_sensitivity(engine, scenario.engine.load, estimator)
         extra["A"] = sens.A_J_per_s
     if c.method == "frequency":
-        orders = tuple(o for o in np.arange(1, n) / 2.0 if o <= c.cutoff_order + 1e-9)
+        orders = c.frequency_orders(n)
         extra["orders"] = orders
         extra["S_orders"] = sens.S_orders[[round(2 * o) for o in orders]]
     config = BalancerConfig(law=LAWS[c.method], mu=c.mu, a_J_per_s=a,
@@ -347,7 +347,7 @@ def _cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Pat
     stop = round((expected + 2 * e.cycle_s) / h) * h
     params = fmu_parameters(case, algorithm, _write_sensitivity(case, out_dir))
     system = default_system(fmus, stop, params, step_size=h, port_map=port_map,
-                            name=scenario.name)
+                            name=scenario.name, algorithm=algorithm)
     ssp = write_ssp(system, work / "system.ssp")
     record = _record_list(system, e.n_cyl)
     bar = Progress(f"{scenario.name} [{master}]", expected, scenario.controller.iterations,

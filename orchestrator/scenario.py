@@ -15,7 +15,7 @@ File layout (every key optional)::
     [injectors]   gain, offset_kg            (explicit, per cylinder 1..N)
                   spread, seed               (or seeded zero-mean random gains, std spread)
     [sensors]     ideal, flywheel_holes, every, timer_hz, generator_pulses, downsample
-    [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order
+    [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order, orders
     [cosim]       step_s, algorithm, record_interval_s
     [plant_fmu]   path, ports = { contract port = "vendor name", ... }
 """
@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from models.balancer import BalancerConfig
+from models.sensors import EncoderConfig
 from orchestrator.errors import InputError
 
 SCENARIO_DIR = Path(str(resources.files("orchestrator") / "scenarios"))
@@ -42,7 +44,7 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 # Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
 # 6 % of E_bar in every cylinder (section 5.1), with the total fuel unchanged; solved and
 # checked by studies/paper_injector_gains.py.
-PAPER_INJECTOR_GAIN = (1.0965, 0.9688, 1.0522, 0.9312, 0.9022, 1.0865, 0.9624)
+PAPER_INJECTOR_GAIN = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)
 
 
 def _opt(default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False,
@@ -143,7 +145,7 @@ class SensorSection:
     every: int = _opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
     timer_hz: float = _opt(167e3, "float", "capture timer clock, nominal [Hz]", lo=0.0,
                            hi=1e12, lo_open=True)
-    timer_error_ppm: float = _opt(30.0, "float", "the timer's actual frequency error [ppm] "
+    timer_error_ppm: float = _opt(EncoderConfig.timer_error_ppm, "float", "the timer's actual frequency error [ppm] "
                                   "(an exact timer repeats its quantisation every cycle)",
                                   lo=-1e4, hi=1e4, lo_open=True, hi_open=True)
     generator_pulses: int = _opt(7200, "int", "generator encoder pulses per revolution",
@@ -181,15 +183,24 @@ class ControllerSection:
     the frequency-domain law (section 4)."""
 
     method: str = _opt("diagonal", "choice", "balancing law", choices=METHODS)
-    mu: float = _opt(0.8, "float", "step length mu, convergence for 0 < mu < 2 [-]",
+    mu: float = _opt(1.0, "float", "step length mu, convergence for 0 < mu < 2 [-]",
                      lo=0.0, hi=2.0, lo_open=True, hi_open=True)
-    settle_cycles: int = _opt(10, "int", "engine cycles to wait after an update", lo=0,
-                              hi=10000)
-    average_cycles: int = _opt(20, "int", "engine cycles averaged per measurement", lo=1,
-                               hi=10000)
+    settle_cycles: int = _opt(BalancerConfig.settle_cycles, "int", "engine cycles to wait "
+                              "after an update (studies/balancer_defaults.py)", lo=0, hi=10000)
+    average_cycles: int = _opt(BalancerConfig.average_cycles, "int", "engine cycles averaged "
+                               "per measurement (studies/balancer_defaults.py)", lo=1, hi=10000)
     iterations: int = _opt(4, "int", "balancing iterations (updates of u)", lo=0, hi=100)
     cutoff_order: float = _opt(3.0, "float", "low-pass cut-off of the torque estimate "
                                "(stage 2) [order]", lo=0.0, hi=50.0, lo_open=True)
+    orders: tuple[float, ...] | None = _opt(
+        None, "floats", "torque orders the frequency method drives to zero; default the "
+        "lowest (N-1)//2 (as many as the N-1 decoupled injections can zero)", lo=0.5, hi=50.0)
+
+    def frequency_orders(self, n_cyl: int) -> tuple[float, ...]:
+        """The orders of the frequency-domain law for an N-cylinder engine."""
+        if self.orders is not None:
+            return self.orders
+        return tuple(0.5 * k for k in range(1, (n_cyl - 1) // 2 + 1))
 
 
 @dataclass(frozen=True)
@@ -443,11 +454,10 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
             problems.append(f"injectors.{key}: has {len(values)} values; engine "
                             f"{engine.name} has {n} cylinders")
     controller = sections["controller"]
-    ignition_order = n / 2
-    if controller.method == "frequency" and controller.cutoff_order >= ignition_order:
-        problems.append(f"controller.cutoff_order: must be below the ignition order "
-                        f"{ignition_order:g} for method 'frequency', got "
-                        f"{controller.cutoff_order:g}")
+    for i, o in enumerate(controller.orders or ()):
+        if abs(2 * o - round(2 * o)) > 1e-9 or o >= n / 2:
+            problems.append(f"controller.orders[{i}]: must be a multiple of 0.5 below the "
+                            f"ignition order {n / 2:g}, got {o:g}")
     _check_plant_fmu(sections["plant_fmu"], n, problems)
 
 

@@ -96,7 +96,7 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
     E0, E1 = (np.array(it["E_J"]) for it in s["iterations"])
     # 50 % load of 3.5 MW at 750 rpm: about 40 kJ per cylinder and cycle at the flywheel
     assert 25e3 < E0.mean() < 60e3
-    # one update with mu = 0.8 must reduce the unbalance
+    # one update with mu = 1 must reduce the unbalance
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
     T0, T1 = (np.array(it["E_true_J"]) for it in s["iterations"])
     assert np.std(T1) < np.std(T0)          # the true unbalance falls too

@@ -125,6 +125,15 @@ def test_cross_checks_against_the_engine_and_between_keys():
     assert "cosim.record_interval_s: must be >= cosim.step_s = 0.01, got 0.001" in lines
 
 
+def test_frequency_orders_default_to_the_lowest_that_can_be_zeroed():
+    c = scenario_from_dict({}).controller
+    assert c.frequency_orders(7) == (0.5, 1.0, 1.5) and c.frequency_orders(6) == (0.5, 1.0)
+    assert scenario_from_dict({"controller": {"orders": [1, 2.5]}}).controller.orders == (1, 2.5)
+    (line,) = problems({"controller": {"orders": [0.75, 1]}})
+    assert line == "controller.orders[0]: must be a multiple of 0.5 below the ignition order " \
+                   "3.5, got 0.75"
+
+
 def test_explicit_and_random_injectors_together_are_refused():
     (line,) = problems({"injectors": {"gain": [1.0] * 7, "spread": 0.02}})
     assert line.startswith("injectors: set either gain")
