@@ -479,9 +479,19 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
         problems.append(f"plant_fmu.path: not a readable FMU ({exc})")
         return
     required = {k: v for k, v in plant.ports.items() if k in contract}
-    problems += [f"plant_fmu: {p}" for p in check_ports(plant_contract(n_cyl), variables,
-                                                         required)
+    unitless = [dataclasses.replace(p, unit="") for p in plant_contract(n_cyl)]
+    problems += [f"plant_fmu: {p}" for p in check_ports(unitless, variables, required)
                  if not p.startswith("port_map:")]
+    # units are converted on the connections: they need only measure the same quantity
+    from orchestrator.system import unit_conversion
+    by_name = {v.name: v for v in variables}
+    for port in plant_contract(n_cyl):
+        v = by_name.get(required.get(port.name, port.name))
+        if v is not None and v.unit:
+            try:
+                unit_conversion(v.unit, port.unit)
+            except InputError as exc:
+                problems.append(f"plant_fmu.ports.{port.name}: {v.name!r} [{v.unit}]: {exc}")
 
 
 def _check_range(path: str, value, meta, problems: list[str]) -> None:

@@ -131,3 +131,31 @@ def test_every_master_gives_the_fmpy_result(master, short_run, tmp_path):
         np.testing.assert_allclose(a["u"], b["u"], rtol=1e-12)
         np.testing.assert_allclose(a["E_true_J"], b["E_true_J"], rtol=1e-9)
     np.testing.assert_allclose(other["orders"]["after_Nm"], fmu["orders"]["after_Nm"], rtol=1e-9)
+
+
+def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
+    """An engine maker's plant (C, own names and units: ms, deg, rpm) named in the scenario
+    with its port map replaces ours; a wrong name in the map is refused before the run."""
+    from models.cylinder import cylinder_tables, injection_for_fuel_s
+    from models.engine_data import load_engine
+    from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
+    if compiler() is None:
+        pytest.skip("no system C compiler (cc/gcc)")
+    engine = load_engine("w7l32")
+    u0_ms = 1e3 * float(injection_for_fuel_s(cylinder_tables(engine, 0.5).fuel_ref_kg, engine))
+    gains = [1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96]
+    fmu = build_vendor_plant(tmp_path, plant_data(engine, 0.5, gains, u0_ms), 7, u0_ms)
+    ports = ", ".join(f'"{k}" = "{v}"' for k, v in port_map(7).items())
+    scenario = tmp_path / "vendor.toml"
+    scenario.write_text(SHORT + f'[plant_fmu]\npath = "{fmu.name}"\nports = {{ {ports} }}\n')
+    code = main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [it["E_true_J"] for it in s["iterations"]] == [None, None]   # not a contract port
+    assert s["orders"] is None
+    assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
+
+    scenario.write_text(SHORT + f'[plant_fmu]\npath = "{fmu.name}"\n'
+                        f'ports = {{ {ports.replace("FW_Speed", "FW_Sped")} }}\n')
+    code, _, err = run_cli(["run", scenario, "--out", tmp_path / "bad"], capsys)
+    assert code == 2 and "flywheel_speed (mapped to FW_Sped): missing" in err
