@@ -18,7 +18,7 @@ deterministic: the same events give the same u.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np

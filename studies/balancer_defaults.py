@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 
 from models.balancer import BalancerConfig
 from models.closed_loop import DEFAULT_TIMER_HZ, default_encoder, default_plant, run_closed_loop

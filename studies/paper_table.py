@@ -75,8 +75,15 @@ def print_run(title, r):
     print(f"  reduction of std(E_n - E_bar): {1 - r.reduction[-1]:.1%} (estimate), "
           f"{1 - r.std_ref_J[-1] / r.std_ref_J[0]:.1%} (ideal sensors), true indicated work "
           f"{1 - r.std_true_J[-1] / r.std_true_J[0]:.1%}; largest change of E_tot {dE:.2%}; "
-          f"injection limits {'BOUND' if r.limits_bound else 'did not bind'}")
+          f"injection limits {_limits(r)}")
     print(f"  {r.convergence_note()}")
+
+
+def _limits(r):
+    if not r.limits_bound:
+        return "did not bind"
+    held = {k: (np.flatnonzero(b) + 1).tolist() for k, b in enumerate(r.bound) if b.any()}
+    return f"BOUND (update k: cylinders held {held}; step scale {np.round(r.step_scale, 2).tolist()})"
 
 
 def config(law, sens, mu=1.0, orders=LOW, **kw):
@@ -129,6 +136,8 @@ def main(argv=None):
             ("orders3", "Frequency-domain law, orders 0.5, 1.0, 1.5",
              config("orders", sens, orders=(0.5, 1.0, 1.5), **cyc), False),
             ("mu19", "Full-A law, mu = 1.9 (near the limit 2)", config("full", sens, mu=1.9, **cyc), False),
+            ("limits", "Full-A law, injection range u_nominal +- 3 %",
+             config("full", sens, **{**cyc, "u_min_s": 0.97 * u_nom, "u_max_s": 1.03 * u_nom}), False),
     ):
         r = run_closed_loop(default_plant(e, seed=a.seed), default_encoder(ideal=ideal), cfg)
         runs[key] = r
@@ -207,6 +216,13 @@ def main(argv=None):
           m.reduction[-1] < 1 and m.reduction[-1] > f.reduction[-1],
           f"{1 - m.reduction[-1]:.0%} after {a.iterations} iterations, "
           f"|1 - mu|^{a.iterations} = {0.9 ** a.iterations:.2f}")
+    lim = runs["limits"]
+    dE = np.max(np.abs(lim.total_J / lim.total_J[0] - 1))
+    check("tight injection range: limits bind, are reported, decoupling kept",
+          lim.limits_bound and dE < 0.005,
+          f"cylinders held per update {lim.bound.sum(axis=1).tolist()}, step scale "
+          f"{np.round(lim.step_scale, 2).tolist()}, E_tot change {dE:.3%}, reduction "
+          f"{1 - lim.reduction[-1]:.0%}")
     print("\nChecks")
     for name, ok, detail in CHECKS:
         print(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")

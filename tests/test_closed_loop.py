@@ -7,7 +7,7 @@ import pytest
 
 from models.balancer import BalancerConfig
 from models.closed_loop import (
-    DEFAULT_GAIN_STD, default_encoder, default_plant, injector_errors, run_closed_loop,
+    default_encoder, default_plant, injector_errors, run_closed_loop,
 )
 from models.engine_data import load_engine
 from models.errors import ModelError
