@@ -240,6 +240,14 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
     system_el = root.find("ssd:System", NS)
     if system_el is None:
         raise InputError(f"{str(ssd)!r} has no ssd:System element")
+    unsupported = [f"nested system {el.get('name')!r} (only flat systems of FMU components)"
+                   for el in system_el.iterfind("ssd:Elements/ssd:System", NS)]
+    unsupported += [f"connection {el.get('startConnector')!r} -> {el.get('endConnector')!r} "
+                    "to a connector of the system itself (only component to component)"
+                    for el in system_el.iterfind("ssd:Connections/ssd:Connection", NS)
+                    if el.get("startElement") is None or el.get("endElement") is None]
+    if unsupported:
+        raise InputError(f"{str(ssd)!r}: not supported: " + "; ".join(unsupported))
     components = []
     for el in system_el.iterfind("ssd:Elements/ssd:Component", NS):
         parameters = {}

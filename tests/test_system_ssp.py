@@ -146,3 +146,13 @@ def test_parameter_overrides_are_validated_and_applied(fmus, tmp_path):
         with_parameters(system, {"gain": {"kk": 3.0}})
     with pytest.raises(SystemError, match="unknown component 'gian'"):
         with_parameters(system, {"gian": {"k": 3.0}})
+
+
+def test_read_refuses_what_it_does_not_support(fmus, tmp_path):
+    ssd = unpack_ssp(write_ssp(_system(fmus), tmp_path / "s.ssp"), tmp_path / "u")
+    text = ssd.read_text().replace(
+        '<ssd:Connection startElement="integ" startConnector="x" ',
+        '<ssd:Connection startConnector="x" ')
+    ssd.write_text(text)
+    with pytest.raises(InputError, match="to a connector of the system itself"):
+        read_ssp(ssd)
