@@ -140,6 +140,9 @@ class Balancer:
         u0 = np.asarray(u0, dtype=float)
         if u0.shape != (n,) or not np.all(np.isfinite(u0)):
             raise ModelError(f"u0: has shape {u0.shape} or non-finite values; expected ({n},) finite")
+        if np.any(u0 < config.u_min_s) or np.any(u0 > config.u_max_s):
+            raise ModelError(f"u0: {u0} [s] lies outside the injection range "
+                             f"[{config.u_min_s}, {config.u_max_s}] s")
         if estimate is None:
             from models.estimator import estimate_work as estimate
         self._estimate = estimate

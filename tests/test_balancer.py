@@ -195,6 +195,9 @@ def test_config_errors():
     with pytest.raises(ModelError, match="u0"):
         Balancer(SimpleNamespace(n_cyl=N), BalancerConfig(a_J_per_s=5e7), np.ones(3),
                  estimate=lambda *a: None)
+    with pytest.raises(ModelError, match="injection range"):
+        Balancer(SimpleNamespace(n_cyl=N), BalancerConfig(a_J_per_s=5e7, u_max_s=1e-3),
+                 np.full(N, 2e-3), estimate=lambda *a: None)
 
 
 def test_orders_law_drives_orders_down_decoupled():
