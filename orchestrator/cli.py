@@ -103,6 +103,9 @@ def main(argv=None) -> int:
     except CosimError as exc:
         print(f"simulation failed: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # an unwritable --out, a folder given as a file, ...
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:
         print(f"interrupted ({exc or 'SIGINT'})", file=sys.stderr)
         return exit_status(exc)

@@ -29,6 +29,8 @@ from orchestrator.errors import InputError
 SUMMARY = "summary.json"
 TIMESERIES = "timeseries.csv"
 SYSTEM = "system.ssp"
+SUMMARY_FIELDS = ("scenario", "engine", "controller", "master", "iterations", "std_reduction",
+                  "orders", "simulated_time_s", "wall_time_s", "real_time_factor")
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,11 @@ def read_summary(folder: str | Path) -> dict:
     if not path.is_file():
         raise InputError(f"{folder}: not a results folder (no {SUMMARY})")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        summary = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: cannot read: {exc}") from None
+    missing = [k for k in SUMMARY_FIELDS if not isinstance(summary, dict) or k not in summary]
+    if missing or not summary["iterations"]:
+        raise InputError(f"{path}: not a powerbalance summary (missing {', '.join(missing)}"
+                         f"{'' if missing else 'iterations'})")
+    return summary

@@ -11,7 +11,7 @@ from orchestrator.compare import compare
 from orchestrator.errors import InputError
 from orchestrator.figures import FIGURES, write_figures
 from orchestrator.results import (
-    IterationResult, OrderMagnitudes, RunResult, read_summary, write_results,
+    SUMMARY_FIELDS, IterationResult, OrderMagnitudes, RunResult, read_summary, write_results,
 )
 
 SUMMARY_KEYS = {"scenario", "engine", "controller", "master", "iterations", "std_reduction",
@@ -49,7 +49,7 @@ def test_summary_has_exactly_the_listed_fields(tmp_path):
     r = synthetic(tmp_path)
     write_results(r, tmp_path / "out")
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert set(s) == SUMMARY_KEYS
+    assert set(s) == SUMMARY_KEYS == set(SUMMARY_FIELDS)
     assert s["engine"] == {"name": "w7l32", "cylinders": 7, "firing_order": [1, 3, 5, 7, 6, 4, 2],
                            "speed_rpm": 750.0}
     assert s["controller"] == {"method": "diagonal", "mu": 0.5}
@@ -98,4 +98,7 @@ def test_compare_table_and_exit_codes(tmp_path, capsys):
 
 def test_read_summary_refuses_a_folder_without_one(tmp_path):
     with pytest.raises(InputError, match="not a results folder"):
+        read_summary(tmp_path)
+    (tmp_path / "summary.json").write_text('{"scenario": "x"}')
+    with pytest.raises(InputError, match="not a powerbalance summary .missing engine, "):
         read_summary(tmp_path)
