@@ -143,6 +143,25 @@ def diagonal_convergence_factor(A, mu) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
+def diagonal_mu_limit(A) -> float:
+    """Largest mu for which the diagonal law (17) converges on A (a = mean diagonal).
+
+    With lambda_i the eigenvalues of P_ub A P_ub / a on range(P_ub), the factor is
+    max |1 - mu lambda_i| < 1, i.e. mu < min 2 Re(lambda_i) / |lambda_i|^2; 0 if some
+    Re(lambda_i) <= 0 (no mu converges).
+    """
+    A = _square("A", A)
+    n = A.shape[0]
+    a = float(np.mean(np.diag(A)))
+    P = P_ub(n)
+    # restrict to range(P_ub) with an orthonormal basis Q of the nullspace of 1^T
+    Q = _nullspace_basis(np.ones(n))
+    lam = np.linalg.eigvals(Q.T @ P @ (A / a) @ P @ Q)
+    if np.any(lam.real <= 0):
+        return 0.0
+    return float(np.min(2.0 * lam.real / np.abs(lam) ** 2))
+
+
 # ----------------------------------------------------------------------------- frequency domain
 
 def order_step(M_orders, S_orders, g, mu) -> np.ndarray:

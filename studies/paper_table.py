@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from models.balancer import BalancerConfig
+from models.balancing import diagonal_convergence_factor, diagonal_mu_limit
 from models.closed_loop import (
     DEFAULT_GAIN_STD, DEFAULT_SEED, default_encoder, default_plant, run_closed_loop,
 )
@@ -122,6 +123,9 @@ def main(argv=None):
     print(f"   largest |A_plant - A_model| = {diff:.2%} of the mean diagonal; true indicated "
           f"work: diagonal only, {np.mean(np.diag(sens.A_true_J_per_s)) * u_nom * 1e-3:.2f} "
           "kJ/100% (the flywheel estimate spreads it over the neighbours)")
+    print(f"   diagonal law on this A: contraction per iteration "
+          f"{diagonal_convergence_factor(sens.A_J_per_s, 1.0):.3f} at mu = 1, converges for "
+          f"mu < {min(diagonal_mu_limit(sens.A_J_per_s), 2.0):.3f}")
 
     # ---------------------------------------------------------------- 2. default case
     runs = {}

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from models.balancing import (
-    DECOUPLING_TOLERANCE, P_bal, P_ub, check_mu, diagonal_convergence_factor, gain_diagonal,
+    DECOUPLING_TOLERANCE, P_bal, P_ub, check_mu, diagonal_convergence_factor, diagonal_mu_limit, gain_diagonal,
     gain_full, limit_step, order_step, total_work_change, unbalance_std, update_step,
 )
 from models.errors import ModelError
@@ -165,3 +165,15 @@ def test_order_step_cancels_orders_on_linear_model_with_decoupling():
     for _ in range(3):
         M = M + S @ order_step(M, S, g, 0.6)
     np.testing.assert_allclose(np.abs(M), 0.4 ** 3 * np.abs(M0), rtol=1e-8, atol=1e-12)
+
+
+def test_diagonal_mu_limit_matches_spectral_radius():
+    rng = np.random.default_rng(7)
+    A = overlap_A(7, a=58e3, b=20e3, rng=rng, spread=0.1)
+    mu_max = diagonal_mu_limit(A)
+    assert 0 < mu_max < 2.5
+    assert diagonal_convergence_factor(A, min(0.98 * mu_max, 1.99)) < 1
+    if mu_max < 1.98:
+        assert diagonal_convergence_factor(A, 1.02 * mu_max) > 1
+    # A = a I: the diagonal law is the full law, mu_max = 2
+    assert diagonal_mu_limit(5.0 * np.eye(4)) == pytest.approx(2.0)
