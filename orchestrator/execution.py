@@ -13,7 +13,9 @@ terminated (if initialised) and freed, the recorder is closed with the rows so f
 the error names the FMU, the FMI call and the simulated time.
 
 FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
-:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point.
+:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. So does
+a connected or recorded Real output that is NaN or infinite after a step (status "NaN",
+call fmi2GetReal, the output named), before that row is recorded.
 SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions` are deferred while FMU
 code runs and raised between communication steps, then unwind the same way.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import math
 import os
 import shutil
 from collections import deque
@@ -259,6 +262,7 @@ class Execution:
                 for name in self.algorithm.order:
                     self.wiring.push(name)
                 self._probes = self._make_probes()
+                self._check_finite()
                 self.recorder.open(system.step_size)
                 self.state = "running"
                 self._record()
@@ -284,7 +288,24 @@ class Execution:
         for ports, columns in self._probes:
             ports.push()
             self._row[columns] = ports.buffer
+        if not math.isfinite(self._row.sum()):
+            bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
+            self._not_finite(*self.recorder.variables[bad], self._row[bad])
         self.recorder.record(self.time, self._row)
+
+    def _check_finite(self) -> None:
+        """FMUCallError for the first connected Real output, in stepping order, not finite."""
+        for name in self.algorithm.order:
+            for ports in self.wiring.outputs[name]:
+                if ports.get_name == "fmi2GetReal" and not np.all(np.isfinite(ports.buffer)):
+                    i = int(np.flatnonzero(~np.isfinite(ports.buffer))[0])
+                    variable = next(v.name for v in self.system.fmus[name].variables.values()
+                                    if v.value_reference == ports.vr[i] and v.type == "Real")
+                    self._not_finite(name, variable, ports.buffer[i])
+
+    def _not_finite(self, component: str, variable: str, value) -> None:
+        raise FMUCallError(component, "fmi2GetReal", self.slaves[component].time, "NaN",
+                           f"output {variable!r} = {value} after the step to t = {self.time:.9g} s")
 
     def step(self, count: int = 1, stop_when=None) -> None:
         """Advance ``count`` communication steps.
@@ -297,11 +318,14 @@ class Execution:
         h = self.step_ns / 1e9
         every = self.recorder.every
         done = self._stop_probe(stop_when)
+        real = self.wiring.stores["Real"]
         try:
             with deferred():  # SIGINT/SIGTERM wait for the end of the step (orchestrator.signals)
                 for _ in range(count):
                     algorithm_step(plan, (self.start_ns + self.k * self.step_ns) / 1e9, h)
                     self.k += 1
+                    if not math.isfinite(real.sum()):
+                        self._check_finite()
                     if self.k % every == 0:
                         self._record()
                     if done is not None and done():

@@ -1,0 +1,35 @@
+"""Run the slow faulty FMU beside the master's test integrator until a signal stops it.
+
+``python -m tests.fmus_faulty.driver FMU_DIR CSV TRACE`` (FMU_DIR holds FtFaulty.fmu and
+MtIntegrator.fmu). Signals are handled as the command line handles them
+(`orchestrator.signals`); the exit status is 128 + the signal number.
+"""
+import sys
+from pathlib import Path
+
+from orchestrator.execution import Execution
+from orchestrator.recorder import Recorder
+from orchestrator.signals import exit_status, signals_as_exceptions
+from orchestrator.system import Component, Connection, build_system
+
+
+def main(fmu_dir, csv, trace) -> int:
+    fmu_dir = Path(fmu_dir)
+    system = build_system("slow", [
+        Component("slow", fmu_dir / "FtFaulty.fmu", {"mode": 5, "sleep_s": 0.002, "trace": trace}),
+        Component("integ", fmu_dir / "MtIntegrator.fmu", {"x0": 0.0})],
+        [Connection(("slow", "y"), ("integ", "u"))], 0.01, 1e6)
+    with signals_as_exceptions():
+        execution = Execution(system, recorder=Recorder([("slow", "y"), ("integ", "x")], None, csv))
+        try:
+            execution.initialize()
+            print("running", flush=True)
+            execution.run_until(system.stop_time)
+        except KeyboardInterrupt as exc:
+            print(f"interrupted at t = {execution.time} s: {exc}", file=sys.stderr)
+            return exit_status(exc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(*sys.argv[1:]))

@@ -1,0 +1,109 @@
+"""Co-simulation faults: an FMU that discards, raises (fmi2Fatal) or produces NaN stops the
+run with a message naming the FMU, the call and the time; every FMU is terminated and
+freed; the rows recorded so far are on disk. SIGINT and SIGTERM: the same, exit 130/143."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from orchestrator.execution import Execution, FMUCallError
+from orchestrator.recorder import Recorder
+from orchestrator.system import Component, Connection, build_system
+from tests.fmus_faulty import MODES, build_faulty_fmu
+from tests.fmus_master import build_test_fmus
+
+H, FAIL_AT = 0.01, 0.05
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus_faulty")
+    built = build_test_fmus(dest)
+    built["faulty"] = build_faulty_fmu(dest)
+    return built
+
+
+def faulty_system(fmus, mode, trace, fail_at=FAIL_AT):
+    """faulty.y -> gain -> integ: the faulty FMU first in the Gauss-Seidel order."""
+    comps = [Component("faulty", fmus["faulty"], {"mode": MODES[mode], "fail_at": fail_at,
+                                                  "trace": str(trace)}),
+             Component("gain", fmus["gain"], {"k": 2.0}),
+             Component("integ", fmus["integrator"])]
+    cons = [Connection(("faulty", "y"), ("gain", "u")), Connection(("gain", "y"), ("integ", "u"))]
+    return build_system(f"faulty-{mode}", comps, cons, H, 1.0)
+
+
+@pytest.mark.parametrize("mode, call, status", [
+    ("discard", "fmi2DoStep(h = 0.01 s)", "Discard"),
+    ("raise", "fmi2DoStep(h = 0.01 s)", "Fatal"),
+    ("raise_in_get", "fmi2GetReal", "Fatal"),
+    ("nan", "fmi2GetReal", "NaN"),
+])
+def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, mode, call, status):
+    trace, csv = tmp_path / "trace.txt", tmp_path / "partial.csv"
+    execution = Execution(faulty_system(fmus, mode, trace), recorder=Recorder(
+        [("faulty", "y"), ("integ", "x")], None, csv))
+    execution.initialize()
+    with pytest.raises(FMUCallError) as info:
+        execution.run_until(1.0)
+    err = info.value
+    assert (err.component, err.call, err.status) == ("faulty", call, status)
+    assert f"faulty: {call} returned {status} at simulated time t = {FAIL_AT:g} s" in str(err)
+    if mode == "nan":
+        assert "output 'y' = nan after the step to t = 0.06 s" in str(err)
+    # rows up to the last good communication point, in memory and on disk, identical
+    np.testing.assert_allclose(err.result["time"], np.arange(6) * H, atol=1e-15)
+    np.testing.assert_allclose(err.result["faulty.y"], np.arange(6) * H, rtol=1e-12)
+    back = read_csv(csv)
+    for name in err.result.dtype.names:
+        np.testing.assert_array_equal(back[name], err.result[name])
+    assert np.all(np.isfinite(back["faulty.y"]))             # the NaN row is not recorded
+    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+    assert execution.state == "failed"
+    assert all(s.component is None for s in execution.slaves.values())
+
+
+def test_fault_during_initialisation_frees_the_fmus_already_instantiated(fmus, tmp_path):
+    trace = tmp_path / "trace.txt"
+    execution = Execution(faulty_system(fmus, "raise_in_get", trace, fail_at=-1.0))
+    # get_real fails only after a failing step; at t = 0 initialisation goes through
+    execution.initialize()
+    with pytest.raises(FMUCallError, match=r"faulty: fmi2GetReal returned Fatal at simulated "
+                                           r"time t = 0 s"):
+        execution.step()
+    assert all(s.component is None for s in execution.slaves.values())
+
+
+def _start_driver(fmus, tmp_path):
+    csv, trace = tmp_path / "run.csv", tmp_path / "trace.txt"
+    fmu_dir = Path(fmus["faulty"]).parent
+    proc = subprocess.Popen([sys.executable, "-m", "tests.fmus_faulty.driver", str(fmu_dir),
+                             str(csv), str(trace)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "running"
+    deadline = time.monotonic() + 30
+    while (not csv.exists() or len(csv.read_text().splitlines()) < 20):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    return proc, csv, trace
+
+
+@pytest.mark.parametrize("signum, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_terminates_fmus_keeps_results_and_sets_exit_status(fmus, tmp_path, signum, status):
+    proc, csv, trace = _start_driver(fmus, tmp_path)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == status, err
+    assert "Traceback" not in err and "interrupted at t =" in err
+    res = read_csv(csv)                                      # readable, every row complete
+    assert len(res) >= 20
+    np.testing.assert_allclose(res["time"], np.arange(len(res)) * H, atol=1e-9)
+    np.testing.assert_allclose(res["slow.y"], res["time"], rtol=1e-9, atol=1e-12)
+    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
