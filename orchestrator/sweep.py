@@ -33,6 +33,7 @@ same draws, so grid values are compared on the same random cases).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import dataclasses
 import difflib
@@ -485,6 +486,23 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+@contextlib.contextmanager
+def _without_fmu_resources_on_sys_path():
+    """Hide the resources/ folders of loaded pythonfmu FMUs from sys.path for a while.
+
+    A pythonfmu FMU puts its resources/ folder (with copies of `models`, `fmus` and
+    `pythonfmu`, the last without the FMU binaries) first on sys.path. Worker processes
+    are spawned with the parent's sys.path, so a cluster started from a process that has
+    run an FMU would import those copies and build FMUs without binaries.
+    """
+    saved = list(sys.path)
+    sys.path[:] = [p for p in saved if not (Path(p or ".") / "slavemodule.txt").is_file()]
+    try:
+        yield
+    finally:
+        sys.path[:] = saved
+
+
 class DaskClient:
     """A dask Client on a new LocalCluster of processes, or on an existing scheduler.
 
@@ -513,8 +531,9 @@ class DaskClient:
 
         try:
             if self.scheduler is None:
-                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                            processes=True, dashboard_address=None)
+                with _without_fmu_resources_on_sys_path():
+                    self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                                processes=True, dashboard_address=None)
                 self.client = Client(self.cluster)
             else:
                 try:

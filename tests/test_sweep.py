@@ -242,3 +242,25 @@ def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
     again = sw.run_sweep(sw.load_sweep(path), out, workers=1, progress=False)
     assert again.executed == [] and len(again.skipped) == 1
     assert again.rows[0]["status"] == "ok"
+
+
+def _sys_path():
+    import sys
+    return list(sys.path)
+
+
+def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path):
+    # A pythonfmu FMU run in this process leaves its resources/ folder (copies of models,
+    # fmus and pythonfmu without binaries) first on sys.path; spawned workers must not see it.
+    import sys
+    resources = tmp_path / "resources"
+    resources.mkdir()
+    (resources / "slavemodule.txt").write_text("PowerBalancePlant")
+    sys.path.insert(0, str(resources))
+    try:
+        with sw.DaskClient(workers=1) as client:
+            paths = client.run(_sys_path)
+        assert paths and all(str(resources) not in p for p in paths.values())
+        assert sys.path[0] == str(resources)
+    finally:
+        sys.path.remove(str(resources))
