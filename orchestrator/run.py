@@ -62,24 +62,35 @@ def run_scenario(scenario: Scenario, out_dir: Path, master: str = "fmpy",
     InputError
         Unknown master, or an input the models refuse (exit status 2).
     CosimError
-        The simulation failed (exit status 1).
+        The simulation failed (exit status 1); the folder then holds failure.json and the
+        rows so far (`orchestrator.partial_results`), and so it does on KeyboardInterrupt
+        (SIGINT, SIGTERM). A previous run's files are left as they were.
     """
     if master not in MASTERS:
         raise InputError(f"master: must be one of {', '.join(MASTERS)}, got {master!r}")
     from models.errors import ModelError, SimulationError
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    from orchestrator.partial_results import clear_partial, write_partial
     with tempfile.TemporaryDirectory(prefix="powerbalance-run-") as work:
         try:
-            if master == "monolithic":
-                result = _run_monolithic(scenario, progress, Path(work))
-            else:
-                result = _cosim(scenario, master, progress, fmu_cache, Path(work), out_dir)
-        except SimulationError as exc:
-            raise CosimError(str(exc)) from exc
-        except ModelError as exc:
-            raise InputError(str(exc)) from exc
+            try:
+                if master == "monolithic":
+                    result = _run_monolithic(scenario, progress, Path(work))
+                else:
+                    result = _cosim(scenario, master, progress, fmu_cache, Path(work), out_dir)
+            except SimulationError as exc:
+                raise CosimError(str(exc)) from exc
+            except ModelError as exc:
+                raise InputError(str(exc)) from exc
+        except (CosimError, KeyboardInterrupt) as exc:
+            rows = getattr(exc, "result", None)
+            if rows is None:                         # a SimulationError's rows
+                rows = getattr(exc.__cause__, "result", None)
+            write_partial(out_dir, scenario.name, master, exc, rows)
+            raise
         write_results(result, out_dir)
+        clear_partial(out_dir)
     if figures:
         from orchestrator.figures import write_figures
         write_figures(result.summary(), out_dir)
@@ -244,6 +255,9 @@ def _run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult
     start = time.perf_counter()
     try:
         r = run_closed_loop(watched, case.encoder, case.balancer, h_s=h, u0_s=case.u0_s)
+    except BaseException as exc:
+        exc.result = watched.timeseries(e.n_cyl)     # the rows so far, for failure files
+        raise
     finally:
         bar.close()
     wall = time.perf_counter() - start
@@ -378,11 +392,16 @@ def _run_in_fmpy(system, algorithm: str, record, bar: Progress, cycle_s: float) 
 
     recorder = _WatchingRecorder(Recorder(record, None), bar)
     ex = Execution(system, algorithm, recorder)
-    ex.initialize()
-    chunk = max(1, round(cycle_s / system.step_size))
-    while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
-        ex.step(min(chunk, round((system.stop_time - ex.time) / system.step_size)))
-    ex.terminate()
+    try:
+        ex.initialize()
+        chunk = max(1, round(cycle_s / system.step_size))
+        while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
+            ex.step(min(chunk, round((system.stop_time - ex.time) / system.step_size)))
+        ex.terminate()
+    except BaseException as exc:
+        if getattr(exc, "result", None) is None:
+            exc.result = ex.result()                  # the rows so far, for failure files
+        raise
     return ex.result()
 
 

@@ -1,6 +1,7 @@
 """Co-simulation faults: an FMU that discards, raises (fmi2Fatal) or produces NaN stops the
 run with a message naming the FMU, the call and the time; every FMU is terminated and
 freed; the rows recorded so far are on disk. SIGINT and SIGTERM: the same, exit 130/143."""
+import json
 import os
 import signal
 import subprocess
@@ -107,3 +108,58 @@ def test_signal_terminates_fmus_keeps_results_and_sets_exit_status(fmus, tmp_pat
     np.testing.assert_allclose(res["time"], np.arange(len(res)) * H, atol=1e-9)
     np.testing.assert_allclose(res["slow.y"], res["time"], rtol=1e-9, atol=1e-12)
     assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+
+
+# ---------------------------------------------------------------- `powerbalance run`
+
+SHORT = "[controller]\niterations = 1\nsettle_cycles = 1\naverage_cycles = 2\n"
+LONG = "[controller]\niterations = 4\nsettle_cycles = 5\naverage_cycles = 20\n"
+
+
+def _powerbalance(args, tmp_path_factory, stderr):
+    """Start `powerbalance run ARGS` with its stderr (the progress bar) into the file `stderr`."""
+    cache = tmp_path_factory.getbasetemp() / "fmu-cache"     # shared with tests.conftest_fmus
+    with open(stderr, "w") as err:
+        return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
+                                 *map(str, args), "--no-figures", "--fmu-cache", str(cache)],
+                                cwd=ROOT, text=True, stdout=subprocess.DEVNULL, stderr=err)
+
+
+def _wait_for(proc, stderr, text, timeout=120):
+    """Wait until `text` appears in the file `stderr`."""
+    deadline = time.monotonic() + timeout
+    while text not in stderr.read_text():
+        assert proc.poll() is None and time.monotonic() < deadline, stderr.read_text()
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interrupted_run_keeps_the_previous_results_and_writes_its_rows(
+        tmp_path, tmp_path_factory, signum, status):
+    out = tmp_path / "results"
+    (tmp_path / "short.toml").write_text(SHORT)
+    (tmp_path / "long.toml").write_text(LONG)
+    log = tmp_path / "stderr.txt"
+    first = _powerbalance([tmp_path / "short.toml", "--out", out, "--quiet"], tmp_path_factory, log)
+    assert first.wait(timeout=300) == 0, log.read_text()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"summary.json", "timeseries.csv", "system.ssp"} <= set(before)
+
+    second = _powerbalance([tmp_path / "long.toml", "--out", out], tmp_path_factory, log)
+    _wait_for(second, log, "measuring")                      # stepping, past initialisation
+    second.send_signal(signum)
+    assert second.wait(timeout=60) == status, log.read_text()
+    err = log.read_text()
+    assert "Traceback" not in err and f"interrupted (received {signal.Signals(signum).name})" in err
+    failure = json.loads((out / "failure.json").read_text())
+    assert failure["kind"] == "interrupted" and failure["exit_status"] == status
+    partial = read_csv(out / "timeseries.partial.csv")
+    assert len(partial) == failure["rows"] > 100
+    assert np.all(np.diff(partial["time"]) > 0) and "balancer.u[7]" in partial.dtype.names
+    for name, data in before.items():                        # the first run's files intact
+        assert (out / name).read_bytes() == data, name
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+    third = _powerbalance([tmp_path / "short.toml", "--out", out, "--quiet"], tmp_path_factory, log)
+    assert third.wait(timeout=300) == 0, log.read_text()
+    assert not (out / "failure.json").exists() and not (out / "timeseries.partial.csv").exists()
