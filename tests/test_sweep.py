@@ -13,6 +13,7 @@ import pytest
 
 from orchestrator import sweep as sw
 from orchestrator.errors import InputError
+from orchestrator.scenario import ControllerSection
 
 
 def _write(tmp_path, text, name="s.toml"):
@@ -79,23 +80,25 @@ def test_base_scenario_must_exist(tmp_path):
 def test_run_key_hashes_the_resolved_parameters(tmp_path):
     base = tmp_path / "base.toml"
     base.write_text("[controller]\niterations = 1\n")
-    path = _write(tmp_path, """
+    defaults = ControllerSection()
+    mu, other = defaults.mu, defaults.mu / 2
+    path = _write(tmp_path, f"""
         [sweep]
         scenario = "base.toml"
         master = "monolithic"
         [grid]
-        controller.mu = [0.5, 0.7, 0.5]
-        controller.method = ["diagonal"]
+        controller.mu = [{mu}, {other}, {mu}]
+        controller.method = ["{defaults.method}"]
         """)
     runs = sw.expand(sw.load_sweep(path))
-    assert [r.params["controller.mu"] for r in runs] == [0.5, 0.7, 0.5]
-    # 0.5 and "diagonal" are the defaults: the same key as a table that leaves them out.
+    assert [r.params["controller.mu"] for r in runs] == [mu, other, mu]
+    # The default mu and method: the same key as a table that leaves them out.
     assert runs[0].key == runs[2].key == sw.run_key({"controller": {"iterations": 1}},
                                                     "monolithic", tmp_path)
     assert runs[1].key != runs[0].key
     assert sw.run_key(runs[0].scenario, "fmpy", tmp_path) != runs[0].key
-    assert runs[0].scenario == {"controller": {"iterations": 1, "mu": 0.5,
-                                               "method": "diagonal"}}
+    assert runs[0].scenario == {"controller": {"iterations": 1, "mu": mu,
+                                               "method": defaults.method}}
 
 
 def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
