@@ -473,6 +473,12 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
             problems.append("plant_fmu.ports: given without plant_fmu.path")
         return
     from fmpy import read_model_description
+
+    from orchestrator.system import read_fmu_info
+    info, unusable = read_fmu_info(Path(plant.path))  # not a zip, not FMI 2.0 CS, no binary
+    if info is None:
+        problems += [f"plant_fmu.path: {p}" for p in unusable]
+        return
     try:
         variables = read_model_description(plant.path).modelVariables
     except Exception as exc:  # fmpy raises several types for a broken archive

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numbers
 import zipfile
+from xml.etree import ElementTree
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -180,6 +181,15 @@ class System:
         return variables[name]
 
 
+def _fmi_version(path: Path) -> str | None:
+    """The fmiVersion attribute of the FMU's modelDescription.xml; None if unreadable."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return ElementTree.fromstring(zf.read("modelDescription.xml")).get("fmiVersion")
+    except (KeyError, OSError, zipfile.BadZipFile, ElementTree.ParseError):
+        return None
+
+
 def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
     """Read an FMU's model description; returns (info, problems), info None if unusable."""
     path = Path(path)
@@ -187,12 +197,13 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
         return None, [f"FMU file {str(path)!r} does not exist"]
     if not zipfile.is_zipfile(path):
         return None, [f"FMU file {str(path)!r} is not a zip archive"]
+    version = _fmi_version(path)  # before fmpy parses it: fmpy reads FMI 1.0 files badly
+    if version is not None and version != "2.0":
+        return None, [f"FMU {path.name!r} is FMI {version}; only FMI 2.0 is supported"]
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions on malformed XML
         return None, [f"FMU file {str(path)!r}: cannot read modelDescription.xml ({exc})"]
-    if md.fmiVersion != "2.0":
-        return None, [f"FMU {path.name!r} is FMI {md.fmiVersion}; only FMI 2.0 is supported"]
     if md.coSimulation is None:
         return None, [f"FMU {path.name!r} does not support co-simulation (no CoSimulation element)"]
     variables = {
