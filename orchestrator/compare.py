@@ -7,18 +7,22 @@ from orchestrator.figures import compare_figure
 from orchestrator.results import read_summary
 
 COLUMNS = ("run", "scenario", "master", "method", "mu", "k", "std0 [J]", "std [J]",
-           "reduction", "dE_tot", "wall [s]", "RTF")
+           "reduction", "orders after/before", "dE_tot", "wall [s]", "RTF")
 
 
 def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ...]]:
-    """One row of COLUMNS per run; dE_tot is the relative change of the total work."""
+    """One row of COLUMNS per run: the orders column gives the smallest and largest ratio of
+    a torque order below ignition after / before; dE_tot the relative change of E_tot."""
     rows = []
     for label, s in zip(labels, summaries):
         first, last = s["iterations"][0], s["iterations"][-1]
+        o = s["orders"]
+        ratio = "-" if not o else "{:.2f}..{:.2f}".format(
+            *(lambda r: (min(r), max(r)))([a / b for a, b in zip(o["after_Nm"], o["before_Nm"])]))
         rows.append((label, s["scenario"], s["master"], s["controller"]["method"],
                      f"{s['controller']['mu']:g}", str(last["k"]),
                      f"{first['std_unbalance_J']:.0f}", f"{last['std_unbalance_J']:.0f}",
-                     f"{s['std_reduction']:.1%}",
+                     f"{s['std_reduction']:.1%}", ratio,
                      f"{last['total_work_J'] / first['total_work_J'] - 1:+.2%}",
                      f"{s['wall_time_s']:.1f}", f"{s['real_time_factor']:.2f}"))
     return rows

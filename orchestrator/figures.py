@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
@@ -112,14 +113,27 @@ def write_figures(summary: dict, out_dir: Path) -> list[Path]:
 
 
 def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path:
-    """Normalised std of the unbalance per iteration of several runs, side by side."""
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for summary, label in zip(summaries, labels):
+    """Several runs side by side: the normalised std of the unbalance per iteration (left)
+    and each torque order below ignition, last over first measurement (right)."""
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5))
+    width = 0.8 / max(len(summaries), 1)
+    for i, (summary, label) in enumerate(zip(summaries, labels)):
         k = [it["k"] for it in summary["iterations"]]
         ax.plot(k, normalised_std(summary), marker="o",
                 label=f"{label} ({summary['std_reduction']:.0%})")
+        o = summary.get("orders")
+        if o and o["order"]:
+            order = np.asarray(o["order"])
+            ratio = np.asarray(o["after_Nm"]) / np.asarray(o["before_Nm"])
+            bx.bar(order + (i - (len(summaries) - 1) / 2) * width * 0.5, ratio, width * 0.5,
+                   label=label)
     ax.set(xlabel="iteration k [-]", ylabel="std(E_n - E_bar) / initial [-]", ylim=(0, None),
-           title="Normalised standard deviation of the unbalance (reduction in brackets)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+           title="Normalised standard deviation of the unbalance\n(reduction in brackets)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    bx.axhline(1.0, color="k", lw=0.8)
+    bx.set(xlabel="order [-]", ylabel="order magnitude after / before [-]",
+           title="Torque orders below ignition: last / first measurement")
+    for a in (ax, bx):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
     return _save(fig, path)
