@@ -8,16 +8,19 @@ rotation with the grid, and its rate v. Written as
     J0 x'' + C x' + K x = f,    f = F(theta, v) - (J(theta) - J0) x''
 
 with J0 the cycle-mean inertia, the left side is linear with constant coefficients and is
-discretised exactly in modal coordinates (matrix exponential, first-order hold on f over
-each internal step). The right side holds everything nonlinear: cylinder gas torques
-(tabulated in crank angle, linear in the fuel of the cycle, models/cylinder.py),
-friction, the oscillating inertia J(theta) and its 1/2 J'(theta) phi'^2 term. With
-x'' = (F - C v - K x) / J(theta) from eq. (1) itself, f = rho (F - K x - C v) + K x + C v,
-rho = J0 / J(theta). f is found over a block of internal steps by fixed-point sweeps
-(waveform relaxation) vectorised over the block: in modal coordinates the exact
-recursion of every mode is z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one cumulative
-sum per sweep. The first guess of a block is the trajectory one cycle earlier (a cycle
-memory), so that a stationary run needs one or two sweeps per block.
+integrated exactly in modal coordinates (matrix exponential), with f held by the cubic
+through four neighbouring internal steps (exact weights by Gauss-Legendre quadrature).
+The right side holds everything nonlinear: cylinder gas torques (tabulated in crank
+angle, linear in the fuel of the cycle, models/cylinder.py), friction, the oscillating
+inertia J(theta) and its 1/2 J'(theta) phi'^2 term. With x'' = (F - C v - K x) / J(theta)
+from eq. (1) itself, f = rho (F - K x - C v) + K x + C v, rho = J0 / J(theta). f is found
+over a block of internal steps by fixed-point sweeps (waveform relaxation) vectorised
+over the block: every mode obeys z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one
+cumulative sum per sweep. The first guess of a block is the modal trajectory one cycle
+earlier plus the free response of the present difference from it (a cycle memory), so a
+stationary run needs one sweep per block; after a change of injection a few cycles need
+about seven. The start is the periodic solution (harmonic balance, then two shooting
+corrections on the plant's own stepping).
 
 Injection: each cylinder's fuel is latched once per cycle at BDC before compression
 (nominal crank angle theta_n = -pi), where its combustion part is zero, so a change of u
@@ -29,10 +32,11 @@ Co-simulation steps: `advance(h)` with h a multiple of the internal step solves 
 of `block_s` ahead with the latest injection command and serves the following calls from
 that block while the command for the latches still ahead in it is unchanged (otherwise
 the block is solved again from the present). Every output is the state at the present
-time; results do not depend on the call pattern beyond the sweep tolerance.
+time; results depend on the call pattern only through the discretisation error.
 
-Angles follow docs/architecture.md: phi_f = 0 at t = 0 is cylinder 1's firing TDC, the
-flywheel turns 4 pi per cycle, generator angle with the same zero. Speeds [rad/s].
+Angles follow docs/architecture.md: phi_f = 0 (mod 4 pi) is cylinder 1's firing TDC and
+the run starts there (within 1e-6 rad), the flywheel turns 4 pi per cycle, generator angle
+with the same zero. Speeds [rad/s].
 """
 
 from __future__ import annotations
@@ -90,7 +94,8 @@ class Plant:
     injector_gain, injector_offset_kg : per-cylinder injector errors (n_cyl,), delivered
         fuel m_f = gain k (u - u_dead) + offset; ideal (1, 0) when None
     step_s : internal step [s]; a call advance(h) with h not a multiple of it uses
-        ceil(h / step_s) equal steps of h / ceil(h / step_s)
+        ceil(h / step_s) equal steps of h / ceil(h / step_s), without look-ahead; the
+        cycle memory needs a cycle that is a whole number of steps (750 rpm: yes)
     block_s : span solved by one set of fixed-point sweeps (and looked ahead) [s]
     tol_speed : convergence of the sweeps, largest change of any crank speed [rad/s]
     max_sweeps : sweeps per block before a SimulationError
@@ -194,7 +199,7 @@ class Plant:
         cycle_ns = e.cycle_s * _NS
         self._n_mem = int(round(cycle_ns / self._step_ns))
         self._mem_aligned = abs(self._n_mem * self._step_ns - cycle_ns) < 1e-3
-        self._mem = np.zeros((self._n_mem, 3 * nc))
+        self._mem = np.zeros((self._n_mem, self._lam.size), dtype=complex)
         self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         # ---- operating point
         self._t_ns = 0
@@ -298,7 +303,7 @@ class Plant:
         if self._mem_aligned and nm % 2 == 0 and nm < nh:        # fill the cycle memory
             Xm = X[:, : nm // 2 + 1] * (nm / nh)
             xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
-            self._mem[:] = np.vstack([xm[c], vm[c], sm.K[c] @ xm + sm.C[c] @ vm]).T
+            self._mem[:] = np.vstack([xm, vm]).T @ self._Vinv.T
             self._mem_ok[:] = True
         return x[:, 0], v[:, 0]
 
@@ -446,25 +451,29 @@ class Plant:
         th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
         ubase = (th0 + self.w_s * tk[:, None]) * self._inv_dth + (self._u_lo + self._cyl_offset)
         inv = self._inv_dth
-        # first guess: the trajectory one cycle earlier, shifted to the present start; else constant speeds
+        # first guess: the modal trajectory one cycle earlier plus the free response of the
+        # present difference from it (exact for the linear part); else constant speeds
         nc3 = 3 * nc
         mem_idx = None
         if self._mem_aligned and round(dt * _NS) == self._step_ns:
             i0 = t0_ns // self._step_ns
             mem_idx = np.arange(i0, i0 + m + 1) % self._n_mem
-        if mem_idx is not None and self._mem_ok[mem_idx].all():
-            guess = self._mem[mem_idx]
-            guess += y0[:nc3] - guess[0]
-        else:
-            guess = np.repeat(y0[None, :nc3], m + 1, axis=0)
-            guess[:, :nc] += tk[:, None] * y0[nc:2 * nc]
-        x_c, v_c, kxc = guess[:, :nc], guess[:, nc:2 * nc], guess[:, 2 * nc:]
         z = np.empty((m + 1, z0.size), dtype=complex)
         z[0] = z0
         zf = z.view(float)
+        if mem_idx is not None and self._mem_ok[mem_idx].all():
+            past = self._mem[mem_idx]
+            np.multiply(P1, z0 - past[0], out=z[1:])
+            z[1:] += past[1:]
+            guess = (zf @ Rr)[:, :nc3]
+        else:
+            guess = np.repeat(y0[None, :nc3], m + 1, axis=0)
+            guess[:, :nc] += tk[:, None] * y0[nc:2 * nc]
+        q = guess
         hold = np.empty((m, z0.size), dtype=complex)
         W = self._W
         for sweep in range(1, self.max_sweeps + 1):
+            x_c, v_c, kxc = q[:, :nc], q[:, nc:2 * nc], q[:, 2 * nc:nc3]
             f = self._forcing(ubase + x_c * inv, v_c, kxc)
             g = (f @ W).view(complex)
             for r0, r1, p0, b in groups:
@@ -481,20 +490,21 @@ class Plant:
             np.multiply(P1, acc, out=z[1:])
             y = zf @ Rr
             change = np.abs(y[:, nc:2 * nc] - v_c).max()
-            x_c, v_c, kxc = y[:, :nc], y[:, nc:2 * nc], y[:, 2 * nc:nc3]
             if change < self.tol_speed:
                 break
             if not math.isfinite(change):
                 self._fail(t0 + tk, y, "crank state")
+            q = y
         else:
             raise SimulationError(f"t = {t0 + tk[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
                                   f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
+        v_c = y[:, nc:2 * nc]
         blk.sweeps = self.last_sweeps = sweep
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
         if mem_idx is not None:
-            self._mem[mem_idx] = y[:, :nc3]
+            self._mem[mem_idx] = z
             self._mem_ok[mem_idx] = True
         # energy into the grid (trapezoid over the block) and the cycle mean power
         xg, vg = y[:, nc3], y[:, nc3 + 1]

@@ -60,9 +60,11 @@ def test_energy_balance_over_a_stationary_cycle(stationary):
     sm, cr = p.matrices, list(E.crank_index)
     n = int(round(E.cycle_s / 1e-4))
     engine, grid, loss = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
+    cyl = np.empty((n + 1, E.n_cyl))
     K, C = E.stiffness_Nm_rad, E.damping_Nms_rad
     for k in range(n + 1):
         w = p.speeds
+        cyl[k] = p.cylinder_torque_Nm * w[cr]
         engine[k] = np.sum((p.cylinder_torque_Nm - E.friction_torque_Nm) * w[cr])
         grid[k] = p.grid_torque_Nm * w[E.generator_index]
         dv = w[:-1] - w[1:]
@@ -73,6 +75,8 @@ def test_energy_balance_over_a_stationary_cycle(stationary):
     assert mean(engine) == pytest.approx(mean(grid) + mean(loss), rel=5e-3)
     assert mean(grid) == pytest.approx(1.75e6, rel=0.02)
     assert 0 < mean(loss) < 0.02 * mean(engine)
+    # the gas torque integrated over a (stationary) cycle is each cylinder's true indicated work
+    assert np.allclose(np.trapezoid(cyl, dx=1e-4, axis=0), p.indicated_work_J, rtol=2e-3)
 
 
 def test_matches_tight_reference_over_five_cycles(stationary):
@@ -181,3 +185,38 @@ def test_bad_inputs_and_loud_failures(stationary):
     p.set_state(s)
     with pytest.raises(SimulationError, match=r"t = "):
         p.advance(H, p.u_nominal_s)
+
+
+def test_hold_weights_are_exact_integrals():
+    """b_s = int_0^1 exp(x (1 - s)) L_s(s) ds for the cubic through nodes -1, 0, 1, 2."""
+    from scipy.integrate import quad
+    from models.plant import _hold_weights
+    x = np.array([-0.3 + 2.0j, -1e-4 + 1e-3j, -4.0 + 0.5j])
+    nodes = (-1.0, 0.0, 1.0, 2.0)
+    b = _hold_weights(x, nodes)
+    for s, ns in enumerate(nodes):
+        basis = lambda q: np.prod([(q - nr) / (ns - nr) for nr in nodes if nr != ns])
+        for j, xj in enumerate(x):
+            re = quad(lambda q: (np.exp(xj * (1 - q)) * basis(q)).real, 0, 1)[0]
+            im = quad(lambda q: (np.exp(xj * (1 - q)) * basis(q)).imag, 0, 1)[0]
+            assert b[s, j] == pytest.approx(re + 1j * im, abs=1e-13)
+
+
+def test_results_do_not_depend_on_the_call_pattern(stationary):
+    """2 ms calls served from 20 ms look-ahead blocks and 2 ms blocks agree to the discretisation
+    error (the cubic hold is one-sided at block ends), also when the command changes mid-block
+    (the block is solved again from the present); events are identical."""
+    s = stationary.get_state()
+    u1 = stationary.u_nominal_s * np.linspace(0.97, 1.03, E.n_cyl)
+    runs = []
+    for block_s, h in ((0.02, E.cycle_s), (0.02, H), (H, H)):
+        p = Plant(E, 0.5, block_s=block_s)
+        p.set_state(s)
+        for k in range(int(round(E.cycle_s / h))):
+            p.advance(h, u1 if p.t >= 0.5 * E.cycle_s + s["t_ns"] * 1e-9 else p.u_nominal_s)
+        runs.append((p.speeds.copy(), p.fuel_kg.copy(), p.indicated_work_J.copy()))
+    # the long call applies u1 to all latches in it; the short ones only after half a cycle
+    for speeds, fuel, work in runs[2:]:
+        assert np.max(np.abs(speeds - runs[1][0])) * RPM < 2e-4
+        assert np.array_equal(fuel, runs[1][1]) and np.array_equal(work, runs[1][2])
+    assert not np.array_equal(runs[0][1], runs[1][1])
