@@ -105,11 +105,17 @@ def work_estimate(summary: dict, path: Path) -> Path | None:
 
 
 def write_figures(summary: dict, out_dir: Path) -> list[Path]:
-    """Draw the run's figures into `out_dir`; the paths written."""
+    """Draw the run's figures into `out_dir` (removing a stale one that this run has no data
+    for); the paths written."""
     out_dir = Path(out_dir)
-    drawn = [f(summary, out_dir / name)
-             for f, name in zip((fig2_work, fig3_orders, fig5_std, work_estimate), FIGURES)]
-    return [p for p in drawn if p is not None]
+    drawn = []
+    for f, name in zip((fig2_work, fig3_orders, fig5_std, work_estimate), FIGURES):
+        path = f(summary, out_dir / name)
+        if path is None:
+            (out_dir / name).unlink(missing_ok=True)
+        else:
+            drawn.append(path)
+    return drawn
 
 
 def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path:

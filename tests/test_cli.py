@@ -75,6 +75,15 @@ def test_validate_refuses_a_file_that_is_no_fmu(tmp_path, capsys):
     assert code == 2 and "not a readable FMU" in out and "file not found" in out
 
 
+def test_build_then_validate_the_fmus(tmp_path, capsys):
+    code, out, _ = run_cli(["build", "--out", tmp_path], capsys)
+    fmus = sorted(tmp_path.glob("*.fmu"))
+    assert code == 0 and [p.name for p in fmus] == [
+        "PowerBalanceBalancer.fmu", "PowerBalanceEncoders.fmu", "PowerBalancePlant.fmu"]
+    code, out, _ = run_cli(["validate", *fmus], capsys)
+    assert code == 0 and out.count(": ok") == 3
+
+
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """`powerbalance run` of a one-iteration scenario through the real FMUs (fmpy master)."""
