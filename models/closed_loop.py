@@ -258,19 +258,18 @@ def _order_table(torque_orders, n_cyl):
     return rows[0][0], np.array([r[1] for r in rows])
 
 
-#: Capture timer of the default case [Hz]: 167 kHz (section 5.2) with a 23.1 ppm crystal
-#: offset (within a usual +-50 ppm). A timer exactly commensurate with the grid-locked
-#: cycle (167 kHz x 0.16 s = 26720 counts) freezes the quantisation error, which then
-#: repeats every cycle as a bias of up to 1.6 kJ per cylinder that no averaging removes;
-#: with the offset the quantisation phase moves by 0.618 counts per cycle (golden ratio,
-#: evenly spread phases) and the error of a 40-cycle average falls to about 50 J rms,
-#: 0.1 % of E_bar (studies/balancer_defaults.py).
-DEFAULT_TIMER_HZ = 167e3 * (1.0 + 23.1e-6)
+#: Nominal capture timer of the default case [Hz] (section 5.2). The timer's frequency
+#: error is models.sensors.EncoderConfig.timer_error_ppm (30 ppm): a timer exactly
+#: commensurate with the grid-locked cycle (167 kHz x 0.16 s = 26720 counts) freezes the
+#: quantisation error, which then repeats every cycle as a bias of up to 1.6 kJ per
+#: cylinder that no averaging removes (52 % reduction instead of 96 % after four
+#: iterations, studies/balancer_defaults.py compares 0, 13.7, 23.1 and 30 ppm).
+DEFAULT_TIMER_HZ = 167e3
 
 
 def default_encoder(ideal: bool = False, **options):
     """Sensors of section 5.2: 40 flywheel ticks, 120 generator pulses per revolution,
-    timer ticks at DEFAULT_TIMER_HZ (or ideal event times)."""
+    167 kHz timer ticks with the sensors' default frequency error (or ideal event times)."""
     from models.sensors import EncoderConfig
 
     options.setdefault("timer_hz", DEFAULT_TIMER_HZ)

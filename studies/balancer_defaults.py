@@ -5,7 +5,7 @@
 2. Averaging: the same with quantised timer ticks for several average_cycles, next to
    the ideal-sensor estimate over the same windows (the measurement error).
 3. Timer: a 167 kHz timer exactly commensurate with the grid-locked cycle against timers
-   with a crystal offset, 40-cycle windows.
+   with a crystal frequency error, 40-cycle windows.
 
     python studies/balancer_defaults.py [--iterations 4]
 """
@@ -16,7 +16,7 @@ import time
 
 
 from models.balancer import BalancerConfig
-from models.closed_loop import DEFAULT_TIMER_HZ, default_encoder, default_plant, run_closed_loop
+from models.closed_loop import default_encoder, default_plant, run_closed_loop
 from models.engine_data import load_engine
 from models.sensitivity import model_sensitivity
 
@@ -52,13 +52,12 @@ def main(argv=None):
     header("1. settle cycles, ideal sensors, 4-cycle windows", n)
     for settle in (0, 1, 3, 5, 10):
         row(f"settle {settle}", *run(e, A, default_encoder(ideal=True), settle, 4, n))
-    header("2. average cycles, quantised ticks (timer offset 23.1 ppm), settle 5", n)
+    header("2. average cycles, quantised ticks (timer error 30 ppm), settle 5", n)
     for avg in (10, 20, 40, 80):
         row(f"average {avg}", *run(e, A, default_encoder(), 5, avg, n))
-    header("3. timer frequency, settle 5, average 40", n)
-    for hz, label in ((167e3, "167 kHz exact"), (167e3 * (1 + 13.7e-6), "+13.7 ppm"),
-                      (DEFAULT_TIMER_HZ, "+23.1 ppm (default)")):
-        row(label, *run(e, A, default_encoder(timer_hz=hz), 5, 40, n))
+    header("3. timer frequency error, settle 5, average 40", n)
+    for ppm in (0.0, 13.7, 23.1, 30.0):
+        row(f"167 kHz {ppm:+g} ppm", *run(e, A, default_encoder(timer_error_ppm=ppm), 5, 40, n))
 
 
 if __name__ == "__main__":

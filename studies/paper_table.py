@@ -110,7 +110,7 @@ def main(argv=None):
     print(f"Engine {e.name}, {e.speed_rpm:g} rpm, load {LOAD:.0%}, injector gains 1 + e_n "
           f"(std {DEFAULT_GAIN_STD:g}, seed {a.seed}): {np.round(plant0.gain, 4).tolist()}")
     print(f"u_nominal = {u_nom * 1e3:.4f} ms; settle {a.settle} cycles, average {a.average} "
-          f"cycles, communication step 2 ms; sensors: 167 kHz timer (+23.1 ppm), 40 ticks/rev, "
+          f"cycles, communication step 2 ms; sensors: 167 kHz timer (30 ppm error), 40 ticks/rev, "
           f"120 generator pulses/rev")
 
     # ---------------------------------------------------------------- 1. sensitivity
@@ -193,10 +193,14 @@ def main(argv=None):
     check("initial std(E_n - E_bar) 3 to 6 % of E_bar", 0.03 <= s0 <= 0.06, f"{s0:.2%}")
     check("diagonal law >= 82 % reduction after 4 iterations (quantised)",
           1 - d.reduction[-1] >= 0.82, f"{1 - d.reduction[-1]:.1%}")
+    floor = f.std_J[-1] / f.E_J[0].mean()
     check("full-A law >= 95 % reduction after 4 iterations (quantised)",
-          1 - f.reduction[-1] >= 0.95, f"{1 - f.reduction[-1]:.1%}")
+          1 - f.reduction[-1] >= 0.95,
+          f"{1 - f.reduction[-1]:.1%}; the estimate at k = 4 is at the noise floor of a "
+          f"{a.average}-cycle window ({floor:.2%} of E_bar); it depends on how the timer drifts "
+          "against the cycle (studies/balancer_defaults.py, part 3)")
     fi = runs["full_ideal"]
-    check("full-A law >= 95 % reduction after 4 iterations (ideal sensors)",
+    check("full-A law >= 95 % reduction after 4 iterations (ideal sensors, noise-free simulation)",
           1 - fi.reduction[-1] >= 0.95, f"{1 - fi.reduction[-1]:.1%}")
     check("linear plant: std follows (1 - mu)^k within 2 %", np.all(np.abs(ratio - 1) <= 0.02),
           f"max deviation {np.max(np.abs(ratio - 1)):.2%}")
