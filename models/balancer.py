@@ -9,6 +9,12 @@ injection durations u [s]. It runs a state machine driven by the cam (cycle) eve
               this was the last iteration, u(k+1) = u(k) + du is applied (eq. (14));
 ``done``      after E(n_iterations) has been measured; u stays as it is.
 
+With a ``quality`` configuration (models.data_quality.QualityConfig) a closed window is
+checked first: bad sensor data (stuck timer, missing ticks, noise, tooth spacing) or
+operation that was not steady (the work changed between the window's halves) discard it.
+The injections are then held, the balancer goes back to ``settling`` and measures E(k)
+again; each discarded window is recorded in ``discarded`` as (k, start [s], end [s], reason).
+
 E(0) is the initial measurement; ``iteration`` is the index k of the measurement under
 way (it is also the number of updates applied); it stays at n_iterations when done.
 All state lives in plain attributes (numpy arrays and numbers) and ``get_state`` /
@@ -131,9 +137,12 @@ class Balancer:
     estimate : callable(events, engine, estimator_config) -> WorkEstimate with ``E_J`` and
         ``torque_orders`` (M_hat(k), k = 0..K, see models.orders); defaults to
         models.estimator.estimate_work.
+    quality : models.data_quality.QualityConfig or None (no check): discard windows of bad
+        data or non-steady operation (see the module docstring).
     """
 
-    def __init__(self, engine, config: BalancerConfig, u0, estimate: Callable | None = None):
+    def __init__(self, engine, config: BalancerConfig, u0, estimate: Callable | None = None,
+                 quality=None):
         self.engine = engine
         self.config = config
         n = int(engine.n_cyl)
@@ -146,6 +155,7 @@ class Balancer:
         if estimate is None:
             from models.estimator import estimate_work as estimate
         self._estimate = estimate
+        self.quality = quality
         self._K = config.gain(n) if config.law != "orders" else None
         self._g = config.work_gradient(n)
         n_rec = config.n_iterations + 1
@@ -168,6 +178,7 @@ class Balancer:
         self.step_scale = np.ones(n_rec)
         self.torque_orders = np.zeros((n_rec, 0), dtype=complex)   # M_hat(k) per measurement
         self.t_last_s = -np.inf
+        self.discarded: list = []            # (k, start [s], end [s], reason) per discarded window
         self._buf = {c: np.empty(0) for c in _CHANNELS}
 
     # ------------------------------------------------------------------ state save/restore
@@ -181,6 +192,7 @@ class Balancer:
         s = {k: getattr(self, k) for k in self._SCALARS}
         s.update({k: getattr(self, k).copy() for k in self._ARRAYS})
         s.update({"buf_" + c: v.copy() for c, v in self._buf.items()})
+        s["discarded"] = list(self.discarded)
         return s
 
     def set_state(self, s: dict) -> None:
@@ -192,6 +204,7 @@ class Balancer:
         for k in self._ARRAYS:
             setattr(self, k, np.array(s[k], copy=True))
         self._buf = {c: np.array(s["buf_" + c], copy=True) for c in _CHANNELS}
+        self.discarded = list(s.get("discarded", ()))
 
     # ------------------------------------------------------------------ streaming
     def update(self, t: float, events) -> np.ndarray:
@@ -242,6 +255,8 @@ class Balancer:
     def _close_window(self) -> None:
         k = self.iteration
         window = Events(*(self._buf[c] for c in _CHANNELS))
+        if self.quality is not None and self._discard_if_unfit(k, window):
+            return
         est = self._estimate(window, self.engine, self.config.estimator)
         E = np.asarray(est.E_J, dtype=float)
         if E.shape != (self.n_cyl,) or not np.all(np.isfinite(E)):
@@ -267,6 +282,23 @@ class Balancer:
         self.u_history_s[k + 1] = self.u
         self.bound_history[k + 1] = lim.bound
         self.step_scale[k + 1] = lim.scale
+
+    def _discard_if_unfit(self, k: int, window) -> bool:
+        """Check the window (models.data_quality); if unfit, record it, hold u and settle again."""
+        from models.data_quality import window_problems
+        from models.estimator import EstimatorConfig
+        estimator = self.config.estimator if self.config.estimator is not None else EstimatorConfig()
+        problems = window_problems(window, self.engine, estimator, self._estimate, self.quality,
+                                   self.config.close_margin)
+        if not problems:
+            return False
+        self.discarded.append((k, float(self.window_start_s), float(self.close_at_s),
+                               "; ".join(problems)))
+        self._buf = {c: np.empty(0) for c in _CHANNELS}
+        self.cycles = 0
+        self.close_at_s = np.nan
+        self.state = "settling"
+        return True
 
     def _proposed_step(self, E, est) -> np.ndarray:
         if self.config.law == "orders":
