@@ -17,9 +17,10 @@ from eq. (1) itself, f = rho (F - K x - C v) + K x + C v, rho = J0 / J(theta). f
 over a block of internal steps by fixed-point sweeps (waveform relaxation) vectorised
 over the block: every mode obeys z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one
 cumulative sum per sweep. The first guess of a block is the modal trajectory one cycle
-earlier plus the free response of the present difference from it (a cycle memory), so a
-stationary run needs one sweep per block; after a change of injection a few cycles need
-about seven. The start is the periodic solution (harmonic balance, then two shooting
+earlier (a cycle memory), shifted in time by the present crank lead over it (the gas
+torques follow the crank angle), plus the free response of the remaining difference, so
+a stationary run needs one sweep per block and the cycles after a change of injection
+four or five. The start is the periodic solution (harmonic balance, then two shooting
 corrections on the plant's own stepping).
 
 Injection: each cylinder's fuel is latched once per cycle at BDC before compression
@@ -81,7 +82,7 @@ class _Block:
 
     __slots__ = ("t0_ns", "dt", "m", "z", "fuel_start", "fuel_block", "fuel_cmd", "latch_k", "work_start",
                  "work_block", "report_k", "power_start", "power_new", "boundary_k", "energy_start", "cum",
-                 "energy_at_boundary", "sweeps", "first_event_k")
+                 "energy_at_boundary", "sweeps", "first_event_k", "mem_idx")
 
 
 class Plant:
@@ -430,6 +431,13 @@ class Plant:
         """Solve one block of m steps of dt from the present state with command `fuel_cmd`."""
         t0_ns, z0, fuel_start, work_start, power_start, energy_start = present
         t0 = t0_ns / _NS
+        old = self._blk
+        if old is not None and old.mem_idx is not None:
+            # retire the block served so far into the cycle memory; the present point itself
+            # stays as it was one cycle ago, the reference of the next guess
+            done = old.mem_idx[:self._k]
+            self._mem[done] = old.z[:self._k]
+            self._mem_ok[done] = True
         e, nc = self.engine, self.engine.n_cyl
         P1, groups, tk = self._discretisation(dt, m)
         blk = _Block()
@@ -462,7 +470,13 @@ class Plant:
         z[0] = z0
         zf = z.view(float)
         if mem_idx is not None and self._mem_ok[mem_idx].all():
+            # the gas torques follow the crank angle: shift the past by the time the cranks
+            # are ahead of it now, tau = mean crank deviation / w_s (first order in tau)
             past = self._mem[mem_idx]
+            y_past = past[0].view(float) @ Rr
+            tau = float(np.mean(y0[:nc] - y_past[:nc])) / self.w_s
+            slope = np.gradient(past, dt, axis=0)
+            past += tau * slope
             np.multiply(P1, z0 - past[0], out=z[1:])
             z[1:] += past[1:]
             guess = (zf @ Rr)[:, :nc3]
@@ -503,9 +517,7 @@ class Plant:
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
-        if mem_idx is not None:
-            self._mem[mem_idx] = z
-            self._mem_ok[mem_idx] = True
+        blk.mem_idx = mem_idx
         # energy into the grid (trapezoid over the block) and the cycle mean power
         xg, vg = y[:, nc3], y[:, nc3 + 1]
         p_grid = (self._grid_K * xg + self._grid_C * vg) * (self.w_s + vg)
