@@ -394,12 +394,17 @@ def _run_in_fmpy(system, algorithm: str, record, bar: Progress, cycle_s: float) 
     done = {name: code for code, name in BALANCER_STATE_CODES.items()}["done"]
     recorder = _WatchingRecorder(Recorder(record, None), bar)
     ex = Execution(system, algorithm, recorder)
-    ex.initialize()
-    chunk = max(1, round(cycle_s / system.step_size))
-    while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
-        ex.step(min(chunk, round((system.stop_time - ex.time) / system.step_size)),
-                stop_when=("balancer", "state", done))
-    ex.terminate()
+    try:
+        ex.initialize()
+        chunk = max(1, round(cycle_s / system.step_size))
+        while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
+            ex.step(min(chunk, round((system.stop_time - ex.time) / system.step_size)),
+                    stop_when=("balancer", "state", done))
+        ex.terminate()
+    except BaseException as exc:
+        if getattr(exc, "result", None) is None:
+            exc.result = ex.result()                  # the rows so far, for failure files
+        raise
     return ex.result()
 
 
