@@ -168,3 +168,17 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
                         f'ports = {{ {ports.replace("FW_Speed", "FW_Sped")} }}\n')
     code, _, err = run_cli(["run", scenario, "--out", tmp_path / "bad"], capsys)
     assert code == 2 and "flywheel_speed (mapped to FW_Sped): missing" in err
+
+
+def test_the_paper_run_reduces_the_unbalance_by_at_least_82_percent(tmp_path):
+    """The README's first command, `powerbalance run` (the paper scenario, fmpy master):
+    the paper reports an 82 % reduction of std(E_n - E_bar) in simulation."""
+    assert main(["run", "--out", str(tmp_path), "--quiet", "--no-figures"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["scenario"] == "paper" and len(s["iterations"]) == 5
+    assert s["std_reduction"] >= 0.82
+    E0 = np.array(s["iterations"][0]["E_J"])
+    dev = np.abs(E0 / E0.mean() - 1)
+    assert np.all((dev > 0.03) & (dev < 0.06))          # section 5.1: 3 to 6 % of E_bar
+    T = [np.array(it["E_true_J"]) for it in s["iterations"]]
+    assert abs(T[-1].sum() / T[0].sum() - 1) < 0.01     # decoupling: E_tot kept
