@@ -317,6 +317,9 @@ def scenario_from_dict(data: dict, name: str = "paper", source: str = "",
         sections[sec_name] = _build_section(sec_name, cls, table if isinstance(table, dict)
                                             else {}, base_dir, problems)
     _check_injector_mode(data.get("injectors"), problems)
+    if "injectors" in data and sections["plant_fmu"].path is not None:
+        problems.append("injectors: a plant FMU of another vendor models its own injectors; "
+                        "remove [injectors] or plant_fmu.path")
     if not problems:
         _check_cross(sections, problems)
     if problems:

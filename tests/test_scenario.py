@@ -139,6 +139,12 @@ def test_explicit_and_random_injectors_together_are_refused():
     assert line.startswith("injectors: set either gain")
 
 
+def test_injectors_cannot_be_set_for_a_vendor_plant(tmp_path):
+    (tmp_path / "v.fmu").write_bytes(b"")
+    lines = problems({"plant_fmu": {"path": "v.fmu"}, "injectors": {"spread": 0.02}}, tmp_path)
+    assert lines[0].startswith("injectors: a plant FMU of another vendor")
+
+
 def test_port_map_names_must_be_contract_ports():
     lines = problems({"plant_fmu": {"ports": {"flywheel_sped": "n_fw"}}})
     assert "plant_fmu.ports.flywheel_sped: not a plant port of the contract; did you mean " \
