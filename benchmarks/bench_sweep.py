@@ -13,6 +13,7 @@ comparison is the sweep's steady state against the cluster's cold start.
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import textwrap
 import time
@@ -39,14 +40,38 @@ def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
     return path
 
 
+def _noop(i):
+    return i
+
+
+def dispatch_s(client, n: int = 200) -> float:
+    """Round trip of a no-op task through the scheduler [s per task], tasks in flight."""
+    client.gather(client.map(_noop, range(10), pure=False))
+    t0 = time.perf_counter()
+    client.gather(client.map(_noop, range(n), pure=False))
+    return (time.perf_counter() - t0) / n
+
+
+def cold_start_s(rows: list[dict]) -> float:
+    """Extra time of each worker's first run over its later runs (imports, first plant)."""
+    first, later = {}, []
+    for r in sorted(rows, key=lambda r: r["index"]):
+        if r["worker"] in first:
+            later.append(r["run_wall_s"])
+        else:
+            first[r["worker"]] = r["run_wall_s"]
+    return sum(first.values()) / len(first) - sum(later) / len(later) if later else float("nan")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--master", default="fmpy", choices=sw.MASTERS)
     ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--iterations", type=int, default=2,
-                    help="balancing iterations per run (default 2)")
+    ap.add_argument("--iterations", type=int, default=4,
+                    help="balancing iterations per run (default 4, the paper's)")
     args = ap.parse_args(argv)
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sweep = sw.load_sweep(sweep_file(tmp, args.master, args.runs, args.iterations))
@@ -60,30 +85,31 @@ def main(argv=None) -> None:
         assert all(r["status"] == "ok" for r in seq), [r["error"] for r in seq]
 
         t0 = time.perf_counter()
-        with sw.DaskClient(workers=args.workers):
-            pass
-        t_start = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
         outcome = sw.run_sweep(sweep, tmp / "out", workers=args.workers, progress=False)
         t_cluster = time.perf_counter() - t0
         assert not outcome.failed, [r["error"] for r in outcome.failed]
-        same = all(abs(a["std_reduction"] - b["std_reduction"]) < 1e-12
-                   for a, b in zip(seq, outcome.rows))
+        same = all(a["std_reduction"] == b["std_reduction"] for a, b in zip(seq, outcome.rows))
 
+        t0 = time.perf_counter()
+        with sw.DaskClient(workers=args.workers) as client:
+            t_start = time.perf_counter() - t0
+            t_task = dispatch_s(client)
     n, w = len(runs), args.workers
-    per_run_seq = t_seq / n
-    per_run_worker = sum(r["run_wall_s"] for r in outcome.rows) / n
+    per_run = t_seq / n
     overhead = (w * t_cluster - t_seq) / n
-    print(f"sweep of {n} runs, master {args.master}, {args.iterations} balancing iterations "
-          f"each, {w} worker processes")
-    print(f"  one after another, one process : {t_seq:8.2f} s  ({per_run_seq:.2f} s per run)")
-    print(f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  (cluster start + stop "
-          f"alone {t_start:.2f} s; {per_run_worker:.2f} s per run on a worker)")
+    print(f"sweep of {n} runs (master {args.master}, {args.iterations} balancing iterations "
+          f"each) on {w} worker processes; load average {load_before:.1f} before, "
+          f"{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores")
+    print(f"  one after another, one process : {t_seq:8.2f} s  ({per_run:.2f} s per run)")
+    print(f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  "
+          f"({sum(r['run_wall_s'] for r in outcome.rows) / n:.2f} s per run on a worker)")
     print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x  (target >= 1.7 x)")
     print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
-          f"({100 * overhead / per_run_seq:.1f} % of a run)")
-    print(f"  same std_reduction per run     : {same}")
+          f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs")
+    print(f"    of which: cluster start {t_start:.2f} s once, a worker's first run "
+          f"{cold_start_s(outcome.rows):+.2f} s over its later ones, "
+          f"dispatch {1e3 * t_task:.1f} ms per task")
+    print(f"  identical std_reduction per run: {same}")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,6 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -323,8 +322,8 @@ def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
             v = params[k]
             ok = isinstance(v, int) if integer else isinstance(v, (int, float))
             if isinstance(v, bool) or not ok or not np.isfinite(v):
-                problems.append(f"{where}.{k}: must be {'an integer' if integer else 'a finite number'}, "
-                                f"got {v!r}")
+                want = "an integer" if integer else "a finite number"
+                problems.append(f"{where}.{k}: must be {want}, got {v!r}")
         if len(problems) == bad:
             a, b = params[required[0]], params[required[1]]
             if kind == "normal" and b < 0:
