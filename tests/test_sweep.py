@@ -29,6 +29,8 @@ def test_shipped_sweeps_load_and_expand_to_distinct_runs():
     for name in sw.sweep_names():
         runs = sw.expand(sw.load_sweep(name))
         assert len({r.key for r in runs}) == len(runs)
+        for run in runs:                            # every run is a valid scenario
+            sw.resolved_parameters(run.scenario, run.base_dir)
         counts[name] = len(runs)
     assert counts == {"injector-spread": 3 * 16, "methods": 3 * 3 * 2}
 
