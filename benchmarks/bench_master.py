@@ -12,8 +12,8 @@ section 5.2 sensors, diagonal law, four iterations of 3 + 20 cycles) runs
 3. this master, Jacobi, and 4. libcosim (its fixed-step algorithm is Jacobi) on the same
    SSP file, same FMUs, same step.
 
-Printed: wall time (best of --repeat), real-time factor (simulated / wall), master
-overhead per step (co-simulation minus monolithic wall time, per step), the ratios asked
+Printed: wall and CPU time (best of --repeat), real-time factor (simulated / wall), master
+overhead per step (co-simulation minus monolithic CPU time, per step), the ratios asked
 for (this master >= 10x real time, >= 4x faster than libcosim, <= 2x the monolithic wall
 time), the largest difference of E(k) between the Gauss-Seidel co-simulation and the
 monolithic loop per iteration in % of E_bar(k) (asked: <= 0.5 %), Jacobi against
@@ -67,7 +67,7 @@ def best_of(repeat: int, run):
 
 
 def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[str, float]:
-    """Wall time per step [s] of each master on three trivial pythonfmu FMUs (Jacobi)."""
+    """Wall and CPU time per step [s] of each master on three trivial pythonfmu FMUs (Jacobi)."""
     fmus = build_test_fmus(tmp / "toy")
     system = build_system("toy", [Component("ramp", fmus["ramp"]), Component("gain", fmus["gain"]),
                                   Component("integ", fmus["integrator"])],
@@ -78,9 +78,10 @@ def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[s
     ssp = write_ssp(system, tmp / "toy.ssp")
     steps = round(seconds / h)
     record = [("integ", "x")]
-    ours = best_of(repeat, lambda: simulate(read_ssp(ssp), "jacobi", record=record))[1]
-    theirs = best_of(repeat, lambda: run_libcosim(ssp, record=record))[1]
-    return {"ours": ours / steps, "libcosim": theirs / steps}
+    _, ours, ours_cpu = best_of(repeat, lambda: simulate(read_ssp(ssp), "jacobi", record=record))
+    _, theirs, theirs_cpu = best_of(repeat, lambda: run_libcosim(ssp, record=record))
+    return {"ours": ours / steps, "libcosim": theirs / steps,
+            "ours cpu": ours_cpu / steps, "libcosim cpu": theirs_cpu / steps}
 
 
 def main(argv=None) -> int:
@@ -126,24 +127,29 @@ def main(argv=None) -> int:
 
     print(f"default case: {n} cylinders, {args.iterations} iterations, h = {h * 1e3:g} ms, "
           f"{sim_s:.3f} s simulated ({steps} steps)")
-    print(f"{'run':32s} {'wall [s]':>9s} {'CPU [s]':>8s} {'x real time':>12s} "
-          f"{'overhead [us/step]':>19s}")
+    print(f"{'run':32s} {'wall [s]':>9s} {'CPU [s]':>8s} {'x real time':>12s}")
     rows = [("monolithic (models.closed_loop)", wall_mono, cpu_mono)] + [
         (label, runs[label][1], runs[label][2]) for label in
         ("this master, Gauss-Seidel", "this master, Jacobi", "libcosim")]
     for label, wall, cpu in rows:
-        over = "" if label.startswith("mono") else f"{(wall - wall_mono) / steps * 1e6:19.1f}"
-        print(f"{label:32s} {wall:9.2f} {cpu:8.2f} {sim_s / wall:12.2f} {over}")
-    gs_res, gs_wall, _ = runs["this master, Gauss-Seidel"]
-    jac_wall, lib_wall = runs["this master, Jacobi"][1], runs["libcosim"][1]
-    print(f"this master (GS) real-time factor: {sim_s / gs_wall:.2f} (asked >= 10)")
-    print(f"libcosim / this master (Jacobi, same FMUs and step): {lib_wall / jac_wall:.2f} "
-          f"(asked >= 4); overheads over monolithic: {(lib_wall - wall_mono) / steps * 1e6:.0f} "
-          f"vs {(jac_wall - wall_mono) / steps * 1e6:.0f} us/step")
-    print(f"this master (GS) / monolithic wall time: {gs_wall / wall_mono:.2f} (asked <= 2)")
+        print(f"{label:32s} {wall:9.2f} {cpu:8.2f} {sim_s / wall:12.2f}")
+    gs_res, gs_wall, gs_cpu = runs["this master, Gauss-Seidel"]
+    _, jac_wall, jac_cpu = runs["this master, Jacobi"]
+    _, lib_wall, lib_cpu = runs["libcosim"]
+    print("ratios by wall time (by CPU time, which a loaded machine distorts less):")
+    print(f"  this master (GS) real-time factor: {sim_s / gs_wall:.2f} ({sim_s / gs_cpu:.2f}) "
+          "(asked >= 10)")
+    print(f"  libcosim / this master (Jacobi, same FMUs and step): {lib_wall / jac_wall:.2f} "
+          f"({lib_cpu / jac_cpu:.2f}) (asked >= 4)")
+    print(f"  this master (GS) / monolithic: {gs_wall / wall_mono:.2f} ({gs_cpu / cpu_mono:.2f}) "
+          "(asked <= 2)")
+    print(f"  master overhead over monolithic, CPU: GS {(gs_cpu - cpu_mono) / steps * 1e6:.0f}, "
+          f"Jacobi {(jac_cpu - cpu_mono) / steps * 1e6:.0f}, libcosim "
+          f"{(lib_cpu - cpu_mono) / steps * 1e6:.0f} us/step")
     print(f"trivial FMUs (ramp -> gain -> integrator), per step: this master "
           f"{toy['ours'] * 1e6:.1f} us (Jacobi), libcosim {toy['libcosim'] * 1e6:.1f} us: "
-          f"ratio {toy['libcosim'] / toy['ours']:.1f}")
+          f"ratio {toy['libcosim'] / toy['ours']:.1f} (CPU {toy['ours cpu'] * 1e6:.1f} vs "
+          f"{toy['libcosim cpu'] * 1e6:.1f} us: {toy['libcosim cpu'] / toy['ours cpu']:.1f})")
 
     E_gs = estimates_per_iteration(gs_res, n)
     print(f"GS co-simulation: balancer done at t = {gs_res['time'][-1]:.3f} s "
