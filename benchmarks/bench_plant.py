@@ -3,8 +3,9 @@
 Run: python benchmarks/bench_plant.py [--engine w7l32] [--load 0.5] [--cycles 5] [--repeat 3]
 
 From one stationary state, over `cycles` engine cycles, prints the real-time factor
-(simulated seconds per wall second, one process; best of `repeat` runs, since the machine
-is shared) of
+(simulated seconds per CPU second of this process on one core: BLAS threads are limited
+to one and the CPU time is used, so that a shared, busy machine does not distort it;
+best of `repeat` runs) of
   (a) the plant advanced over long spans (one call per cycle),
   (b) the plant advanced in co-simulation steps of h = 2 ms, also after a +5 % step of one
       cylinder's injection (the sweeps then need more iterations for a few cycles),
@@ -15,15 +16,20 @@ the cost per call of advance(h) and the mean number of fixed-point sweeps per bl
 
 from __future__ import annotations
 
-import argparse
-import math
-import time
+import os
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")             # one core, before numpy loads
 
-from models.engine_data import load_engine
-from models.plant import Plant
-from models.plant_reference import reference_speeds
+import argparse  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from models.engine_data import load_engine  # noqa: E402
+from models.plant import Plant  # noqa: E402
+from models.plant_reference import reference_speeds  # noqa: E402
 
 RPM = 30 / math.pi
 
@@ -37,9 +43,9 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
     e = load_engine(args.engine)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     plant = Plant(e, args.load)
-    t_init = time.perf_counter() - t0
+    t_init = time.process_time() - t0
     u = plant.u_nominal_s
     plant.advance(e.cycle_s, u)                       # one cycle more on the stationary orbit
     state = plant.get_state()
@@ -51,21 +57,21 @@ def main(argv=None):
 
     def long_spans():
         plant.set_state(state)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         for _ in range(args.cycles):
             plant.advance(e.cycle_s, u)
-        return time.perf_counter() - t1, np.array([plant.flywheel_speed, plant.generator_speed])[:, None], 0.0
+        return time.process_time() - t1, np.array([plant.flywheel_speed, plant.generator_speed])[:, None], 0.0
 
     def short_steps(command):
         plant.set_state(state)
         out = np.empty((2, n))
         sweeps = 0
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         for k in range(n):
             plant.advance(args.h, command)
             out[:, k] = plant.flywheel_speed, plant.generator_speed
             sweeps += plant.last_sweeps
-        return time.perf_counter() - t1, out, sweeps / n
+        return time.process_time() - t1, out, sweeps / n
 
     def best(fn, *a):
         runs = [fn(*a) for _ in range(args.repeat)]
@@ -75,9 +81,9 @@ def main(argv=None):
     wall_step, out_step, _ = best(short_steps, u)
     wall_trans, _, _ = best(short_steps, u_step)
     plant.set_state(state)
-    t1 = time.perf_counter()
+    t1 = time.process_time()
     ref = reference_speeds(plant, plant.t + args.h * np.arange(1, n + 1), rtol=1e-10)[[fi, gi]]
-    wall_ref = time.perf_counter() - t1
+    wall_ref = time.process_time() - t1
     # sweeps per block: count blocks, not calls
     plant.set_state(state)
     blocks = sweeps = 0
@@ -91,7 +97,7 @@ def main(argv=None):
     print(f"engine {e.name}, load {args.load}, {args.cycles} stationary cycles = {span:.3f} s simulated; "
           f"internal step {plant.step_s * 1e3:.3f} ms, block {plant.block_s * 1e3:.0f} ms; "
           f"construction {t_init:.2f} s")
-    print(f"{'method':46s} {'RTF':>8s}   max |dn| flywheel, generator [rpm]")
+    print(f"{'method':46s} {'RTF':>8s}   max |dn| flywheel, generator [rpm]   (RTF: simulated s per CPU s)")
     print(f"{'plant, advance(one cycle) per call':46s} {span / wall_long:8.1f}   {err_long[0]:.2e}  {err_long[1]:.2e}"
           "  (at the end)")
     print(f"{f'plant, advance({args.h} s) per call':46s} {span / wall_step:8.1f}   {err_step[0]:.2e}  {err_step[1]:.2e}")

@@ -162,8 +162,8 @@ class Plant:
         self._disc = {}
         self._grid_K, self._grid_C = e.grid_stiffness_Nm_rad, e.grid_damping_Nms_rad
         self._seg_k, self._seg_c = e.stiffness_Nm_rad, e.damping_Nms_rad
-        # ---- per-cylinder tables in crank angle: T' = T_mot - friction - 1/2 J' w_s^2 + m_f T_comb,
-        #      J', rho = J0 / J(theta); cubic coefficients on the unit interval of each segment,
+        # ---- tables in crank angle, shared by the cylinders: T_mot - friction - 1/2 J' w_s^2,
+        #      T_comb per kg, J', J_osc; cubic coefficients on the unit interval of each segment,
         #      layout (segment, table, power 3..0), padded periodically so that no modulo is
         #      needed inside a block
         th = tab.theta
@@ -174,26 +174,19 @@ class Plant:
         lo = int(math.ceil(pad_lo / dth))
         hi = int(math.ceil((w_s * block_s + pad_lo) / dth)) + 1
         wrap = np.arange(-lo, ns + hi) % ns
-        self._n_pad = n_pad = wrap.size
         self._u_lo = lo
-        j0 = sm.J[cr]
-        j_rot = e.inertia_kg_m2[cr]
+        self._j0_c = sm.J[cr]
+        self._j_rot_c = e.inertia_kg_m2[cr]
 
         def coefs(values):
             values = np.append(values[:-1], values[0])          # exactly periodic, as in the tables
             c = CubicSpline(th, values, bc_type="periodic").c * (dth ** np.arange(3, -1, -1))[:, None]
-            return c.T[wrap]                                     # (n_pad, 4)
+            return c.T[wrap]                                     # (segments, 4)
 
-        self._c_base = coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2)
-        self._c_comb = coefs(tab.torque_comb_Nm_per_kg)
-        c_dj = coefs(tab.dj_osc_kg_m2)
-        self._coef = np.empty((nc * n_pad, 3, 4))
-        for k in range(nc):
-            seg = slice(k * n_pad, (k + 1) * n_pad)
-            self._coef[seg, 1] = c_dj
-            self._coef[seg, 2] = coefs(j0[k] / (j_rot[k] + tab.j_osc_kg_m2))
-        self._cyl_offset = np.arange(nc) * n_pad
-        self._coef_fuel = np.full(nc, np.nan)
+        self._coef = np.stack([coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2),
+                               coefs(tab.torque_comb_Nm_per_kg), coefs(tab.dj_osc_kg_m2),
+                               coefs(tab.j_osc_kg_m2)], axis=1)
+        self._coef.setflags(write=False)
         # nominal crank angles of the fuel latch (-pi) and the work report (pi) in flywheel angle
         self._event_angle = np.vstack([self._tdc - math.pi, self._tdc + math.pi])
         # ---- cycle memory of the crank trajectories: the first guess of the sweeps
@@ -247,17 +240,11 @@ class Plant:
             raise ModelError(f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value")
         return a.copy()
 
-    def _set_fuel_tables(self, fuel):
-        """Fold the fuel of each cylinder into its torque table (only where it changed)."""
-        npad = self._n_pad
-        for k in np.flatnonzero(fuel != self._coef_fuel):
-            self._coef[k * npad:(k + 1) * npad, 0] = self._c_base + fuel[k] * self._c_comb
-        self._coef_fuel = fuel.copy()
+    def _forcing(self, u, v_c, kxc, fuel):
+        """Right side f = rho (F - K x - C v) + K x + C v at the cranks, rho = J0 / J(theta).
 
-    def _forcing(self, u, v_c, kxc):
-        """Right side f = rho (F - K x - C v) + K x + C v at the cranks.
-
-        u : table position of each crank angle (segments, padded, with the cylinder offset)
+        u : table position of each crank angle (segments of the padded tables), (..., n_cyl)
+        fuel : fuel of the cycle of each cylinder (n_cyl,) [kg]
         """
         i = u.astype(np.intp)
         s = (u - i)[..., None]
@@ -267,13 +254,13 @@ class Plant:
             raise SimulationError(f"t = {self.t:.6f} s: a crank angle left the tabulated range "
                                   f"(crank deviation beyond {self._pad_lo} rad)") from None
         v = ((c[..., 0] * s + c[..., 1]) * s + c[..., 2]) * s + c[..., 3]
-        tp, dj, rho = v[..., 0], v[..., 1], v[..., 2]
-        F = tp - dj * v_c * (self.w_s + 0.5 * v_c)
+        F = v[..., 0] + fuel * v[..., 1] - v[..., 2] * v_c * (self.w_s + 0.5 * v_c)
+        rho = self._j0_c / (self._j_rot_c + v[..., 3])
         return rho * (F - kxc) + kxc
 
     def _table_position(self, theta):
         """Table position u of crank angles `theta` (..., n_cyl) [rad] for `_forcing`."""
-        return (np.mod(theta - THETA0, CYCLE)) * self._inv_dth + (self._u_lo + self._cyl_offset)
+        return np.mod(theta - THETA0, CYCLE) * self._inv_dth + self._u_lo
 
     def _initial_state(self, periodic):
         """Static twist under the mean torque, plus (if `periodic`) the periodic response by harmonic balance."""
@@ -286,7 +273,6 @@ class Plant:
         x_static = np.linalg.solve(sm.K, f0)
         if not periodic:
             return x_static, np.zeros(n)
-        self._set_fuel_tables(self.fuel_kg)
         nh = 4096
         t = np.arange(nh) * (e.cycle_s / nh)
         w = 2 * np.pi * np.fft.rfftfreq(nh, e.cycle_s / nh)
@@ -296,7 +282,8 @@ class Plant:
         for _ in range(5):
             theta = (self.w_s * t)[:, None] - self._tdc + (x[c] - x[e.flywheel_index, 0]).T
             f = np.zeros((n, nh))
-            f[c] = self._forcing(self._table_position(theta), v[c].T, (sm.K[c] @ x + sm.C[c] @ v).T).T
+            f[c] = self._forcing(self._table_position(theta), v[c].T, (sm.K[c] @ x + sm.C[c] @ v).T,
+                                 self.fuel_kg).T
             X = np.linalg.solve(H, np.fft.rfft(f, axis=1).T[:, :, None])[:, :, 0].T
             x = np.fft.irfft(X, nh, axis=1)
             v = np.fft.irfft(1j * w * X, nh, axis=1)
@@ -450,14 +437,13 @@ class Plant:
         blk.fuel_block = fuel
         tab = self.tables
         blk.work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
-        self._set_fuel_tables(fuel)
         Rr = self._Rr
         y0 = z0.view(float) @ Rr
         if not np.isfinite(y0).all():
             self._fail(np.array([t0]), y0[None, :], "state at the start of the step")
         # table position of the nominal crank angles plus phi_grid0; the sweep adds x_c
         th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
-        ubase = (th0 + self.w_s * tk[:, None]) * self._inv_dth + (self._u_lo + self._cyl_offset)
+        ubase = (th0 + self.w_s * tk[:, None]) * self._inv_dth + self._u_lo
         inv = self._inv_dth
         # first guess: the modal trajectory one cycle earlier plus the free response of the
         # present difference from it (exact for the linear part); else constant speeds
@@ -488,7 +474,7 @@ class Plant:
         W = self._W
         for sweep in range(1, self.max_sweeps + 1):
             x_c, v_c, kxc = q[:, :nc], q[:, nc:2 * nc], q[:, 2 * nc:nc3]
-            f = self._forcing(ubase + x_c * inv, v_c, kxc)
+            f = self._forcing(ubase + x_c * inv, v_c, kxc, fuel)
             g = (f @ W).view(complex)
             for r0, r1, p0, b in groups:
                 n_rows = r1 - r0
