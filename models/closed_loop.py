@@ -27,6 +27,8 @@ DEFAULT_STEP_S = 2e-3
 #: Injector errors of the default case: zero-mean gains with this standard deviation, seed.
 DEFAULT_GAIN_STD = 0.05
 DEFAULT_SEED = 7
+#: Discarded windows (bad data, not steady) the default time budget allows per measurement.
+MAX_RETRIES_PER_MEASUREMENT = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +49,8 @@ class ClosedLoopResult:
     law, mu : the controller used. sim_time_s: simulated time [s].
     E_ref_J, order_amplitude_ref_Nm : the same from ideal sensors over the same windows
         (None without the reference run).
+    discarded : (k, start [s], end [s], reason) of each measurement window the balancer
+        discarded (bad data, not steady; with a quality configuration) and measured again.
     """
 
     E_J: np.ndarray
@@ -67,6 +71,7 @@ class ClosedLoopResult:
     sim_time_s: float
     E_ref_J: np.ndarray | None = None
     order_amplitude_ref_Nm: np.ndarray | None = None
+    discarded: tuple = ()
 
     @property
     def std_ref_J(self) -> np.ndarray | None:
@@ -115,7 +120,8 @@ def injector_errors(n_cyl: int, seed: int, gain_std: float) -> np.ndarray:
 
 def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
                     h_s: float = DEFAULT_STEP_S, u0_s=None, reference: bool = True,
-                    max_time_s: float | None = None) -> ClosedLoopResult:
+                    max_time_s: float | None = None, quality=None,
+                    sensor_faults=()) -> ClosedLoopResult:
     """Run the communication step until the balancer is done; return the per-iteration record.
 
     Parameters
@@ -130,7 +136,11 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     reference : also run ideal sensors beside the real ones and estimate E and the orders
         from them over the same windows (the measurement error of each iteration).
     max_time_s : SimulationError if the balancer is not done by then (default: twice the
-        time its cycle counts need).
+        time its cycle counts need, plus one settle-and-measure time per discarded window,
+        for at most MAX_RETRIES_PER_MEASUREMENT discards per measurement on average).
+    quality : models.data_quality.QualityConfig or None: the balancer discards windows of
+        bad data or non-steady operation and measures again (models.balancer).
+    sensor_faults : models.faults.SensorFault sequence applied to the encoder's events.
     """
     from models.sensors import Encoder
 
@@ -138,26 +148,32 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         raise ModelError(f"h_s: communication step must lie in (0, 0.05) s, got {h_s}")
     cfg = _with_estimator(balancer_config, encoder_config)
     u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
-    balancer = Balancer(plant.engine, cfg, u0)
+    balancer = Balancer(plant.engine, cfg, u0, quality=quality)
     encoder = Encoder(encoder_config, plant.t, plant.flywheel_angle, plant.flywheel_speed,
                       plant.generator_angle, plant.generator_speed)
+    if sensor_faults:
+        from models.faults import FaultyEncoder
+        encoder = FaultyEncoder(encoder, sensor_faults)
     n_rec = cfg.n_iterations + 1
     n = balancer.n_cyl
     cycle_s = 4.0 * np.pi / float(plant.flywheel_speed)
     if max_time_s is None:
         max_time_s = 2.0 * n_rec * (cfg.settle_cycles + cfg.average_cycles + 2) * cycle_s
     n_steps_max = int(np.ceil(max_time_s / h_s))
+    n_steps_retry = int(np.ceil((cfg.settle_cycles + cfg.average_cycles + 2) * cycle_s / h_s))
     t0 = float(plant.t)
     true_sum = np.zeros((n_rec, n))
     true_cnt = np.zeros(n_rec)
     ref = _Reference(plant, encoder_config, cfg.estimator, n_rec) if reference else None
     u = balancer.u.copy()
-    i = 0
+    i = n_discarded = 0
     while balancer.state != "done":
         if i >= n_steps_max:
+            last = f"; {n_discarded} windows discarded, the last: {balancer.discarded[-1][3]}" \
+                if n_discarded else ""
             raise SimulationError(
-                f"t = {t0 + i * h_s:.3f} s: balancer not done after {max_time_s:.3f} s "
-                f"(state {balancer.state!r}, iteration {balancer.iteration})")
+                f"t = {t0 + i * h_s:.3f} s: balancer not done after {i * h_s:.3f} s "
+                f"(state {balancer.state!r}, iteration {balancer.iteration}{last})")
         plant.advance(h_s, u)
         i += 1
         t = t0 + i * h_s
@@ -169,6 +185,13 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         if measuring:
             true_sum[k] += plant.indicated_work_J
             true_cnt[k] += 1
+        if len(balancer.discarded) > n_discarded:       # measurement k starts again
+            n_discarded = len(balancer.discarded)
+            if n_discarded <= MAX_RETRIES_PER_MEASUREMENT * n_rec:
+                n_steps_max += n_steps_retry
+            true_sum[k], true_cnt[k] = 0.0, 0
+            if ref is not None:
+                ref.parts = []
         if ref is not None:
             ref.step(t, plant, measuring or balancer.state == "measuring", balancer, k)
     E = balancer.E_history_J.copy()
@@ -186,6 +209,7 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         sim_time_s=i * h_s,
         E_ref_J=None if ref is None else ref.E_J,
         order_amplitude_ref_Nm=None if ref is None else ref.amplitudes(n),
+        discarded=tuple(balancer.discarded),
     )
 
 

@@ -18,9 +18,15 @@ Sensor data, from the flywheel ticks of each cycle (cam event to cam event):
   to ``tooth_order`` (per revolution) does not explain; mark errors of the flywheel rim
   repeat every revolution and are white across teeth, the shaft motion is smooth.
 
-Operation: the work estimated over the first and the second half of the window
-(``estimate``, the balancer's estimator) differs by more than ``max_total_change`` of
-the total or ``max_cylinder_change`` of E_bar for any cylinder: not steady.
+Operation, not steady if either:
+
+- the mean torque through the flexible coupling changes within the window by more than
+  ``max_total_change`` of the mean torque E_tot / (4 pi): the cycle means of the twist
+  phi_f - phi_g (flywheel ticks against the generator pulses interpolated at each tick, eq.
+  (2)'s K (phi_f - phi_g) term) span more than max_total_change E_tot / (4 pi K);
+- the work estimated over the first and the second half of the window (``estimate``, the
+  balancer's estimator) differs by more than ``max_cylinder_change`` of E_bar in any
+  cylinder (one cylinder drifting).
 """
 from __future__ import annotations
 
@@ -46,7 +52,7 @@ class QualityConfig:
     max_noise_counts: float = 1.5
     max_tooth_error_rad: float = 7e-5
     tooth_order: int = 10
-    max_total_change: float = 0.01
+    max_total_change: float = 0.005
     max_cylinder_change: float = 0.03
 
     def __post_init__(self):
@@ -120,6 +126,20 @@ def _tooth_error_rad(rows: np.ndarray, ticks_per_rev: int, order: int) -> float:
     return float(np.sqrt(np.mean(np.fft.irfft(spectrum, n) ** 2)))
 
 
+def cycle_twist_rad(events: Events, encoder) -> np.ndarray:
+    """Cycle means of the coupling twist phi_f - phi_g [rad], up to one constant, per whole
+    cycle of the window (ticks counted from the first one, pulses likewise)."""
+    cams = np.asarray(events.cam_s, dtype=float)
+    fw = np.asarray(events.flywheel_s, dtype=float)
+    gen = np.asarray(events.generator_s, dtype=float)
+    phi_f = np.arange(fw.size) * encoder.dphi_f
+    phi_g = np.interp(fw, gen, np.arange(gen.size) * encoder.dphi_g)
+    twist = phi_f - phi_g
+    inside = (fw >= gen[0]) & (fw <= gen[-1])
+    return np.array([twist[(fw >= a) & (fw < b) & inside].mean()
+                     for a, b in zip(cams[:-1], cams[1:])])
+
+
 def split_window(events: Events, close_margin: float = 0.25):
     """The two halves of a window of whole cycles (each cam event to cam event plus the
     margin that takes in the closing tick), or None if it holds fewer than two cycles."""
@@ -137,16 +157,14 @@ def split_window(events: Events, close_margin: float = 0.25):
 
 
 def steady_change(events: Events, engine, estimator, estimate, close_margin: float = 0.25):
-    """(total change, largest cylinder change) of the work between the window's halves,
-    relative to E_tot and E_bar of the whole-window mean; None if too short to split."""
+    """(E_tot of the two halves' mean [J], largest change of a cylinder's work between the
+    window's halves relative to E_bar); None if too short to split."""
     halves = split_window(events, close_margin)
     if halves is None:
         return None
     first, second = (np.asarray(estimate(h, engine, estimator).E_J, dtype=float) for h in halves)
     mean = 0.5 * (first + second)
-    total = abs(second.sum() - first.sum()) / abs(mean.sum())
-    cylinder = float(np.max(np.abs(second - first)) / abs(mean.mean()))
-    return float(total), cylinder
+    return float(mean.sum()), float(np.max(np.abs(second - first)) / abs(mean.mean()))
 
 
 def window_problems(events: Events, engine, estimator, estimate,
@@ -155,12 +173,16 @@ def window_problems(events: Events, engine, estimator, estimate,
     problems = list(check_sensor_data(events, estimator.encoder, config).problems)
     if problems:
         return problems
+    twist = cycle_twist_rad(events, estimator.encoder)
     change = steady_change(events, engine, estimator, estimate, close_margin)
-    if change is not None:
-        total, cylinder = change
-        if total > config.max_total_change or cylinder > config.max_cylinder_change:
-            problems.append(f"not steady: the work changed by {total:.2%} of E_tot and up to "
-                            f"{cylinder:.2%} of E_bar in a cylinder between the window's halves "
-                            f"(at most {config.max_total_change:.2%}, "
-                            f"{config.max_cylinder_change:.2%})")
+    if change is None or twist.size < 2:
+        return problems
+    total_work, cylinder = change[0], change[1]
+    torque = engine.coupling_stiffness_Nm_rad * (twist.max() - twist.min())
+    total = torque * 4.0 * np.pi / abs(total_work)
+    if total > config.max_total_change or cylinder > config.max_cylinder_change:
+        problems.append(f"not steady: the mean torque changed by {total:.2%} within the window "
+                        f"and a cylinder's work by up to {cylinder:.2%} of E_bar between its "
+                        f"halves (at most {config.max_total_change:.2%}, "
+                        f"{config.max_cylinder_change:.2%})")
     return problems

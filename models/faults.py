@@ -7,8 +7,9 @@ models.cylinder.delivered_fuel_kg, so the fuel above the offset is scaled by ``f
 to the engine's injection range.
 
 - :class:`InjectorFault`: from ``start_s`` cylinder ``cylinder`` delivers ``factor`` times
-  its fuel (0: fuel cut, a misfiring cylinder; 0.3: a weak one, beyond what the injection
-  limits can correct), drifting by ``drift_per_s`` per second after that (injector drift).
+  its fuel (0: fuel cut, a misfiring cylinder; 0.1: a weak one, beyond what the injection
+  limits can correct), drifting by ``drift_per_s`` per second after that until ``end_s``
+  (injector drift), then staying where it drifted to.
 - :class:`LoadStep`: from ``start_s`` every cylinder's fuel changes by ``fraction`` (the
   governor's answer to a load step on the generator).
 
@@ -42,13 +43,14 @@ def _check_time(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class InjectorFault:
-    """Cylinder ``cylinder`` (1..N) delivers ``factor + drift_per_s (t - start_s)`` times its
-    fuel from ``start_s`` [s] (never below 0)."""
+    """Cylinder ``cylinder`` (1..N) delivers ``factor + drift_per_s (min(t, end_s) - start_s)``
+    times its fuel from ``start_s`` [s] (never below 0)."""
 
     cylinder: int
     start_s: float = 0.0
     factor: float = 1.0
     drift_per_s: float = 0.0
+    end_s: float = np.inf
 
     def __post_init__(self):
         if not isinstance(self.cylinder, (int, np.integer)) or self.cylinder < 1:
@@ -58,6 +60,8 @@ class InjectorFault:
             raise ModelError(f"factor: must be finite and >= 0 (0 = fuel cut), got {self.factor!r}")
         if not np.isfinite(self.drift_per_s):
             raise ModelError(f"drift_per_s: must be finite [1/s], got {self.drift_per_s!r}")
+        if not self.end_s > self.start_s:
+            raise ModelError(f"end_s: must be after start_s = {self.start_s}, got {self.end_s!r}")
 
 
 @dataclass(frozen=True)
@@ -107,7 +111,8 @@ def fuel_factors(faults, t: float, n_cyl: int) -> np.ndarray:
         elif isinstance(fault, InjectorFault):
             if fault.cylinder > n_cyl:
                 raise ModelError(f"cylinder: {fault.cylinder} > the engine's {n_cyl} cylinders")
-            f[fault.cylinder - 1] *= max(fault.factor + fault.drift_per_s * (t - fault.start_s), 0.0)
+            drift = fault.drift_per_s * (min(t, fault.end_s) - fault.start_s)
+            f[fault.cylinder - 1] *= max(fault.factor + drift, 0.0)
     return f
 
 
