@@ -14,6 +14,10 @@ checked first: bad sensor data (stuck timer, missing ticks, noise, tooth spacing
 operation that was not steady (the work changed between the window's halves) discard it.
 The injections are then held, the balancer goes back to ``settling`` and measures E(k)
 again; each discarded window is recorded in ``discarded`` as (k, start [s], end [s], reason).
+With it, a cylinder that does not respond to its injection step (fuel cut, a failed
+injector: models.data_quality.unresponsive) or that an injection limit held is marked in
+``saturated``; from then on it is held and the others are balanced among themselves and
+make up the total work of the first measurement (models.data_quality.step_around).
 
 E(0) is the initial measurement; ``iteration`` is the index k of the measurement under
 way (it is also the number of updates applied); it stays at n_iterations when done.
@@ -179,13 +183,15 @@ class Balancer:
         self.torque_orders = np.zeros((n_rec, 0), dtype=complex)   # M_hat(k) per measurement
         self.t_last_s = -np.inf
         self.discarded: list = []            # (k, start [s], end [s], reason) per discarded window
+        self.saturated = np.zeros(n, dtype=bool)               # held: no response or at a limit
+        self.saturated_history = np.zeros((n_rec, n), dtype=bool)   # by update k
         self._buf = {c: np.empty(0) for c in _CHANNELS}
 
     # ------------------------------------------------------------------ state save/restore
     _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
                 "last_cam_s", "cycle_period_s", "t_last_s")
     _ARRAYS = ("u", "E_J", "E_history_J", "u_history_s", "window_s", "bound_history",
-               "step_scale", "torque_orders")
+               "step_scale", "torque_orders", "saturated", "saturated_history")
 
     def get_state(self) -> dict:
         """A deep copy of the complete controller state (numbers and numpy arrays)."""
@@ -276,12 +282,28 @@ class Balancer:
             return
         self.state = "updating"
         du = self._proposed_step(E, est)
+        if self.quality is not None:
+            du = self._around_saturated(k, E, du)
         lim = limit_step(self.u, du, self.config.u_min_s, self.config.u_max_s, self._g)
         self.u = self.u + lim.du
         self.iteration = k + 1
         self.u_history_s[k + 1] = self.u
         self.bound_history[k + 1] = lim.bound
         self.step_scale[k + 1] = lim.scale
+        if self.quality is not None:
+            self.saturated |= lim.bound
+            self.saturated_history[k + 1] = self.saturated
+
+    def _around_saturated(self, k: int, E, du) -> np.ndarray:
+        """Mark cylinders that did not respond to the last step; step around the saturated."""
+        from models.data_quality import step_around, unresponsive
+        if k >= 1:
+            self.saturated |= unresponsive(self.E_history_J[k - 1], E,
+                                           self.u_history_s[k] - self.u_history_s[k - 1],
+                                           self._g, self.quality)
+        if not self.saturated.any():
+            return du
+        return step_around(du, self.saturated, self._g, self.E_history_J[0].sum() - E.sum())
 
     def _discard_if_unfit(self, k: int, window) -> bool:
         """Check the window (models.data_quality); if unfit, record it, hold u and settle again."""

@@ -51,6 +51,8 @@ class ClosedLoopResult:
         (None without the reference run).
     discarded : (k, start [s], end [s], reason) of each measurement window the balancer
         discarded (bad data, not steady; with a quality configuration) and measured again.
+    saturated : (n+1, N) bool, cylinders held as saturated by update k (no response to their
+        injection, or held at a limit; with a quality configuration), or None.
     """
 
     E_J: np.ndarray
@@ -72,6 +74,7 @@ class ClosedLoopResult:
     E_ref_J: np.ndarray | None = None
     order_amplitude_ref_Nm: np.ndarray | None = None
     discarded: tuple = ()
+    saturated: np.ndarray | None = None
 
     @property
     def std_ref_J(self) -> np.ndarray | None:
@@ -210,6 +213,7 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
         E_ref_J=None if ref is None else ref.E_J,
         order_amplitude_ref_Nm=None if ref is None else ref.amplitudes(n),
         discarded=tuple(balancer.discarded),
+        saturated=None if quality is None else balancer.saturated_history.copy(),
     )
 
 

@@ -47,6 +47,10 @@ class QualityConfig:
     tooth_order : highest order per revolution the shaft motion is expected to hold.
     max_total_change : |E_tot(second half) - E_tot(first half)| / E_tot.
     max_cylinder_change : max_n |E_n(second half) - E_n(first half)| / E_bar.
+    min_response : a cylinder whose work changed by less than this fraction of the change
+        g_n du_n its injection step should have given is saturated (fuel cut, a failed
+        injector): it is held and the others balanced without it (`step_around`).
+    min_response_step : the check needs |g_n du_n| of at least this fraction of E_bar.
     """
 
     max_noise_counts: float = 1.5
@@ -54,10 +58,12 @@ class QualityConfig:
     tooth_order: int = 10
     max_total_change: float = 0.005
     max_cylinder_change: float = 0.03
+    min_response: float = 0.3
+    min_response_step: float = 0.02
 
     def __post_init__(self):
         for name in ("max_noise_counts", "max_tooth_error_rad", "max_total_change",
-                     "max_cylinder_change"):
+                     "max_cylinder_change", "min_response", "min_response_step"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ModelError(f"{name}: must be finite and > 0, got {v!r}")
@@ -186,3 +192,29 @@ def window_problems(events: Events, engine, estimator, estimate,
                         f"halves (at most {config.max_total_change:.2%}, "
                         f"{config.max_cylinder_change:.2%})")
     return problems
+
+
+def unresponsive(E_prev, E, du, g, config: QualityConfig = QualityConfig()) -> np.ndarray:
+    """(N,) bool: cylinders whose work changed by less than ``min_response`` of g_n du_n
+    after an injection step du [s] large enough to tell (``min_response_step`` of E_bar)."""
+    E_prev, E, du, g = (np.asarray(x, dtype=float) for x in (E_prev, E, du, g))
+    expected = g * du
+    big = np.abs(expected) >= config.min_response_step * abs(np.mean(E_prev))
+    ratio = np.divide(E - E_prev, expected, out=np.ones_like(E), where=big)
+    return big & (ratio < config.min_response)
+
+
+def step_around(du, saturated, g, target_J: float) -> np.ndarray:
+    """The step ``du`` [s] with the saturated cylinders held (du_n = 0) and the others
+    shifted along g so that they change the total work by ``target_J`` [J]: the free
+    cylinders are balanced among themselves (the law's step, whose common part the shift
+    replaces) and together make up what the total lost (decoupling, eq. (13), on them)."""
+    step = np.array(du, dtype=float)
+    sat = np.asarray(saturated, dtype=bool)
+    g = np.asarray(g, dtype=float)
+    step[sat] = 0.0
+    free = ~sat
+    if not free.any():
+        return step
+    step[free] += g[free] * (target_J - g[free] @ step[free]) / (g[free] @ g[free])
+    return step
