@@ -95,8 +95,8 @@ class Plant:
     injector_gain, injector_offset_kg : per-cylinder injector errors (n_cyl,), delivered
         fuel m_f = gain k (u - u_dead) + offset; ideal (1, 0) when None
     step_s : internal step [s]; a call advance(h) with h not a multiple of it uses
-        ceil(h / step_s) equal steps of h / ceil(h / step_s), without look-ahead; the
-        cycle memory needs a cycle that is a whole number of steps (750 rpm: yes)
+        max(4, ceil(h / step_s)) equal steps, without look-ahead or cycle memory (slower);
+        the cycle memory also needs a cycle that is a whole number of steps (750 rpm: yes)
     block_s : span solved by one set of fixed-point sweeps (and looked ahead) [s]
     tol_speed : convergence of the sweeps, largest change of any crank speed [rad/s]
     max_sweeps : sweeps per block before a SimulationError
@@ -364,7 +364,7 @@ class Plant:
                 self._t_ns += take * self._step_ns
                 steps -= take
         else:
-            n_steps = math.ceil(h_ns / self._step_ns)
+            n_steps = max(4, math.ceil(h_ns / self._step_ns))     # at least the cubic hold's 4 steps
             dt = h_ns / n_steps / _NS
             t_start, done = self._t_ns, 0
             while done < n_steps:
