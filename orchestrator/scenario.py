@@ -14,7 +14,8 @@ File layout (every key optional)::
     [engine]      data, load, speed_rpm, crankshaft_stiffness_factor
     [injectors]   gain, offset_kg            (explicit, per cylinder 1..N)
                   spread, seed               (or seeded zero-mean random gains, std spread)
-    [sensors]     ideal, flywheel_holes, every, timer_hz, generator_pulses, downsample
+    [sensors]     ideal, holes, every, timer_hz, timer_error_ppm, generator_pulses,
+                  downsample, jitter_s, mark_error_rms_rad, seed
     [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order, orders
     [cosim]       step_s, algorithm, record_interval_s
     [plant_fmu]   path, ports = { contract port = "vendor name", ... }
@@ -239,10 +240,11 @@ class Scenario:
     plant_fmu: PlantFmuSection = field(default_factory=PlantFmuSection)
 
 
-SECTIONS: dict[str, type] = {"engine": EngineSection, "injectors": InjectorSection, "sensors": SensorSection,
-            "controller": ControllerSection, "cosim": CosimSection,
-            "plant_fmu": PlantFmuSection}
+SECTIONS: dict[str, type] = {"engine": EngineSection, "injectors": InjectorSection,
+                             "sensors": SensorSection, "controller": ControllerSection,
+                             "cosim": CosimSection, "plant_fmu": PlantFmuSection}
 TOP_KEYS = ("name", "description")
+
 
 def plant_analysis_ports(n_cyl: int) -> list[str]:
     """Optional plant analysis outputs (our plant's): true work per cylinder, mean power."""
@@ -420,10 +422,13 @@ def _resolve_engine(path: str, value: str, base_dir: Path, problems: list[str]):
 
 
 def _check_injector_mode(table, problems: list[str]) -> None:
-    if isinstance(table, dict) and "gain" in table and (
-            "spread" in table or "seed" in table):
+    if not isinstance(table, dict):
+        return
+    if "gain" in table and ("spread" in table or "seed" in table):
         problems.append("injectors: set either gain (explicit) or spread and seed (random), "
                         "not both")
+    elif "seed" in table and "spread" not in table:
+        problems.append("injectors.seed: has no effect without injectors.spread")
 
 
 def _check_cross(sections: dict, problems: list[str]) -> None:

@@ -137,6 +137,8 @@ def test_frequency_orders_default_to_the_lowest_that_can_be_zeroed():
 def test_explicit_and_random_injectors_together_are_refused():
     (line,) = problems({"injectors": {"gain": [1.0] * 7, "spread": 0.02}})
     assert line.startswith("injectors: set either gain")
+    assert problems({"injectors": {"seed": 3}}) == [
+        "injectors.seed: has no effect without injectors.spread"]
 
 
 def test_injectors_cannot_be_set_for_a_vendor_plant(tmp_path):
