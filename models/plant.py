@@ -82,7 +82,7 @@ class _Block:
 
     __slots__ = ("t0_ns", "dt", "m", "z", "fuel_start", "fuel_block", "fuel_cmd", "latch_k", "work_start",
                  "work_block", "report_k", "power_start", "power_new", "boundary_k", "energy_start", "cum",
-                 "energy_at_boundary", "sweeps", "first_event_k", "mem_idx")
+                 "energy_at_boundary", "first_event_k", "mem_idx")
 
 
 class Plant:
@@ -499,7 +499,7 @@ class Plant:
             raise SimulationError(f"t = {t0 + tk[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
                                   f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
         v_c = y[:, nc:2 * nc]
-        blk.sweeps = self.last_sweeps = sweep
+        self.last_sweeps = sweep
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
