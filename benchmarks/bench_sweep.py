@@ -109,6 +109,10 @@ def main(argv=None) -> None:
     print(f"    of which: cluster start {t_start:.2f} s once, a worker's first run "
           f"{cold_start_s(outcome.rows):+.2f} s over its later ones, "
           f"dispatch {1e3 * t_task:.1f} ms per task")
+    cpu_seq = sum(r["run_cpu_s"] for r in seq) / n
+    cpu_cluster = sum(r["run_cpu_s"] for r in outcome.rows) / n
+    print(f"  CPU time per run               : {cpu_seq:8.2f} s in one process, "
+          f"{cpu_cluster:.2f} s on a worker (wall above minus CPU = waiting for a core)")
     print(f"  identical std_reduction per run: {same}")
 
 

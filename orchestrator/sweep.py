@@ -406,7 +406,7 @@ def execute_run(task: dict) -> dict:
     does not stop the sweep. Nothing is written outside the temporary folder, so the
     workers need no shared file system with the client.
     """
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     summary = None
     try:
         from orchestrator import run as runner
@@ -423,6 +423,7 @@ def execute_run(task: dict) -> dict:
         summary = None
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     row["run_wall_s"] = time.perf_counter() - started
+    row["run_cpu_s"] = time.process_time() - cpu
     return {"row": row, "summary": summary}
 
 

@@ -5,7 +5,9 @@ A row holds the run's varied parameters (columns named by their scenario key pat
 ``error``, and from its summary.json: ``std_reduction`` (1 - last std / initial std of
 E_n - E_bar), the initial and final standard deviation of the unbalance [J], the final
 unbalance relative to the mean work E_bar [-], ``order_<o>_reduction`` (1 - after / before
-of each torque order magnitude below ignition frequency), ``real_time_factor`` and times.
+of each torque order magnitude below ignition frequency), ``real_time_factor`` and times;
+and where it ran: ``worker`` (host:pid), ``run_wall_s`` and ``run_cpu_s`` (the whole run on
+the worker, validation and FMU set-up included) [s].
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import numpy as np
 LEAD = ["index", "run_key"]
 METRICS = ["status", "error", "std_reduction", "initial_std_unbalance_J",
            "final_std_unbalance_J", "final_unbalance_rel", "iterations", "real_time_factor",
-           "simulated_time_s", "wall_time_s", "master", "worker", "run_wall_s"]
+           "simulated_time_s", "wall_time_s", "master", "worker", "run_wall_s", "run_cpu_s"]
 #: The paper's simulated reduction of the unbalance std (section 5.1), drawn for reference.
 PAPER_REDUCTION = 0.82
 
