@@ -139,7 +139,9 @@ def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
 
 # ----------------------------------------------------------------------------- the cluster
 
-def test_bad_cluster_arguments_are_input_errors(tmp_path):
+def test_bad_cluster_arguments_are_input_errors(tmp_path, capsys):
+    assert _sweep_cli(["nope", "--out", str(tmp_path)]) == 2
+    assert "unknown sweep 'nope'" in capsys.readouterr().err
     sweep = sw.load_sweep(_write(tmp_path, '[sweep]\nscenario = "paper"\n'
                                            '[grid]\ncontroller.mu = [0.5]\n'))
     with pytest.raises(InputError, match="--workers: must be an integer >= 1, got 0"):
