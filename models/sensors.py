@@ -72,7 +72,12 @@ class EncoderConfig:
         default). With an exact timer and an exactly synchronous speed (750 rpm is 26720.000
         counts of 167 kHz per cycle) the quantisation repeats identically in every cycle and
         averaging cannot reduce it (a fixed 2.5 % of E_bar error in E_n); a real timer drifts
-        against the grid (studies/estimator_defaults.py).
+        against the grid by alpha = frac(counts per cycle) counts per cycle (0.80 at 30 ppm),
+        and averaging C cycles is only as good as the phases n alpha mod 1 (n < C) fill the
+        count: alpha near a fraction p / q with a small q leaves q clusters
+        (studies/noise_floor.py).
+    timer_phase : the counter's phase at t = 0 [counts, in [0, 1)]: events are counted as
+        floor(t f (1 + timer_error_ppm 1e-6) + timer_phase) (one realisation of the timer).
     generator_pulses, downsample : generator encoder pulses per revolution and the
         down-sampling factor (7200 / 60 -> 120 pulses per revolution, 3 deg).
     flywheel_mark_error_rad : (holes // every,) angle error [rad] of each tick mark, repeated
@@ -91,6 +96,7 @@ class EncoderConfig:
     every: int = 3
     timer_hz: float = 167e3
     timer_error_ppm: float = 30.0
+    timer_phase: float = 0.0
     generator_pulses: int = 7200
     downsample: int = 60
     flywheel_mark_error_rad: np.ndarray | None = None
@@ -116,6 +122,8 @@ class EncoderConfig:
             raise ModelError(f"timer_hz: must be a positive frequency [Hz], got {self.timer_hz!r}")
         if not (np.isfinite(self.timer_error_ppm) and abs(self.timer_error_ppm) < 1e4):
             raise ModelError(f"timer_error_ppm: must be finite and below 1e4 ppm in size, got {self.timer_error_ppm!r}")
+        if not (np.isfinite(self.timer_phase) and 0.0 <= self.timer_phase < 1.0):
+            raise ModelError(f"timer_phase: must lie in [0, 1) counts, got {self.timer_phase!r}")
         if not (np.isfinite(self.jitter_s) and self.jitter_s >= 0):
             raise ModelError(f"jitter_s: must be >= 0 [s], got {self.jitter_s!r}")
         if self.ideal and self.jitter_s > 0:
@@ -319,7 +327,7 @@ class _Channels:
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
-                times = np.floor(times * self._timer_true_hz) / self.config.timer_hz
+                times = np.floor(times * self._timer_true_hz + self.config.timer_phase) / self.config.timer_hz
             out.append(times)
         return Events(*out)
 

@@ -218,3 +218,39 @@ def test_mark_errors_touch_only_the_integer_orders():
     d = np.abs(b.torque_orders - a.torque_orders)
     assert np.max(d[1::2]) < 1e-3 * np.max(d[2::2])  # half orders (odd k) stay clean
     assert np.max(d[2::2]) > 10.0  # [N m]
+
+
+# ---------------------------------------------------------------- quantisation noise floor
+@pytest.fixture(scope="module")
+def stationary_run():
+    """Default case plant (seed 7 injector errors) at fixed injections, 121 cycles, ideal events."""
+    from models.closed_loop import default_plant
+
+    plant = default_plant("w7l32")
+    return measure_plant(plant, plant.u_nominal_s, 121.3 * plant.engine.cycle_s, 2e-3,
+                         EncoderConfig(ideal=True))
+
+
+def _unbalance_noise(run, encoder, n_cycles):
+    """std of the P_ub part of E_n(quantised) - E_n(ideal) over the first n_cycles, / E_bar."""
+    engine = load_engine("w7l32")
+    ideal = estimate_work(run.window(0, n_cycles), engine).E_J
+    d = estimate_work(run.with_encoder(encoder).window(0, n_cycles), engine).E_J - ideal
+    return np.std(d - d.mean()) / np.mean(ideal)
+
+
+def test_quantisation_noise_of_the_work_estimate_default_sensors(stationary_run):
+    """167 kHz ticks, 30 ppm: the timer drifts 0.80 counts per cycle (near 4/5), so 40
+    cycles sample about five quantisation phases per tick; 120 cycles fill the count
+    (studies/noise_floor.py: 0.28 % and 0.03 % of E_bar)."""
+    assert _unbalance_noise(stationary_run, EncoderConfig(), 40) < 0.0032
+    assert _unbalance_noise(stationary_run, EncoderConfig(), 120) < 0.0005
+
+
+def test_commensurate_timer_freezes_the_quantisation_error(stationary_run):
+    """An exact 167 kHz timer counts 26720 per cycle: the same error every cycle, whatever
+    the averaging; a timer drifting by 0.617 counts per cycle (23.1 ppm, near the golden
+    ratio) spreads the phases evenly and averages well."""
+    exact = [_unbalance_noise(stationary_run, EncoderConfig(timer_error_ppm=0.0), c) for c in (10, 40)]
+    assert exact[0] > 0.01 and exact[1] == pytest.approx(exact[0], rel=0.02)
+    assert _unbalance_noise(stationary_run, EncoderConfig(timer_error_ppm=23.1), 40) < 0.001

@@ -72,6 +72,11 @@ def test_quantised_times_are_floored_to_the_timer():
     fast = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=30.0), t, *traj)
     np.testing.assert_allclose(fast.flywheel_s * 167e3, np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6)),
                                rtol=0, atol=1e-6)
+    # the counter's phase at t = 0 shifts where the counts roll over
+    late = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=30.0, timer_phase=0.7), t, *traj)
+    np.testing.assert_allclose(late.flywheel_s * 167e3,
+                               np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6) + 0.7), rtol=0, atol=1e-6)
+    assert np.any(late.flywheel_s != fast.flywheel_s)
 
 
 def test_sinusoidal_ripple_recovered_in_amplitude_and_phase():
@@ -176,6 +181,8 @@ def test_bad_configuration_names_the_field():
         EncoderConfig(slots=0)
     with pytest.raises(ModelError, match="timer_error_ppm"):
         EncoderConfig(timer_error_ppm=np.nan)
+    with pytest.raises(ModelError, match=r"timer_phase: must lie in \[0, 1\) counts, got 1.0"):
+        EncoderConfig(timer_phase=1.0)
 
 
 def test_state_round_trip_reproduces_the_events():
