@@ -58,7 +58,10 @@ class BalancerConfig:
         WorkEstimate.torque_orders holds M_hat(k) by harmonic k = 2 x order (models.orders).
     n_iterations : number of updates (E(0) .. E(n_iterations) are measured).
     settle_cycles : whole cycles to wait after each change of u, >= 0.
-    average_cycles : whole cycles averaged per measurement, >= 1.
+    average_cycles : whole cycles averaged per measurement, >= 1. The default 120 is set by
+        the timer quantisation: a 167 kHz timer 30 ppm fast drifts 0.80 counts per cycle
+        against the grid-locked cycle, near 4/5, and 40 cycles leave E_n a 0.3 % of E_bar
+        noise floor; 120 cycles fill the count (0.03 %, studies/noise_floor.py).
     close_margin : fraction of a cycle to keep collecting after the closing cam event, so
         that the tick at cylinder 1's TDC that ends the window is included.
     u_min_s, u_max_s : physical injection range [s] (scalars or (N,)).
@@ -73,7 +76,7 @@ class BalancerConfig:
     orders: tuple[float, ...] = ()
     n_iterations: int = 4
     settle_cycles: int = 3          # defaults chosen from measurements: studies/balancer_defaults.py
-    average_cycles: int = 40
+    average_cycles: int = 120       # and studies/noise_floor.py
     close_margin: float = 0.25
     u_min_s: float | np.ndarray = 0.0
     u_max_s: float | np.ndarray = np.inf
