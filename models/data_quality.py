@@ -59,7 +59,7 @@ class QualityConfig:
     max_total_change: float = 0.005
     max_cylinder_change: float = 0.03
     min_response: float = 0.3
-    min_response_step: float = 0.02
+    min_response_step: float = 0.1
 
     def __post_init__(self):
         for name in ("max_noise_counts", "max_tooth_error_rad", "max_total_change",

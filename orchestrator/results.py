@@ -13,6 +13,9 @@ summary.json::
     std_reduction          1 - std(E_J(last)) / std(E_J(0))
     orders {order, before_Nm, after_Nm}                                 (below ignition)
     simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
+    faults {discarded [{k, start_s, end_s, reason}], saturated_cylinders,
+            saturated_from_update, std_unbalance_unsaturated_J}
+                                       (fault scenarios only, orchestrator.run.fault_report)
 """
 from __future__ import annotations
 
@@ -84,6 +87,7 @@ class RunResult:
     wall_time_s: float
     timeseries: np.ndarray | None = None
     system_ssp: Path | None = None
+    faults: dict | None = None
 
     @property
     def n_cyl(self) -> int:
@@ -123,7 +127,7 @@ class RunResult:
             "simulated_time_s": self.simulated_time_s,
             "wall_time_s": self.wall_time_s,
             "real_time_factor": self.real_time_factor,
-        }
+        } | ({} if self.faults is None else {"faults": self.faults})
 
 
 def _list(x) -> list[float]:

@@ -187,7 +187,7 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
 
 
 def _result(case: Case, master: str, E, E_true, u, orders, amplitudes, sim_s, wall_s,
-            timeseries=None, ssp=None) -> RunResult:
+            timeseries=None, ssp=None, faults=None) -> RunResult:
     e = case.engine
     its = tuple(IterationResult(k, np.asarray(E[k]), None if E_true is None
                                 else np.asarray(E_true[k]), np.asarray(u[k]))
@@ -197,7 +197,19 @@ def _result(case: Case, master: str, E, E_true, u, orders, amplitudes, sim_s, wa
                                                          np.asarray(amplitudes[-1]))
     return RunResult(case.scenario.name, master, e.name, tuple(e.firing_order), e.speed_rpm,
                      case.scenario.controller.method, case.scenario.controller.mu, its, om,
-                     float(sim_s), float(wall_s), timeseries, ssp)
+                     float(sim_s), float(wall_s), timeseries, ssp, faults)
+
+
+def fault_report(r) -> dict:
+    """The `faults` entry of summary.json from a models.closed_loop.ClosedLoopResult."""
+    saturated = np.zeros_like(r.bound) if r.saturated is None else r.saturated
+    return {"discarded": [{"k": int(k), "start_s": a, "end_s": b, "reason": why}
+                          for k, a, b, why in r.discarded],
+            "saturated_cylinders": [int(i) + 1 for i in np.flatnonzero(saturated[-1])],
+            "saturated_from_update": [int(np.argmax(saturated[:, i])) for i in
+                                      np.flatnonzero(saturated[-1])],
+            "std_unbalance_unsaturated_J": [float(np.std(E[~saturated[-1]]))
+                                            for E in r.E_J]}
 
 
 class _ProgressPlant:
@@ -251,10 +263,15 @@ def _run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult
                    scenario.controller.iterations, progress)
     plant = Plant(e, scenario.engine.load, injector_gain=case.gains,
                   injector_offset_kg=case.offsets_kg)
+    faults = scenario.faults
+    if faults.plant_faults():
+        from models.faults import FaultyPlant
+        plant = FaultyPlant(plant, faults.plant_faults())
     watched = _ProgressPlant(plant, bar, scenario.cosim.record_interval_s, h)
     start = time.perf_counter()
     try:
-        r = run_closed_loop(watched, case.encoder, case.balancer, h_s=h, u0_s=case.u0_s)
+        r = run_closed_loop(watched, case.encoder, case.balancer, h_s=h, u0_s=case.u0_s,
+                            quality=faults.quality(), sensor_faults=faults.sensor_faults())
     except BaseException as exc:
         exc.result = watched.timeseries(e.n_cyl)     # the rows so far, for failure files
         raise
@@ -262,7 +279,8 @@ def _run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult
         bar.close()
     wall = time.perf_counter() - start
     return _result(case, "monolithic", r.E_J, r.E_true_J, r.u_s, r.orders,
-                   r.order_amplitude_Nm, r.sim_time_s, wall, watched.timeseries(e.n_cyl))
+                   r.order_amplitude_Nm, r.sim_time_s, wall, watched.timeseries(e.n_cyl),
+                   faults=fault_report(r) if faults.active else None)
 
 
 ROLE_FMUS = {"plant": "PowerBalancePlant", "encoders": "PowerBalanceEncoders",
@@ -348,6 +366,9 @@ def _cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Pat
     from orchestrator.default_system import PortMap, default_system
     from orchestrator.ssp import write_ssp
 
+    if scenario.faults.active:
+        raise InputError(f"faults: fault scenarios and window checks run in the monolithic "
+                         f"master only (--master monolithic), not {master!r}")
     algorithm = scenario.cosim.algorithm if master == "fmpy" else "jacobi"
     case = build_case(scenario, work)
     e, h = case.engine, scenario.cosim.step_s

@@ -19,6 +19,9 @@ File layout (every key optional)::
     [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order, orders
     [cosim]       step_s, algorithm, record_interval_s
     [plant_fmu]   path, ports = { contract port = "vendor name", ... }
+    [faults]      checks, cylinder, factor, drift_per_s, start_s, end_s, load_step_s,
+                  load_step, sensor, sensor_start_s, sensor_end_s, sensor_every, sensor_noise_s
+                  (models.faults, models.data_quality; monolithic master only)
 """
 from __future__ import annotations
 
@@ -225,6 +228,69 @@ class PlantFmuSection:
 
 
 @dataclass(frozen=True)
+class FaultsSection:
+    """Faults and disturbances (models.faults) and the balancer's window checks
+    (models.data_quality): on whenever a fault is set. Monolithic master only."""
+
+    checks: bool = _opt(False, "bool", "balancer checks each window (bad data, not steady: "
+                        "discard and measure again; saturated cylinders held)")
+    cylinder: int = _opt(0, "int", "cylinder with an injector fault, 1..N (0: none)", lo=0,
+                         hi=64)
+    factor: float = _opt(1.0, "float", "fuel its injector delivers from start_s, x nominal "
+                         "(0: fuel cut, misfire) [-]", lo=0.0, hi=10.0)
+    drift_per_s: float = _opt(0.0, "float", "injector drift of that factor after start_s "
+                              "[1/s]", lo=-10.0, hi=10.0)
+    start_s: float = _opt(0.0, "float", "time the injector fault starts [s]", lo=0.0, hi=1e6)
+    end_s: float | None = _opt(None, "float", "time the drift stops [s]; default never",
+                               lo=0.0, hi=1e6)
+    load_step_s: float | None = _opt(None, "float", "time of a load step [s]; default none",
+                                     lo=0.0, hi=1e6)
+    load_step: float = _opt(0.0, "float", "fuel change of every cylinder at the load step "
+                            "[-]", lo=-0.9, hi=1.0)
+    sensor: str = _opt("none", "choice", "flywheel sensor fault",
+                       choices=("none", "missing_ticks", "stuck_timer", "noise"))
+    sensor_start_s: float = _opt(0.0, "float", "sensor fault from [s]", lo=0.0, hi=1e6)
+    sensor_end_s: float | None = _opt(None, "float", "sensor fault until [s]; default never",
+                                      lo=0.0, hi=1e6)
+    sensor_every: int = _opt(10, "int", "missing_ticks: every so many-th tick is lost",
+                             lo=2, hi=100000)
+    sensor_noise_s: float = _opt(5e-6, "float", "noise: RMS timing noise [s]", lo=0.0,
+                                 hi=1e-3, lo_open=True)
+
+    @property
+    def active(self) -> bool:
+        """True if a fault is set or the checks are asked for."""
+        return (self.checks or self.cylinder > 0 or self.load_step_s is not None
+                or self.sensor != "none")
+
+    def plant_faults(self) -> tuple:
+        """models.faults InjectorFault / LoadStep of this section."""
+        from models.faults import InjectorFault, LoadStep
+        faults = []
+        if self.cylinder > 0:
+            faults.append(InjectorFault(self.cylinder, self.start_s, self.factor,
+                                        self.drift_per_s, np.inf if self.end_s is None
+                                        else self.end_s))
+        if self.load_step_s is not None:
+            faults.append(LoadStep(self.load_step_s, self.load_step))
+        return tuple(faults)
+
+    def sensor_faults(self) -> tuple:
+        """models.faults SensorFault of this section."""
+        from models.faults import SensorFault
+        if self.sensor == "none":
+            return ()
+        return (SensorFault(self.sensor, self.sensor_start_s,
+                            np.inf if self.sensor_end_s is None else self.sensor_end_s,
+                            self.sensor_every, self.sensor_noise_s),)
+
+    def quality(self):
+        """The balancer's models.data_quality.QualityConfig, or None when inactive."""
+        from models.data_quality import QualityConfig
+        return QualityConfig() if self.active else None
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. `source` is the file it came from ("" for the defaults)."""
 
@@ -238,11 +304,13 @@ class Scenario:
     controller: ControllerSection = field(default_factory=ControllerSection)
     cosim: CosimSection = field(default_factory=CosimSection)
     plant_fmu: PlantFmuSection = field(default_factory=PlantFmuSection)
+    faults: FaultsSection = field(default_factory=FaultsSection)
 
 
 SECTIONS: dict[str, type] = {"engine": EngineSection, "injectors": InjectorSection,
                              "sensors": SensorSection, "controller": ControllerSection,
-                             "cosim": CosimSection, "plant_fmu": PlantFmuSection}
+                             "cosim": CosimSection, "plant_fmu": PlantFmuSection,
+                             "faults": FaultsSection}
 TOP_KEYS = ("name", "description")
 
 
@@ -467,6 +535,17 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
             problems.append(f"controller.orders[{i}]: must be a multiple of 0.5 below the "
                             f"ignition order {n / 2:g}, got {o:g}")
     _check_plant_fmu(sections["plant_fmu"], n, problems)
+    _check_faults(sections["faults"], n, problems)
+
+
+def _check_faults(faults: FaultsSection, n_cyl: int, problems: list[str]) -> None:
+    if faults.cylinder > n_cyl:
+        problems.append(f"faults.cylinder: must be 0 (none) or a cylinder 1..{n_cyl}, got "
+                        f"{faults.cylinder}")
+    for start, end in (("start_s", "end_s"), ("sensor_start_s", "sensor_end_s")):
+        if getattr(faults, end) is not None and getattr(faults, end) <= getattr(faults, start):
+            problems.append(f"faults.{end}: must be after faults.{start} = "
+                            f"{getattr(faults, start):g} s, got {getattr(faults, end):g}")
 
 
 def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) -> None:

@@ -120,3 +120,42 @@ def test_unresponsive_and_step_around():
     step = step_around(np.array([0.1, -0.2, 0.3, 0.4]), [False, False, False, True], g, 1.2)
     assert step[3] == 0.0 and g @ step == pytest.approx(1.2)
     np.testing.assert_allclose(np.diff(step[:3]), [-0.3, 0.5])   # the law's differences kept
+
+
+# ---------------------------------------------------------------- scenarios and command line
+
+def test_fault_scenario_runs_and_reports_in_the_summary(tmp_path, capsys):
+    import json
+
+    from orchestrator.cli import main
+    path = tmp_path / "misfire-short.toml"
+    path.write_text("[controller]\niterations = 3\nsettle_cycles = 5\naverage_cycles = 10\n"
+                    "mu = 0.8\n[faults]\ncylinder = 4\nfactor = 0.0\n")
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--master", "monolithic", "--out", str(out), "--quiet",
+                 "--no-figures"]) == 0
+    faults = json.loads((out / "summary.json").read_text())["faults"]
+    assert faults["saturated_cylinders"] == [4] and faults["saturated_from_update"] == [2]
+    std = faults["std_unbalance_unsaturated_J"]
+    assert std[-1] < 0.3 * std[0]
+    assert all(set(d) == {"k", "start_s", "end_s", "reason"} for d in faults["discarded"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[faults]\ncylinder = 9\n", "faults.cylinder: must be 0 (none) or a cylinder 1..7, got 9"),
+    ("[faults]\nsensor = \"gremlins\"\n", "faults.sensor: must be one of"),
+    ("[faults]\nstart_s = 5.0\nend_s = 1.0\n", "faults.end_s: must be after faults.start_s"),
+    ("[faults]\nfactor = -1\n", "faults.factor: must be in [0, 10], got -1"),
+])
+def test_bad_fault_options_are_refused_with_their_key(tmp_path, capsys, text, message):
+    from orchestrator.cli import main
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["scenarios", "--show", str(path)]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_fault_scenario_in_a_cosimulation_master_is_refused_with_exit_2(tmp_path, capsys):
+    from orchestrator.cli import main
+    assert main(["run", "misfire", "--out", str(tmp_path), "--quiet", "--no-figures"]) == 2
+    assert "monolithic master only" in capsys.readouterr().err
