@@ -5,7 +5,9 @@
 2. Averaging: the same with quantised timer ticks for several average_cycles, next to
    the ideal-sensor estimate over the same windows (the measurement error).
 3. Timer: a 167 kHz timer exactly commensurate with the grid-locked cycle against timers
-   with a crystal frequency error, 40-cycle windows.
+   with a crystal frequency error, default windows (BalancerConfig.average_cycles).
+   studies/noise_floor.py explains the averaging length: how the timer's quantisation
+   phase drifts from cycle to cycle.
 
     python studies/balancer_defaults.py [--iterations 4]
 """
@@ -53,11 +55,12 @@ def main(argv=None):
     for settle in (0, 1, 3, 5, 10):
         row(f"settle {settle}", *run(e, A, default_encoder(ideal=True), settle, 4, n))
     header("2. average cycles, quantised ticks (timer error 30 ppm), settle 5", n)
-    for avg in (10, 20, 40, 80):
+    for avg in (10, 20, 40, 80, 120):
         row(f"average {avg}", *run(e, A, default_encoder(), 5, avg, n))
-    header("3. timer frequency error, settle 5, average 40", n)
+    average = BalancerConfig.average_cycles
+    header(f"3. timer frequency error, settle 5, average {average}", n)
     for ppm in (0.0, 13.7, 23.1, 30.0):
-        row(f"167 kHz {ppm:+g} ppm", *run(e, A, default_encoder(timer_error_ppm=ppm), 5, 40, n))
+        row(f"167 kHz {ppm:+g} ppm", *run(e, A, default_encoder(timer_error_ppm=ppm), 5, average, n))
 
 
 if __name__ == "__main__":

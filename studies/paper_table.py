@@ -2,7 +2,8 @@
 
 Default case (section 5.1): engine w7l32 at 50 % load, injector gain errors with a fixed
 seed, four iterations, quantised timer-tick sensors (167 kHz, 40 flywheel ticks and 120
-generator pulses per revolution), settle 3 cycles, average 40 cycles per measurement.
+generator pulses per revolution), settle 3 cycles, average 120 cycles per measurement
+(BalancerConfig defaults; 120 cycles for the timer's quantisation, studies/noise_floor.py).
 Prints:
 
 1. the sensitivity A identified on the plant (one cylinder at a time, combustion part
@@ -14,7 +15,7 @@ Prints:
    cylinders, time- against frequency-domain balancing side by side, and mu near 2;
 4. the checks the issue asks for, PASS or FAIL.
 
-    python studies/paper_table.py [--average 40] [--settle 3] [--seed 7]
+    python studies/paper_table.py [--average 120] [--settle 3] [--seed 7]
 """
 from __future__ import annotations
 
@@ -95,8 +96,8 @@ def config(law, sens, mu=1.0, orders=LOW, **kw):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--settle", type=int, default=3)
-    ap.add_argument("--average", type=int, default=40)
+    ap.add_argument("--settle", type=int, default=BalancerConfig.settle_cycles)
+    ap.add_argument("--average", type=int, default=BalancerConfig.average_cycles)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--iterations", type=int, default=4)
     a = ap.parse_args(argv)
@@ -196,9 +197,9 @@ def main(argv=None):
     floor = f.std_J[-1] / f.E_J[0].mean()
     check("full-A law >= 95 % reduction after 4 iterations (quantised)",
           1 - f.reduction[-1] >= 0.95,
-          f"{1 - f.reduction[-1]:.1%}; the estimate at k = 4 is at the noise floor of a "
-          f"{a.average}-cycle window ({floor:.2%} of E_bar); it depends on how the timer drifts "
-          "against the cycle (studies/balancer_defaults.py, part 3)")
+          f"{1 - f.reduction[-1]:.1%}; the estimate at k = 4 is {floor:.2%} of E_bar, the noise "
+          f"floor of a {a.average}-cycle window (0.3 % for 40 cycles); it depends on how the timer "
+          "drifts against the cycle (studies/noise_floor.py, parts 3 and 4)")
     fi = runs["full_ideal"]
     check("full-A law >= 95 % reduction after 4 iterations (ideal sensors, noise-free simulation)",
           1 - fi.reduction[-1] >= 0.95, f"{1 - fi.reduction[-1]:.1%}")

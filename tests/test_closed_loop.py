@@ -134,3 +134,17 @@ def test_communication_step_does_not_change_the_result(engine, sens):
                             reference=False) for h in (1e-3, 2e-3)]
     np.testing.assert_allclose(runs[0].E_J, runs[1].E_J, rtol=0, atol=0.05)
     np.testing.assert_allclose(runs[0].u_s, runs[1].u_s, rtol=1e-7)
+
+
+def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine, sens):
+    """Issue 4's full-A criterion on the default case (quantised 30 ppm ticks), with the
+    default settle and average cycles: >= 95 % after four iterations, the last estimate
+    well below the 0.3 % of E_bar noise floor of 40-cycle windows (studies/noise_floor.py)."""
+    cfg = BalancerConfig(law="full", mu=1.0, A=sens.A_J_per_s, u_min_s=engine.u_min_s,
+                         u_max_s=engine.u_max_s)
+    assert cfg.n_iterations == 4 and cfg.average_cycles >= 120
+    r = run_closed_loop(default_plant(engine), default_encoder(), cfg, reference=False)
+    assert 0.03 <= r.std_J[0] / r.E_J[0].mean() <= 0.06
+    assert r.reduction[-1] <= 0.05
+    assert r.std_J[-1] / r.E_J[-1].mean() < 0.001
+    assert np.all(np.abs(r.total_J / r.total_J[0] - 1) < 0.005)
