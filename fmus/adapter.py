@@ -190,8 +190,9 @@ class Adapter(Fmi2Slave):
                 self._ints[vr] = v
             else:
                 self._other[vr] = v
-        self._is_real = types == "Real"
-        self._is_int = types == "Integer"
+        self._types = types
+        self._get_index = {"Real": {}, "Integer": {}}   # checked value references -> index
+        self._set_index = {"Real": {}, "Integer": {}}
         self._is_param = np.array([s.causality == "parameter" for s in self.specs])
         self._settable = np.array([s.causality in ("parameter", "input") for s in self.specs])
         self._by_name = {s.name: vr for vr, s in enumerate(self.specs)}
@@ -248,37 +249,70 @@ class Adapter(Fmi2Slave):
         return engine
 
     # ------------------------------------------------------------------ fast get/set
-    @fmi_entry
+    # After initialisation a value-reference list that passed the checks once is looked up
+    # by its tuple: one dict lookup gives the index (a slice when the references are
+    # consecutive) into the value array, no type or causality check and no numpy array
+    # built per call. Any other call takes the checked path, which fills the cache.
+
     def get_real(self, vrs):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        if not self._is_real[vrs].all():
-            raise TypeError(f"get_real: value references {vrs[~self._is_real[vrs]].tolist()} are not Real")
-        self._refresh()
-        return self._reals[vrs].tolist()
+        index = self._get_index["Real"].get(tuple(vrs)) if self._initialised else None
+        if index is None:
+            return self._get_checked(vrs, "Real")
+        return self._reals[index].tolist()
 
-    @fmi_entry
     def set_real(self, vrs, values):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        if not self._is_real[vrs].all():
-            raise TypeError(f"set_real: value references {vrs[~self._is_real[vrs]].tolist()} are not Real")
-        self._check_settable(vrs)
-        self._reals[vrs] = values
+        index = self._set_index["Real"].get(tuple(vrs)) if self._initialised else None
+        if index is None:
+            self._set_checked(vrs, values, "Real")
+        else:
+            self._reals[index] = values
 
-    @fmi_entry
     def get_integer(self, vrs):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        if not self._is_int[vrs].all():
-            raise TypeError(f"get_integer: value references {vrs[~self._is_int[vrs]].tolist()} are not Integer")
-        self._refresh()
-        return self._ints[vrs].tolist()
+        index = self._get_index["Integer"].get(tuple(vrs)) if self._initialised else None
+        if index is None:
+            return self._get_checked(vrs, "Integer")
+        return self._ints[index].tolist()
+
+    def set_integer(self, vrs, values):
+        index = self._set_index["Integer"].get(tuple(vrs)) if self._initialised else None
+        if index is None:
+            self._set_checked(vrs, values, "Integer")
+        else:
+            self._ints[index] = values
 
     @fmi_entry
-    def set_integer(self, vrs, values):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        if not self._is_int[vrs].all():
-            raise TypeError(f"set_integer: value references {vrs[~self._is_int[vrs]].tolist()} are not Integer")
-        self._check_settable(vrs)
-        self._ints[vrs] = values
+    def _get_checked(self, vrs, type_):
+        index = self._checked_index(vrs, type_, "get")
+        self._refresh()
+        if self._initialised:
+            self._cache(self._get_index[type_], vrs, index)
+        return (self._reals if type_ == "Real" else self._ints)[index].tolist()
+
+    @fmi_entry
+    def _set_checked(self, vrs, values, type_):
+        index = self._checked_index(vrs, type_, "set")
+        self._check_settable(index)
+        (self._reals if type_ == "Real" else self._ints)[index] = values
+        if not self._is_param[index].any():          # inputs only: no parameter bookkeeping
+            self._cache(self._set_index[type_], vrs, index)
+
+    def _checked_index(self, vrs, type_, verb):
+        index = np.asarray(vrs, dtype=np.intp)
+        if index.size and not (0 <= index.min() and index.max() < len(self.specs)):
+            raise ValueError(f"{verb}_{type_.lower()}: value references {index.tolist()} outside "
+                             f"0..{len(self.specs) - 1}")
+        wrong = index[self._types[index] != type_]
+        if wrong.size:
+            raise TypeError(f"{verb}_{type_.lower()}: value references {wrong.tolist()} are not {type_}")
+        return index
+
+    _CACHE_SIZE = 64
+
+    def _cache(self, cache, vrs, index):
+        """Remember a checked value-reference list (a bounded number of them)."""
+        if len(cache) < self._CACHE_SIZE:
+            consecutive = index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size))
+            cache[tuple(vrs)] = slice(int(index[0]), int(index[0]) + index.size) if consecutive else index
 
     @fmi_entry
     def set_boolean(self, vrs, values):

@@ -146,6 +146,29 @@ def test_fixed_parameters_are_refused_after_initialisation_and_outputs_always():
         enc.get_real(vrs(enc, ["fw_n"]))
 
 
+def test_fast_path_keeps_every_check_and_the_values():
+    """A value-reference list cached by the fast get/set path gives the same values as
+    the checked path, and a list that is not cached is still checked."""
+    enc = initialised(PowerBalanceEncoders(instance_name="e"))
+    shaft, slots = vrs(enc, SHAFT), vrs(enc, slot_times("gen", 8)) + vrs(enc, ["fw_t[3]"])
+    for k in range(3):                                  # the first call checks, later ones are cached
+        x = [float(v) for v in shaft_trajectory(0.002 * (k + 1))]
+        enc.set_real(shaft, x)
+        assert enc.get_real(shaft) == x
+        enc.do_step(0.002 * k, 0.002)
+        assert enc.get_real(slots) == enc._reals[slots].tolist()
+        assert enc.get_integer(vrs(enc, ["gen_n", "fw_n"])) == enc._ints[vrs(enc, ["gen_n", "fw_n"])].tolist()
+    assert tuple(shaft) in enc._set_index["Real"] and tuple(slots) in enc._get_index["Real"]
+    with pytest.raises(TypeError, match="not Real"):
+        enc.get_real(shaft + vrs(enc, ["fw_n"]))
+    with pytest.raises(TypeError, match="not Integer"):
+        enc.set_integer(shaft, [1, 2, 3, 4])
+    with pytest.raises(ModelError, match=r"gen_t\[1\]: is not an input or parameter"):
+        enc.set_real(slots, [0.0] * len(slots))
+    with pytest.raises(ValueError, match="outside"):
+        enc.get_real([len(enc.specs)])
+
+
 def test_parameters_set_in_initialisation_mode_reach_the_initial_outputs():
     plant = PowerBalancePlant(instance_name="p")
     plant.setup_experiment(0.0)
