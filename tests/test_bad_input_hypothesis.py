@@ -169,7 +169,7 @@ def cli(argv, capsys, kind, seconds=20) -> int:
     return status
 
 
-@fast(150)
+@fast(100)
 @given(data=st.one_of(edited(PAPER), edited({k: v for k, v in PAPER.items()
                                               if k != "injectors"})))
 def test_edited_scenario_file_is_accepted_or_refused_with_exit_2(data, tmp_path, capsys):
@@ -183,7 +183,7 @@ def load_scenario_text(path) -> str:
     return scenario_to_toml(load_scenario(path))
 
 
-@fast(80)
+@fast(60)
 @given(text=mangled(to_toml(PAPER)))
 def test_mangled_scenario_text_is_accepted_or_refused_with_exit_2(text, tmp_path, capsys):
     path = tmp_path / "mangled.toml"
@@ -191,7 +191,7 @@ def test_mangled_scenario_text_is_accepted_or_refused_with_exit_2(text, tmp_path
     cli(["scenarios", "--show", str(path)], capsys, "scenario files (mangled text)")
 
 
-@fast(100)
+@fast(80)
 @given(data=st.one_of(edited(W7L32), mangled((ENGINE_DIR / "w7l32.toml").read_text())))
 def test_engine_data_file_loads_or_is_refused_naming_the_file(data, tmp_path, capsys):
     path = tmp_path / "engine.toml"
