@@ -31,6 +31,7 @@ from ctypes import byref, c_char_p, c_double, c_uint
 
 import numpy as np
 from fmpy import calloc, extract, free
+from fmpy.logging import addLoggerProxy  # formats the variadic message in C
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime)
 
@@ -69,17 +70,18 @@ def _fmu_logger(env, instance_name, status, category, message):
     log.log(level, "%s [%s]: %s", name, STATUS_NAMES[status] if 0 <= status < 6 else status, text)
 
 
-def _make_callbacks():
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(_fmu_logger)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    from fmpy.logging import addLoggerProxy  # formats the variadic message in C
-    addLoggerProxy(byref(callbacks))
-    return callbacks
+_CALLBACKS = fmi2CallbackFunctions()
+_CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+_CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+_LOGGER = fmi2CallbackLoggerTYPE(_fmu_logger)
 
 
-_CALLBACKS = _make_callbacks()
+def _install_logger() -> None:
+    """Route FMU log messages to `_fmu_logger` through fmpy's C proxy (it formats the
+    variadic message). The proxy holds one process-wide logger pointer that any other
+    fmpy user may replace (and then free), so this is called before every instantiate."""
+    _CALLBACKS.logger = _LOGGER
+    addLoggerProxy(byref(_CALLBACKS))
 
 
 class FMUCallError(CosimError):
@@ -132,6 +134,7 @@ class Slave:
         self.time = start_time
         _messages.pop(self.name, None)
         try:
+            _install_logger()
             self.fmu.instantiate(callbacks=_CALLBACKS)
         except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
             raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None

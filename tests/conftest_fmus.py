@@ -26,6 +26,20 @@ def built_fmus(tmp_path_factory):
 
 
 _EXTRACTED: dict = {}
+_MESSAGES: dict[str, list] = {}
+
+
+def _collect(env, name, status, category, message):
+    _MESSAGES.setdefault(name.decode(), []).append((status, message.decode()))
+
+
+# One callbacks structure for the whole session. fmpy's C logger proxy keeps a single
+# process-wide pointer to the last logger installed: a per-instance logger that is freed
+# later leaves that pointer dangling and the next FMU message crashes the process.
+_CALLBACKS = fmi2CallbackFunctions()
+_LOGGER = fmi2CallbackLoggerTYPE(_collect)
+_CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+_CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
 
 
 class Slave:
@@ -37,20 +51,15 @@ class Slave:
             _EXTRACTED[path] = (read_model_description(path), extract(path))
         self.md, unzipped = _EXTRACTED[path]
         self.vars = {v.name: v for v in self.md.modelVariables}
-        self.messages: list[tuple[int, str]] = []
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self._callbacks))
+        self.messages: list[tuple[int, str]] = _MESSAGES.setdefault(instance_name, [])
+        self.messages.clear()
+        _CALLBACKS.logger = _LOGGER          # the proxy may hold another logger by now
+        addLoggerProxy(byref(_CALLBACKS))
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=instance_name)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
         self.t = start_time
-
-    def _log(self, env, name, status, category, message):
-        self.messages.append((status, message.decode()))
 
     def vr(self, names):
         return [self.vars[n].valueReference for n in names]
