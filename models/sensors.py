@@ -216,7 +216,7 @@ def _unit_hermite_inverse(alpha, beta, y):
     s = y
     for _ in range(_NEWTON_ITERATIONS):
         s = s - (((c3 * s + c2) * s + alpha) * s - y) / ((3.0 * c3 * s + 2.0 * c2) * s + alpha)
-    if _all(abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14) and _all((s >= 0.0) & (s <= 1.0)):
+    if _all((abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14) & (s >= 0.0) & (s <= 1.0)):
         return s
     lo, hi = np.zeros_like(np.atleast_1d(y)), np.ones_like(np.atleast_1d(y))
     for _ in range(60):
@@ -250,7 +250,7 @@ def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
 
 
 def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
-    """The same for one sample interval (floats); the streaming hot path."""
+    """The same for one sample interval (floats), as a list; the streaming hot path."""
     times = []
     dp, h = p1 - p0, t1 - t0
     alpha, beta = w0 * h / dp, w1 * h / dp
@@ -260,7 +260,7 @@ def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax)
             target = target + errors[j % errors.size]
         if p0 < target <= p1:
             times.append(t0 + _unit_hermite_inverse(alpha, beta, (target - p0) / dp) * h)
-    return np.array(times)
+    return times
 
 
 def _check_samples(t0, t1, p0, p1, w0, w1, name):
@@ -294,6 +294,16 @@ def _check_samples(t0, t1, p0, p1, w0, w1, name):
         )
 
 
+def _samples_fit(t0, t1, p0, p1, w0, w1) -> bool:
+    """Whether `_check_samples` passes for one sample interval (floats, no numpy)."""
+    if not (t1 > t0 and w0 > 0 and w1 > 0 and p1 > p0 and abs(p1) < math.inf and abs(w1) < math.inf):
+        return False
+    dp, h = p1 - p0, t1 - t0
+    alpha, beta = w0 * h / dp, w1 * h / dp
+    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
+    return not (c3 > 0 and c2 < 0 and -c2 < 3.0 * c3 and 3.0 * c3 * alpha - c2 * c2 <= 0)
+
+
 class _Channels:
     """Per-channel event generation shared by the streaming and the batch encoder."""
 
@@ -316,19 +326,42 @@ class _Channels:
 
     def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
         """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
+        if not np.ndim(t0):
+            return self.encode_step(t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1)
         _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
         _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
-        crossings = _hermite_crossings if np.ndim(t0) else _hermite_crossings_step
         out = []
         for c in CHANNELS:
             shaft, pitch, offset, errors, emax = self.spec[c]
             args = (t0, t1, f0, f1, wf0, wf1) if shaft == "f" else (t0, t1, g0, g1, wg0, wg1)
-            times = crossings(*args, pitch, offset, errors, emax)
+            times = _hermite_crossings(*args, pitch, offset, errors, emax)
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
                 times = np.floor(times * self._timer_true_hz + self.config.timer_phase) / self.config.timer_hz
             out.append(times)
+        return Events(*out)
+
+    def encode_step(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
+        """`encode` for one sample interval of floats: the same arithmetic in Python floats
+        (bit-identical), numpy only for the jitter draws and the returned arrays."""
+        if not (_samples_fit(t0, t1, f0, f1, wf0, wf1) and _samples_fit(t0, t1, g0, g1, wg0, wg1)):
+            _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
+            _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
+        cfg = self.config
+        true_hz, phase, hz = self._timer_true_hz, cfg.timer_phase, cfg.timer_hz
+        out = []
+        for c in CHANNELS:
+            shaft, pitch, offset, errors, emax = self.spec[c]
+            if shaft == "f":
+                times = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, pitch, offset, errors, emax)
+            else:
+                times = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, pitch, offset, errors, emax)
+            if not cfg.ideal:
+                if cfg.jitter_s > 0:
+                    times = (np.array(times) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(times))).tolist()
+                times = [math.floor(x * true_hz + phase) / hz for x in times]
+            out.append(np.array(times))
         return Events(*out)
 
     def get_state(self):
@@ -352,14 +385,19 @@ class Encoder:
         self.config = config
         config.check_timer(max(w_f0, w_g0), t0)
         self._channels = _Channels(config)
+        # speeds below this pass check_timer with a margin of 1e-9 (inf for ideal sensors)
+        self._timer_speed_ok = (math.inf if config.ideal else (1.0 - 1e-9) * min(config.dphi_f, config.dphi_g)
+                                * config.timer_hz / config.min_counts_per_event)
         self._last = (float(t0), float(phi_f0), float(w_f0), float(phi_g0), float(w_g0))
 
     def update(self, t: float, phi_f: float, w_f: float, phi_g: float, w_g: float) -> Events:
         """Events whose angles are crossed in (t_prev, t]; raises if a channel overflows its slots."""
         t0, f0, wf0, g0, wg0 = self._last
         t, phi_f, w_f, phi_g, w_g = float(t), float(phi_f), float(w_f), float(phi_g), float(w_g)
-        self.config.check_timer(max(w_f, w_g, wf0, wg0), t)
-        events = self._channels.encode(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
+        speed = max(w_f, w_g, wf0, wg0)
+        if not speed < self._timer_speed_ok:        # near or past the limit: the exact check
+            self.config.check_timer(speed, t)
+        events = self._channels.encode_step(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
         slots = self.config.slots
         if slots is not None:
             for c in CHANNELS:
