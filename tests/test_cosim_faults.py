@@ -133,9 +133,7 @@ def _wait_for(proc, stderr, text, timeout=120):
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_interrupted_run_keeps_the_previous_results_and_writes_its_rows(
-        tmp_path, tmp_path_factory, signum, status):
+def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(tmp_path, tmp_path_factory):
     out = tmp_path / "results"
     (tmp_path / "short.toml").write_text(SHORT)
     (tmp_path / "long.toml").write_text(LONG)
@@ -145,20 +143,22 @@ def test_interrupted_run_keeps_the_previous_results_and_writes_its_rows(
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert {"summary.json", "timeseries.csv", "system.ssp"} <= set(before)
 
-    second = _powerbalance([tmp_path / "long.toml", "--out", out], tmp_path_factory, log)
-    _wait_for(second, log, "measuring")                      # stepping, past initialisation
-    second.send_signal(signum)
-    assert second.wait(timeout=60) == status, log.read_text()
-    err = log.read_text()
-    assert "Traceback" not in err and f"interrupted (received {signal.Signals(signum).name})" in err
-    failure = json.loads((out / "failure.json").read_text())
-    assert failure["kind"] == "interrupted" and failure["exit_status"] == status
-    partial = read_csv(out / "timeseries.partial.csv")
-    assert len(partial) == failure["rows"] > 100
-    assert np.all(np.diff(partial["time"]) > 0) and "balancer.u[7]" in partial.dtype.names
-    for name, data in before.items():                        # the first run's files intact
-        assert (out / name).read_bytes() == data, name
-    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    for signum, status in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
+        second = _powerbalance([tmp_path / "long.toml", "--out", out], tmp_path_factory, log)
+        _wait_for(second, log, "measuring")                  # stepping, past initialisation
+        second.send_signal(signum)
+        assert second.wait(timeout=60) == status, log.read_text()
+        err = log.read_text()
+        assert "Traceback" not in err
+        assert f"interrupted (received {signal.Signals(signum).name})" in err
+        failure = json.loads((out / "failure.json").read_text())
+        assert failure["kind"] == "interrupted" and failure["exit_status"] == status
+        partial = read_csv(out / "timeseries.partial.csv")
+        assert len(partial) == failure["rows"] > 100
+        assert np.all(np.diff(partial["time"]) > 0) and "balancer.u[7]" in partial.dtype.names
+        for name, data in before.items():                    # the first run's files intact
+            assert (out / name).read_bytes() == data, name
+        assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
     third = _powerbalance([tmp_path / "short.toml", "--out", out, "--quiet"], tmp_path_factory, log)
     assert third.wait(timeout=300) == 0, log.read_text()
