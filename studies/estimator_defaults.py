@@ -27,11 +27,13 @@ What it showed (w7l32 and w6l32, 50 % load) and the defaults taken from it:
   (the ignition order adds nothing to E_n). Higher cut-offs bring in the crankshaft modes
   (spread 14 % at 4.0, 25 % at 6.0), lower ones spread each cylinder's work over its
   neighbours (margin 0.45 at 1.5).
-- 20 averaged cycles: with quantised ticks the RMS error of E_n falls from about 2.6 % of
-  E_bar for one cycle to 0.3 % for 20 (timer with a crystal error of 10 to 100 ppm), about a
-  tenth of the response to a 5 % fuel step (0.72 x 2.16 kJ). An exact 167 kHz timer is
-  commensurate with the synchronous cycle and keeps a fixed 2.5 % error whatever the
-  averaging, hence EncoderConfig.timer_error_ppm = 30 by default.
+- averaging: with quantised ticks the RMS error of E_n falls from about 2.6 % of E_bar for
+  one cycle to 0.3 % for 20 (timer with a crystal error of 10 to 100 ppm), about a tenth of
+  the response to a 5 % fuel step (0.72 x 2.16 kJ). An exact 167 kHz timer is commensurate
+  with the synchronous cycle and keeps a fixed 2.5 % error whatever the averaging, hence
+  EncoderConfig.timer_error_ppm = 30 by default. How fast the error falls with more cycles
+  depends on the timer's drift per cycle (studies/noise_floor.py): at 30 ppm it stays near
+  0.3 % up to 40 cycles and reaches 0.03 % at 120, the balancer's default window.
 """
 from __future__ import annotations
 
