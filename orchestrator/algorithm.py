@@ -68,14 +68,46 @@ class _Ports:
             self.slave.check(status, self.get_name)
 
 
+class _Gather(_Ports):
+    """One get call for an FMU's connected outputs of one type and extra ones (recorded or
+    watched): the connected values go on into their block of the store, the extra ones
+    stay in ``buffer`` at ``position(vr)``."""
+
+    def __init__(self, slave, fmi_type, connected, extra_vrs):
+        vrs = [] if connected is None else list(connected.vr)
+        self.n_connected = len(vrs)
+        vrs += [vr for vr in dict.fromkeys(extra_vrs) if vr not in vrs]
+        super().__init__(slave, fmi_type, vrs, np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1]))
+        self.block = None if connected is None else connected.buffer
+        self.index = {vr: i for i, vr in enumerate(vrs)}
+
+    def position(self, vr: int) -> int:
+        """Where the value of ``vr`` lands in ``buffer``."""
+        return self.index[vr]
+
+    def push(self) -> None:
+        super().push()
+        if self.block is not None:
+            self.block[:] = self.buffer[:self.n_connected]
+
+
 class _Inputs(_Ports):
-    """Inputs of one FMU of one type: where each comes from in the output store."""
+    """Inputs of one FMU of one type: where each comes from in the output store.
+
+    Inputs that take consecutive store entries unchanged are set straight from the store
+    (their buffer is a view of it); others are gathered and transformed into a buffer.
+    """
 
     def __init__(self, slave, fmi_type, vrs, store, sources, factors, offsets):
-        super().__init__(slave, fmi_type, vrs, np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1]))
-        self.store = store
-        self.sources = np.asarray(sources, dtype=np.intp)
+        sources = np.asarray(sources, dtype=np.intp)
         identity = all(f == 1.0 for f in factors) and all(o == 0.0 for o in offsets)
+        self.direct = bool(identity and sources.size and np.array_equal(
+            sources, np.arange(sources[0], sources[0] + sources.size)))
+        buffer = (store[sources[0]:sources[0] + sources.size] if self.direct
+                  else np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1]))
+        super().__init__(slave, fmi_type, vrs, buffer)
+        self.store = store
+        self.sources = sources
         self.factors = None if identity else np.asarray(factors, dtype=np.float64)
         self.offsets = None if identity else np.asarray(offsets, dtype=np.float64)
         self.address = self.buffer.ctypes.data
@@ -86,6 +118,14 @@ class _Inputs(_Ports):
 
         Values are compared as bytes (cheaper than numpy comparisons on a few elements).
         """
+        if self.direct:
+            raw = self.buffer.tobytes()
+            if force or raw != self.last:
+                self.last = raw
+                status = self.set(*self.args)
+                if status:
+                    self.slave.check(status, self.set_name)
+            return
         new = self.store[self.sources]
         if self.factors is not None:
             new = new * self.factors + self.offsets
@@ -153,10 +193,30 @@ class Wiring:
         for ports in self.outputs[name]:
             ports.push()
 
-    def plan(self, order, slaves) -> list[tuple]:
-        """Per component in ``order``: (input pulls, do_step, output pushes), bound once."""
+    def plan(self, order, slaves, reads=None) -> list[tuple]:
+        """Per component in ``order``: (input pulls, do_step, output pushes), bound once.
+
+        ``reads``: component -> the `_Gather` objects that replace its output pushes (to
+        read recorded or watched outputs in the same calls as the connected ones).
+        """
+        reads = reads or {}
         return [(tuple(p.pull for p in self.inputs[name]), slaves[name].do_step,
-                 tuple(p.push for p in self.outputs[name])) for name in order]
+                 tuple(p.push for p in reads.get(name, self.outputs[name]))) for name in order]
+
+    def gathers(self, slaves, extra) -> dict[str, list[_Gather]]:
+        """Per component with extra outputs to read, its output reads: per type a `_Gather`
+        of its connected outputs of that type and the extra ones (the plain connected ports
+        for a type without extra ones).
+
+        ``extra``: (component, FMI type) -> value references to read besides the connected.
+        """
+        out = {}
+        for name in {comp for comp, _ in extra}:
+            connected = {p.get_name: p for p in self.outputs[name]}
+            kinds = [k for k in FMI_TYPES if FMI_TYPES[k][2] in connected or (name, k) in extra]
+            out[name] = [_Gather(slaves[name], k, connected.get(FMI_TYPES[k][2]), extra[name, k])
+                         if (name, k) in extra else connected[FMI_TYPES[k][2]] for k in kinds]
+        return out
 
 
 class GaussSeidel:

@@ -264,7 +264,7 @@ class Execution:
                     slave.exit_initialization_mode()
                 for name in self.algorithm.order:
                     self.wiring.push(name)
-                self._probes = self._make_probes()
+                self._make_probes()
                 self._check_finite()
                 self.recorder.open(system.step_size)
                 self.state = "running"
@@ -273,24 +273,44 @@ class Execution:
             self._abort(exc)
 
     def _make_probes(self):
-        groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+        """The recorded outputs as (component, type) -> value references, and the row."""
+        self._recorded: dict[tuple[str, str], list[tuple[int, int]]] = {}
         for column, (comp, name) in enumerate(self.recorder.variables):
             var = self.system.variable(comp, name)
-            groups.setdefault((comp, var.type), []).append((var.value_reference, column))
-        probes = []
-        for (comp, kind), rows in groups.items():
-            vrs, columns = zip(*rows)
-            ports = _Ports(self.slaves[comp], kind, vrs, np.zeros(len(vrs), FMI_TYPES[kind][1]))
-            probes.append((ports, np.asarray(columns)))
+            self._recorded.setdefault((comp, var.type), []).append((var.value_reference, column))
         self._row = np.zeros(len(self.recorder.variables))
-        return probes
+        self._plans = {}
+        self._record_reads = self._reads(None)[1]   # until `step` picks a plan
 
-    def _record(self, force: bool = False) -> None:
+    def _reads(self, stop_when):
+        """Output reads of a step without and with recording, each FMU's outputs of one
+        type in one get call (connected, recorded, watched by ``stop_when``), and where
+        the recorded values land: [(gather, positions, row columns)]."""
+        watched = {}
+        if stop_when is not None:
+            var = self.system.variable(*stop_when[:2])
+            watched[stop_when[0], var.type] = [var.value_reference]
+        full = dict(watched)
+        for key, rows in self._recorded.items():
+            full[key] = full.get(key, []) + [vr for vr, _ in rows]
+        lean = self.wiring.gathers(self.slaves, watched)
+        rich = self.wiring.gathers(self.slaves, full)
+        sources = []
+        for (comp, kind), rows in self._recorded.items():
+            gather = next(g for g in rich[comp] if g.get_name == FMI_TYPES[kind][2])
+            vrs, columns = zip(*rows)
+            sources.append((gather, np.array([gather.position(vr) for vr in vrs]), np.array(columns)))
+        return (lean, rich), sources
+
+    def _record(self, force: bool = False, fetch: bool = True) -> None:
+        """Record a row; ``fetch`` = get the recorded outputs (not yet read this step)."""
         if not (force or self.recorder.wants(self.k)):
             return
-        for ports, columns in self._probes:
-            ports.push()
-            self._row[columns] = ports.buffer
+        if fetch:
+            for gather in dict.fromkeys(g for g, _, _ in self._record_reads):
+                gather.push()
+        for gather, positions, columns in self._record_reads:
+            self._row[columns] = gather.buffer[positions]
         if not math.isfinite(self._row.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
             self._not_finite(*self.recorder.variables[bad], self._row[bad])
@@ -317,22 +337,27 @@ class Execution:
         first step at whose end that output equals ``value``.
         """
         self._require("running", "step")
-        algorithm_step, plan = self.algorithm.step, self.wiring.plan(self.algorithm.order, self.slaves)
+        key = None if stop_when is None else tuple(stop_when)
+        if key not in self._plans:
+            self._plans[key] = self._make_plans(stop_when)
+        lean, rich, self._record_reads, done = self._plans[key]
+        algorithm_step = self.algorithm.step
         h = self.step_ns / 1e9
         every = self.recorder.every
-        done = self._stop_probe(stop_when)
         real = self.wiring.stores["Real"]
         try:
             with deferred():  # SIGINT/SIGTERM wait for the end of the step (orchestrator.signals)
                 for _ in range(count):
-                    algorithm_step(plan, (self.start_ns + self.k * self.step_ns) / 1e9, h)
+                    recording = (self.k + 1) % every == 0
+                    algorithm_step(rich if recording else lean,
+                                   (self.start_ns + self.k * self.step_ns) / 1e9, h)
                     self.k += 1
                     if not math.isfinite(real.sum()):
                         self._check_finite()
-                    if self.k % every == 0:
-                        self._record()
-                    if done is not None and done():
-                        if self.k % every:
+                    if recording:
+                        self._record(fetch=False)
+                    if done is not None and done(recording):
+                        if not recording:
                             self._record(force=True)  # the final state is always kept
                         break
                     if PENDING:
@@ -340,21 +365,29 @@ class Execution:
         except BaseException as exc:
             self._abort(exc)
 
-    def _stop_probe(self, stop_when):
-        """A function telling whether ``(component, variable, value)`` holds, or None."""
+    def _make_plans(self, stop_when):
+        """(plan without recording, plan with recording, where its recorded values land,
+        stop test or None) for `step`. ``stop_when = (component, variable, value)``: the stop test tells from
+        the values read in the step whether that output equals ``value``.
+        """
+        if stop_when is not None:
+            comp, name, value = stop_when
+            var = self.system.variable(comp, name)
+            if var.type not in FMI_TYPES:
+                raise InputError(f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean")
+        (lean, rich), sources = self._reads(stop_when)
+        order = self.algorithm.order
+        plans = (self.wiring.plan(order, self.slaves, lean), self.wiring.plan(order, self.slaves, rich),
+                 sources)
         if stop_when is None:
-            return None
-        comp, name, value = stop_when
-        var = self.system.variable(comp, name)
-        if var.type not in FMI_TYPES:
-            raise InputError(f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean")
-        ports = _Ports(self.slaves[comp], var.type, [var.value_reference],
-                       np.zeros(1, FMI_TYPES[var.type][1]))
+            return plans + (None,)
+        get_name = FMI_TYPES[var.type][2]
+        watch = [next(g for g in reads[comp] if g.get_name == get_name) for reads in (lean, rich)]
+        at = [g.position(var.value_reference) for g in watch]
 
-        def done() -> bool:
-            ports.push()
-            return ports.buffer[0] == value
-        return done
+        def done(recording: bool) -> bool:
+            return watch[recording].buffer[at[recording]] == value
+        return plans + (done,)
 
     def run_until(self, stop_time: float, stop_when=None) -> None:
         """Step until ``stop_time`` [s] (rounded to a whole number of steps) or ``stop_when``."""

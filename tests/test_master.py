@@ -156,6 +156,44 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
     np.testing.assert_array_equal(sparse["ramp.steps"], [0, 5, 7])  # final state kept
 
 
+def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus, monkeypatch):
+    """Per step each FMU gets its connected, recorded and stop_when outputs of one type in
+    one fmi2Get call, and the recorded values are those of separate reads."""
+    from orchestrator import execution as ex_module
+    calls = []
+    raw = ex_module.Slave.raw
+
+    def counting(self, function):
+        f = raw(self, function)
+        if not function.startswith("fmi2Get"):
+            return f
+        return lambda *args: calls.append((self.name, function)) or f(*args)
+    system = build_system("chain", [Component("ramp", fmus["ramp"], {"slope": 3.0}),
+                                    Component("gain", fmus["gain"], {"k": 2.0}),
+                                    Component("integ", fmus["integrator"])],
+                          [Connection(("ramp", "y"), ("gain", "u")),
+                           Connection(("ramp", "steps"), ("gain", "n_in")),
+                           Connection(("gain", "y"), ("integ", "u"))], H, 0.5)
+    record = [("ramp", "y"), ("gain", "y"), ("gain", "n_out"), ("integ", "x")]
+    reference = simulate(system, record=record)
+    monkeypatch.setattr(ex_module.Slave, "raw", counting)
+    execution = Execution(system, recorder=Recorder(record))
+    execution.initialize()
+    calls.clear()
+    execution.step(10, stop_when=("gain", "n_out", 10**6))
+    # ramp: Real y, Integer steps; gain: Real y, Integer n_out (recorded and watched); integ: Real x
+    assert len(calls) == 10 * 5
+    assert sorted(set(calls)) == [("gain", "fmi2GetInteger"), ("gain", "fmi2GetReal"),
+                                  ("integ", "fmi2GetReal"), ("ramp", "fmi2GetInteger"),
+                                  ("ramp", "fmi2GetReal")]
+    execution.step(5, stop_when=("gain", "n_out", 13))      # stops after step 13
+    execution.terminate()
+    res = execution.result()
+    assert len(res) == 14
+    for name in res.dtype.names:
+        np.testing.assert_array_equal(res[name], reference[name][:14])
+
+
 def test_unknown_recorded_variable_is_refused_before_instantiation(fmus):
     with pytest.raises(InputError, match="component 'integ' has no variable 'nope'"):
         Execution(loop_system(fmus), recorder=Recorder([("integ", "nope")]))
