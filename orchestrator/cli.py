@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from orchestrator.errors import CosimError, InputError
-from orchestrator.signals import exit_status, signals_as_exceptions
+from orchestrator.signals import Terminated, exit_status, interrupted_by, signals_as_exceptions
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 
@@ -101,6 +101,10 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CosimError as exc:
+        signum = interrupted_by()          # a second signal stopped a hanging FMU
+        if signum is not None:
+            print(f"interrupted ({Terminated(signum)}): {exc}", file=sys.stderr)
+            return exit_status(Terminated(signum))
         print(f"simulation failed: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # an unwritable --out, a folder given as a file, ...

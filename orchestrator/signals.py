@@ -7,7 +7,10 @@ Inside :func:`signals_as_exceptions` (the command line runs in it) both signals 
 handler only notes the signal: raised inside a Python FMU's ``do_step`` it would turn into
 an fmi2Fatal of that FMU. The master calls :func:`raise_pending` between communication
 steps; the exception then unwinds through the execution, which terminates and frees every
-FMU and closes the recorder with the rows so far.
+FMU and closes the recorder with the rows so far. A second signal while the first is still
+pending (an FMU that does not return from its step) is raised at once, wherever Python
+code runs: inside a Python FMU it becomes that FMU's fmi2Fatal, which unwinds the same way;
+the command line still exits with the signal's status (`interrupted_by`).
 """
 from __future__ import annotations
 
@@ -42,10 +45,15 @@ def raise_pending() -> None:
 
 
 def _handler(signum, frame):
-    if _depth:
+    if _depth and not PENDING:
         PENDING.append(signum)
     else:
         raise Terminated(signum)
+
+
+def interrupted_by() -> int | None:
+    """The signal noted but not raised yet (a run stopped by an FMU error after it), or None."""
+    return PENDING[0] if PENDING else None
 
 
 @contextlib.contextmanager
@@ -67,15 +75,16 @@ def signals_as_exceptions(signums=(signal.SIGINT, signal.SIGTERM)):
     """Within the block, ``signums`` raise :class:`Terminated` (deferred inside `deferred`).
 
     Outside the main thread (where Python cannot install handlers) it does nothing.
-    The previous handlers are restored on exit.
+    The previous handlers are restored on exit; a signal still noted in `PENDING` stays
+    there for `interrupted_by` until the next block starts.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    PENDING.clear()
     previous = {s: signal.signal(s, _handler) for s in signums}
     try:
         yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        PENDING.clear()

@@ -163,3 +163,28 @@ def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(tmp_pat
     third = _powerbalance([tmp_path / "short.toml", "--out", out, "--quiet"], tmp_path_factory, log)
     assert third.wait(timeout=300) == 0, log.read_text()
     assert not (out / "failure.json").exists() and not (out / "timeseries.partial.csv").exists()
+
+
+def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp_path):
+    """The first SIGTERM waits for the end of the step; an FMU sleeping 60 s in do_step is
+    stopped by the second one, still with exit 143, the FMUs freed and the rows kept."""
+    csv, trace = tmp_path / "run.csv", tmp_path / "trace.txt"
+    script = (f"import sys; from tests.fmus_faulty.driver import main; "
+              f"sys.exit(main({str(Path(fmus['faulty']).parent)!r}, {str(csv)!r}, "
+              f"{str(trace)!r}, sleep_s=60.0, cli=True))")
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "running"
+    time.sleep(1.0)                                          # inside the first do_step
+    proc.send_signal(signal.SIGTERM)
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=1.0)                               # deferred: the step goes on
+    start = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - start < 10
+    assert proc.returncode == 143, err
+    assert "interrupted (received SIGTERM)" in err and "slow: fmi2DoStep" in err
+    assert "Traceback" not in err
+    assert read_csv(csv)["time"].tolist() == [0.0]           # the initial row, on disk
+    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]

@@ -7,16 +7,18 @@ MtIntegrator.fmu). Signals are handled as the command line handles them
 import sys
 from pathlib import Path
 
+from orchestrator.errors import CosimError
 from orchestrator.execution import Execution
 from orchestrator.recorder import Recorder
-from orchestrator.signals import exit_status, signals_as_exceptions
+from orchestrator.signals import Terminated, exit_status, interrupted_by, signals_as_exceptions
 from orchestrator.system import Component, Connection, build_system
 
 
-def main(fmu_dir, csv, trace) -> int:
+def main(fmu_dir, csv, trace, sleep_s=0.002, cli=False) -> int:
+    """Run until a signal; ``cli``: report errors as `orchestrator.cli.main` does."""
     fmu_dir = Path(fmu_dir)
     system = build_system("slow", [
-        Component("slow", fmu_dir / "FtFaulty.fmu", {"mode": 5, "sleep_s": 0.002, "trace": trace}),
+        Component("slow", fmu_dir / "FtFaulty.fmu", {"mode": 5, "sleep_s": sleep_s, "trace": trace}),
         Component("integ", fmu_dir / "MtIntegrator.fmu", {"x0": 0.0})],
         [Connection(("slow", "y"), ("integ", "u"))], 0.01, 1e6)
     with signals_as_exceptions():
@@ -28,7 +30,13 @@ def main(fmu_dir, csv, trace) -> int:
         except KeyboardInterrupt as exc:
             print(f"interrupted at t = {execution.time} s: {exc}", file=sys.stderr)
             return exit_status(exc)
-    return 0
+        except CosimError as exc:
+            if not cli or interrupted_by() is None:
+                raise
+            error = exc
+    signum = interrupted_by()
+    print(f"interrupted ({Terminated(signum)}): {error}", file=sys.stderr)
+    return exit_status(Terminated(signum))
 
 
 if __name__ == "__main__":
