@@ -188,3 +188,35 @@ def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp
     assert "Traceback" not in err
     assert read_csv(csv)["time"].tolist() == [0.0]           # the initial row, on disk
     assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+
+
+def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(tmp_path, tmp_path_factory,
+                                                                   monkeypatch, capsys):
+    """The plant FMU fails at t = 0.5 s (an Error status, injected at the master's call):
+    exit 1 with the FMU, call and time; failure.json and the rows up to 0.5 s on disk."""
+    from orchestrator import execution
+    from orchestrator.cli import main
+
+    original = execution.Slave.do_step
+
+    def failing(self, t, h):
+        if self.name == "plant" and t >= 0.5 - 1e-9:
+            self.time = t
+            raise execution.FMUCallError(self.name, f"fmi2DoStep(h = {h:.9g} s)", t, "Error")
+        original(self, t, h)
+
+    monkeypatch.setattr(execution.Slave, "do_step", failing)
+    (tmp_path / "short.toml").write_text(SHORT)
+    out = tmp_path / "out"
+    cache = tmp_path_factory.getbasetemp() / "fmu-cache"
+    assert main(["run", str(tmp_path / "short.toml"), "--out", str(out), "--quiet",
+                 "--no-figures", "--fmu-cache", str(cache)]) == 1
+    err = capsys.readouterr().err
+    assert "simulation failed: plant: fmi2DoStep(h = 0.002 s) returned Error at simulated " \
+           "time t = 0.5 s" in err and "Traceback" not in err
+    failure = json.loads((out / "failure.json").read_text())
+    assert (failure["kind"], failure["component"], failure["status"]) == ("failed", "plant", "Error")
+    assert failure["time_s"] == pytest.approx(0.5)
+    rows = read_csv(out / "timeseries.partial.csv")
+    assert len(rows) == failure["rows"] == 251                # t = 0 .. 0.5 s every 2 ms
+    assert rows["time"][-1] == pytest.approx(0.5) and not (out / "summary.json").exists()
