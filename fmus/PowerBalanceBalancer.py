@@ -90,6 +90,7 @@ class PowerBalanceBalancer(Adapter):
         self._vr_state = p("state", "Integer", "output",
                            description="0 settling, 1 measuring, 2 updating, 3 done")
         self.finish_ports()
+        self._slots_from = [(ch, self._vr_n[ch], self.span(self._vr_t[ch])) for ch in CHANNELS]
         self.balancer = None
 
     def _build(self):
@@ -117,17 +118,18 @@ class PowerBalanceBalancer(Adapter):
         self._publish()
 
     def _step(self, t, h):
-        events = Events(*(self._slot_times(ch) for ch in CHANNELS))
+        events = Events(*(self._slot_times(*slots) for slots in self._slots_from))
         self.balancer.update(t + h if self.at_end else t, events)
         self._publish()
 
-    def _slot_times(self, ch):
-        n = int(self._ints[self._vr_n[ch]])
-        vr_t = self._vr_t[ch]
-        if not 0 <= n <= vr_t.size:
-            raise ModelError(f"{ch}_n: {n} events but {vr_t.size} slots {ch}_t[1..{vr_t.size}]; "
+    def _slot_times(self, ch, vr_n, span):
+        """A copy of the first ``<ch>_n`` slot times of channel ``ch``."""
+        n = int(self._ints[vr_n])
+        size = span.stop - span.start
+        if not 0 <= n <= size:
+            raise ModelError(f"{ch}_n: {n} events but {size} slots {ch}_t[1..{size}]; "
                              "expected 0 <= count <= slots")
-        return self._reals[vr_t[:n]]
+        return self._reals[span.start:span.start + n].copy()
 
     def _publish(self):
         b = self.balancer

@@ -63,6 +63,8 @@ class PowerBalanceEncoders(Adapter):
                                         variability="discrete", unit="s",
                                         description=f"times of the {what} in the last step")
         self.finish_ports()
+        self._publish_to = [(self._vr_n[ch], self.span(self._vr_t[ch]), field)
+                            for ch, (field, _) in CHANNELS.items()]
         self.encoder = None
 
     def _build(self):
@@ -103,12 +105,13 @@ class PowerBalanceEncoders(Adapter):
         self._publish(events)
 
     def _publish(self, events):
-        for ch, (field, _) in CHANNELS.items():
-            vr_t = self._vr_t[ch]
-            times = np.empty(0) if events is None else getattr(events, field)
-            self._ints[self._vr_n[ch]] = times.size
-            self._reals[vr_t] = 0.0
-            self._reals[vr_t[:times.size]] = times
+        reals, ints = self._reals, self._ints
+        for vr_n, span, field in self._publish_to:
+            times = () if events is None else getattr(events, field)
+            n = len(times)
+            ints[vr_n] = n
+            reals[span] = 0.0
+            reals[span.start:span.start + n] = times
 
     def _save_model(self):
         return None if self.encoder is None else self.encoder.get_state()

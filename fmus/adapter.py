@@ -176,6 +176,14 @@ class Adapter(Fmi2Slave):
         """Register several ports; returns their value references as an index array."""
         return np.array([self.port(n, type_, causality, **kw) for n in names], dtype=np.intp)
 
+    @staticmethod
+    def span(vrs) -> slice:
+        """The value references ``vrs`` (consecutive, as `ports` registers them) as a slice."""
+        vrs = np.asarray(vrs, dtype=np.intp)
+        if not (vrs.size and np.array_equal(vrs, np.arange(vrs[0], vrs[0] + vrs.size))):
+            raise ValueError(f"value references {vrs.tolist()} are not consecutive")
+        return slice(int(vrs[0]), int(vrs[0]) + vrs.size)
+
     def finish_ports(self):
         """Create the flat value arrays; call once at the end of __init__, after every port."""
         n = len(self.specs)
