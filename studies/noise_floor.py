@@ -4,12 +4,12 @@
    40-cycle windows of a stationary run, split into the three terms of eq. (2)
    (J_1 phi_f'', C (w_f - w_g), K (phi_f - phi_g)), with both channels quantised, only
    the flywheel ticks, only the generator pulses.
-2. Estimator variants on the same windows: the cycle average then Fourier analysis (the
-   estimator), one least-squares fit of a truncated Fourier series (orders <= 12) plus a
-   cubic drift to all the tick times of the window, and the set-membership (Chebyshev
-   centre) fit of the same model, which uses that a floored time lies within one count
-   of the truth (bounded, not Gaussian, error). The flywheel series of each replaces the
-   estimator's; error of E_n in % of E_bar.
+2. Estimator variants on 40-cycle windows, for a few timer errors: the cycle average then
+   Fourier analysis (the estimator), one least-squares fit of a truncated Fourier series
+   (orders <= 12) plus a cubic drift to all the tick times of the window, and the
+   set-membership (Chebyshev centre) fit of the same model, which uses that a floored time
+   lies within one count of the truth (bounded, not Gaussian, error). The flywheel series
+   of each replaces the estimator's.
 3. The noise against the timer error and the window: alpha = frac(counts per cycle) is the
    quantisation phase the timer drifts by from cycle to cycle; averaging C cycles samples
    the phases n alpha mod 1, n < C, and alpha near p / q with a small q gives q clusters
@@ -19,6 +19,7 @@
    seeds and sensor seeds (each draws the counter phase at t = 0, EncoderConfig.timer_phase):
    the reduction of std(E_n - E_bar) for the diagonal and the full-A law at 40 cycles
    and at the default averaging length (BalancerConfig.average_cycles).
+5. The same closed loop (injector seed 7) at other timer errors, default window.
 
     python studies/noise_floor.py [--seeds 6] [--quick]
 """
@@ -125,19 +126,21 @@ def fitted_speeds(events, method, harmonics=24, degree=3):
     return dataclasses.replace(s, time_orders_s=orders)
 
 
-def estimator_variants(run, quantised, n_win=2):
-    print("\n2. Error of E_n - E_bar [% of E_bar], 40-cycle windows, both channels quantised, "
-          "flywheel series from:")
+def estimator_variants(run, ppms, n_win=4):
+    print(f"\n2. RMS error of E_n - E_bar [% of E_bar], {n_win} windows of 40 cycles, both channels "
+          "quantised, flywheel series from:")
+    methods = (("cycle average (estimator)", lambda w: cycle_speeds(w, CONFIG.encoder, None)),
+               ("LS fit, all ticks", lambda w: fitted_speeds(w, "lsq")),
+               ("set membership", lambda w: fitted_speeds(w, "chebyshev")))
+    print(f"{'timer error':>12} " + " ".join(f"{label:>26}" for label, _ in methods))
     ref = [estimate_work(w, ENGINE).E_J for w in windows(run.events, 40, n_win)]
-    qw = windows(quantised.events, 40, n_win)
-    for label, speeds in (
-            ("cycle average, Fourier (estimator)", lambda w: cycle_speeds(w, CONFIG.encoder, None)),
-            ("least squares, all ticks, orders <= 12", lambda w: fitted_speeds(w, "lsq")),
-            ("set membership (Chebyshev centre)", lambda w: fitted_speeds(w, "chebyshev"))):
-        t0 = time.perf_counter()
-        err = [unbalance_error(work_from_speeds(speeds(w)), r) for w, r in zip(qw, ref)]
-        print(f"  {label:<42} " + " ".join(f"{x:7.3%}" for x in err)
-              + f"   ({(time.perf_counter() - t0) / n_win:.2f} s per window)")
+    for ppm in ppms:
+        qw = windows(run.with_encoder(EncoderConfig(timer_error_ppm=ppm)).events, 40, n_win)
+        row = []
+        for _, speeds in methods:
+            err = [unbalance_error(work_from_speeds(speeds(w)), r) for w, r in zip(qw, ref)]
+            row.append(np.sqrt(np.mean(np.square(err))))
+        print(f"{ppm:>8g} ppm " + " ".join(f"{x:26.3%}" for x in row), flush=True)
 
 
 def noise_vs_timer(run, ppms, lengths):
@@ -185,6 +188,25 @@ def closed_loop_seeds(seeds, lengths):
         print(f"{name:>40} " + " ".join(f"{x:11.1%}" for x in f(t, axis=0)))
 
 
+def closed_loop_timers(ppms, seed=7):
+    average = BalancerConfig.average_cycles
+    print(f"\n5. Closed loop, injector seed {seed}, other timer errors, {average}-cycle windows: "
+          "reduction after 4 iterations")
+    print(f"{'timer error':>12} {'alpha':>6} {'diagonal':>9} {'full':>9}")
+    A = identify_on_plant(default_plant(ENGINE, seed=seed), default_encoder(ideal=True), rel_step=0.05,
+                          settle_cycles=20, average_cycles=2).A_J_per_s
+    counts = ENGINE.cycle_s * default_encoder().timer_hz
+    for ppm in ppms:
+        row = []
+        for law in ("diagonal", "full"):
+            cfg = BalancerConfig(law=law, A=A, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s)
+            r = run_closed_loop(default_plant(ENGINE, seed=seed), default_encoder(timer_error_ppm=ppm),
+                                cfg, reference=False)
+            row.append(1 - r.reduction[-1])
+        alpha = (counts * (1 + 1e-6 * ppm)) % 1.0
+        print(f"{ppm:>8g} ppm {alpha:6.3f} " + " ".join(f"{x:9.1%}" for x in row), flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=6, help="closed-loop seed pairs")
@@ -193,12 +215,12 @@ def main(argv=None):
     t0 = time.perf_counter()
     default_c = BalancerConfig.average_cycles
     run = stationary_run(7, 120 if a.quick else 240)
-    quantised = run.with_encoder(default_encoder())
-    where_the_noise_is(run, quantised)
-    estimator_variants(run, quantised)
+    where_the_noise_is(run, run.with_encoder(default_encoder()))
+    estimator_variants(run, (30, 28, 23.1, 50), 2 if a.quick else 4)
     noise_vs_timer(run, (0, 7.5, 12.5, 23.1, 25, 28, 30, 32, 37.5, 50),
                    (40, 120) if a.quick else (40, 80, 120, 240))
     closed_loop_seeds((7, 1, 2, 3, 4, 5, 8, 9)[: 3 if a.quick else a.seeds], (40, default_c))
+    closed_loop_timers((23.1,) if a.quick else (23.1, 26, 28, 32, 34, 25, 12.5))
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 
