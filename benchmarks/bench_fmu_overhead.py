@@ -1,6 +1,6 @@
 """Benchmark: per-step cost of each FMU through FMI against the same models called directly.
 
-For the plant, the encoders and the balancer (default engine, 2 ms step) it prints, side
+For the plant, the encoders and the balancer (default engine and step) it prints, side
 by side in one run, the cost of one communication step
 
 - direct: the models/ call alone (Plant.advance, Encoder.update, Balancer.update),
@@ -11,7 +11,7 @@ by side in one run, the cost of one communication step
 and, inside the adapter, pythonfmu's per-variable get_real/set_real against the
 adapters' array fast path for the same value references.
 
-    python benchmarks/bench_fmu_overhead.py [--steps N]
+    python benchmarks/bench_fmu_overhead.py [--steps N] [--step H]
 """
 from __future__ import annotations
 
@@ -28,12 +28,13 @@ from fmus.build import build_fmus
 from fmus.PowerBalanceEncoders import PowerBalanceEncoders
 from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS
 from models.balancer import Balancer, BalancerConfig
+from models.closed_loop import DEFAULT_STEP_S
 from models.engine_data import load_engine
 from models.estimator import EstimatorConfig
 from models.plant import Plant
 from models.sensors import Encoder, EncoderConfig, Events
 
-H = 0.002
+H = DEFAULT_STEP_S  # communication step [s]; --step sets it
 SHAFT = [n for n, _, _ in ANGLE_SPEED_PORTS]
 
 
@@ -46,12 +47,12 @@ def shaft(t, w=78.54):
 class Raw:
     """An initialised FMU with pre-built ctypes buffers for one set of ports."""
 
-    def __init__(self, path, parameters=None):
+    def __init__(self, path, parameters=None, instance_name="bench"):
         md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         self.fmu.instantiate()
         self.fmu.setupExperiment(startTime=0.0)
         for name, v in (parameters or {}).items():
@@ -121,7 +122,10 @@ def slot_names(prefix_type):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=1000, help="communication steps per case")
-    n = parser.parse_args(argv).steps
+    parser.add_argument("--step", type=float, default=DEFAULT_STEP_S, help="communication step [s]")
+    args = parser.parse_args(argv)
+    global H
+    n, H = args.steps, args.step
     paths = build_fmus()
     engine = load_engine("w7l32")
     rows = []
@@ -191,6 +195,9 @@ def main(argv=None):
 
     # ---- pythonfmu's per-variable get_real/set_real against the fast path (in-process)
     enc = PowerBalanceEncoders(instance_name="bench")
+    enc.setup_experiment(0.0)
+    enc.enter_initialization_mode()
+    enc.exit_initialization_mode()                   # the fast path serves initialised FMUs
     vrs = [enc._by_name[x] for x in slot_outs if x.endswith("]")]
     vin = [enc._by_name[x] for x in SHAFT]
     reps = 20000
@@ -199,6 +206,39 @@ def main(argv=None):
                     reps)
     print(f"\nadapter get_real(32) + set_real(4): fast path {fast * 1e6:.1f} us, "
           f"pythonfmu per-variable {slow * 1e6:.1f} us ({slow / fast:.1f} x)")
+    c_layer_floor(paths["PowerBalanceEncoders"], reps)
+
+
+def c_layer_floor(path, reps):
+    """Cost of one FMI call through ctypes and pythonfmu's C layer alone: the same raw calls
+    on an encoder FMU instance whose Python get_real/set_real/do_step do nothing (the part
+    of a call that no adapter code can remove), beside the real adapter methods."""
+    import gc
+    raw = Raw(path, instance_name="floor")
+    vr32 = [raw.vr[f"{ch}_t[{i}]"] for ch in CHANNELS for i in range(1, 9)]
+    vr4 = [raw.vr[x] for x in SHAFT]
+    f, c = raw.fmu, raw.fmu.component
+    b4 = (c_double * 4)(*shaft(0.0))
+    calls = {"fmi2GetReal(1)": lambda k: f.fmi2GetReal(c, (c_uint * 1)(vr32[0]), 1, (c_double * 1)()),
+             "fmi2GetReal(32)": lambda k: f.fmi2GetReal(c, vr32_c, 32, b32),
+             "fmi2SetReal(4)": lambda k: f.fmi2SetReal(c, vr4_c, 4, b4),
+             "fmi2SetReal(32)": lambda k: f.fmi2SetReal(c, vr32_c, 32, b32),
+             "fmi2DoStep": lambda k: f.fmi2DoStep(c, 0.0, H, 1)}
+    vr32_c, vr4_c, b32 = (c_uint * 32)(*vr32), (c_uint * 4)(*vr4), (c_double * 32)()
+    with_adapter = {name: per_step(fn, reps) for name, fn in calls.items()
+                    if name not in ("fmi2DoStep", "fmi2SetReal(32)")}   # outputs cannot be set
+    instance = next(o for o in gc.get_objects() if isinstance(o, PowerBalanceEncoders)
+                    and o.instance_name == "floor" and o._hosted)
+    zeros = [0.0] * 32
+    instance.get_real = lambda vrs: zeros
+    instance.set_real = lambda vrs, values: None
+    instance.do_step = lambda t, h: True
+    floor = {name: per_step(fn, reps) for name, fn in calls.items()}
+    print("FMI call cost [us]: ctypes + pythonfmu C layer alone (Python methods no-ops), "
+          "then with the adapter's methods")
+    for name in calls:
+        adapter = with_adapter.get(name)
+        print(f"  {name:<16} {floor[name] * 1e6:6.2f}" + ("" if adapter is None else f"   {adapter * 1e6:6.2f}"))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Speed of the co-simulation master on the full default case, side by side in one run.
 
-    python benchmarks/bench_master.py [--iterations 4] [--step 0.002] [--repeat 1]
+    python benchmarks/bench_master.py [--iterations 4] [--step 0.004] [--repeat 1]
 
 The default case (models.closed_loop: W7L32 at 50 % load, seeded injector gain errors,
 section 5.2 sensors, diagonal law, four iterations of 3 + 20 cycles) runs
@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: 
 
 from fmus.build import build_fmus
 from models.balancer import BalancerConfig
-from models.closed_loop import (DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_TIMER_HZ, default_encoder,
-                                default_plant, injector_errors, run_closed_loop)
+from models.closed_loop import (DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_STEP_S, DEFAULT_TIMER_HZ,
+                                default_encoder, default_plant, injector_errors, run_closed_loop)
 from orchestrator.default_system import write_default_ssp
 from orchestrator.execution import simulate
 from orchestrator.libcosim_master import run_libcosim
@@ -87,7 +87,8 @@ def toy_costs(tmp: Path, h: float, repeat: int, seconds: float = 40.0) -> dict[s
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--iterations", type=int, default=4)
-    parser.add_argument("--step", type=float, default=0.002, help="communication step [s]")
+    parser.add_argument("--step", type=float, default=DEFAULT_STEP_S,
+                        help="communication step [s] (default: the contract's)")
     parser.add_argument("--repeat", type=int, default=1, help="runs per case; the best is shown")
     args = parser.parse_args(argv)
     h = args.step

@@ -43,7 +43,7 @@ from models.errors import ModelError
 BUILD_CONFIG_FILE = "powerbalance_build.json"
 
 #: communication step of the co-simulation contract [s]
-DEFAULT_STEP_S = 0.002
+DEFAULT_STEP_S = 0.004
 
 #: SI base-unit exponents of the units our ports use (FMI 2.0 UnitDefinitions)
 UNITS = {

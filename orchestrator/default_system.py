@@ -30,7 +30,7 @@ ROLES = ("plant", "encoders", "balancer")
 TIMING_PARAMETER = "inputs_at_step_end"
 
 #: default communication step [s] (the co-simulation contract, docs/architecture.md)
-DEFAULT_STEP_S = 0.002
+DEFAULT_STEP_S = 0.004
 
 
 @dataclass(frozen=True)

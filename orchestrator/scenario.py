@@ -211,11 +211,11 @@ class ControllerSection:
 class CosimSection:
     """Co-simulation master settings."""
 
-    step_s: float = _opt(2e-3, "float", "communication step h [s] (the contract's default)",
+    step_s: float = _opt(4e-3, "float", "communication step h [s] (the contract's default)",
                          lo=0.0, hi=0.05, lo_open=True)
     algorithm: str = _opt("gauss-seidel", "choice", "coupling of the FMUs in a step",
                           choices=ALGORITHMS)
-    record_interval_s: float = _opt(0.01, "float", "interval of timeseries.csv rows [s]",
+    record_interval_s: float = _opt(0.02, "float", "interval of timeseries.csv rows [s]",
                                     lo=0.0, hi=10.0, lo_open=True)
 
 
@@ -509,9 +509,13 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
     except ModelError as exc:
         problems.append(f"sensors.{exc}")
         encoder = None
-    if cosim.record_interval_s < cosim.step_s * (1 - 1e-9):
+    steps = cosim.record_interval_s / cosim.step_s
+    if steps < 1 - 1e-9:
         problems.append(f"cosim.record_interval_s: must be >= cosim.step_s = {cosim.step_s}, "
                         f"got {cosim.record_interval_s}")
+    elif abs(steps - round(steps)) > 1e-9 * steps:
+        problems.append(f"cosim.record_interval_s: must be a whole multiple of cosim.step_s = "
+                        f"{cosim.step_s}, got {cosim.record_interval_s} ({steps:.6g} steps)")
     try:
         engine = sections["engine"].engine_data()
     except ModelError as exc:

@@ -17,7 +17,7 @@ iterations = 1
 settle_cycles = 1
 average_cycles = 2
 [cosim]
-record_interval_s = 0.01
+record_interval_s = 0.02
 """
 
 
@@ -115,7 +115,7 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
 
     ts = read_csv(out / "timeseries.csv")
     assert ts.dtype.names[0] == "time" and len(ts) > 50
-    assert np.allclose(np.diff(ts["time"]), 0.01)
+    assert np.allclose(np.diff(ts["time"]), 0.02)
     with zipfile.ZipFile(out / "system.ssp") as z:
         names = z.namelist()
     assert "SystemStructure.ssd" in names and sum(n.endswith(".fmu") for n in names) == 3

@@ -41,7 +41,7 @@ def test_libcosim_takes_the_step_from_the_annotation(loop_ssp):
 
 
 def test_default_system_equal_in_both_masters(tmp_path):
-    """Plant, encoders and balancer (issue 5 FMUs), Jacobi, 2 ms: balancer injections and
+    """Plant, encoders and balancer (issue 5 FMUs), Jacobi, default step: balancer injections and
     work estimates equal within 1e-9 relative through two balancing updates."""
     from fmus.build import build_fmus
     from orchestrator.default_system import write_default_ssp
@@ -57,8 +57,8 @@ def test_default_system_equal_in_both_masters(tmp_path):
               + [("balancer", f"E[{n}]") for n in range(1, 8)] + [("balancer", "iteration")])
     system = read_ssp(ssp)
     assert system.algorithm == "jacobi"
-    ours = simulate(system, record=record, record_interval=0.01)
-    theirs = run_libcosim(ssp, record=record, record_interval=0.01)
+    ours = simulate(system, record=record, record_interval=0.02)
+    theirs = run_libcosim(ssp, record=record, record_interval=0.02)
     assert theirs["balancer.iteration"][-1] == 2          # both updates happened in the window
     assert np.ptp(theirs["balancer.u[2]"]) > 1e-5         # the injections moved
     for name in ours.dtype.names:

@@ -123,6 +123,8 @@ def test_cross_checks_against_the_engine_and_between_keys():
     assert "injectors.gain: has 6 values; engine w7l32 has 7 cylinders" in lines
     assert any(line.startswith("sensors.every: 3 must divide holes = 100") for line in lines)
     assert "cosim.record_interval_s: must be >= cosim.step_s = 0.01, got 0.001" in lines
+    assert ("cosim.record_interval_s: must be a whole multiple of cosim.step_s = 0.004, got 0.01 "
+            "(2.5 steps)") in problems({"cosim": {"step_s": 0.004, "record_interval_s": 0.01}})
 
 
 def test_frequency_orders_default_to_the_lowest_that_can_be_zeroed():
