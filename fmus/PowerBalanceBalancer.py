@@ -19,13 +19,24 @@ frequency-domain law), ``mu``, ``n_iterations``, ``settle_cycles``, ``average_cy
 ``S_orders`` and ``orders``), the initial injections ``u0[1..N]`` [s], the engine and the
 tick geometry of the sensors (``holes``, ``every``, ``generator_pulses``, ``downsample``),
 which must match the encoder's.
+
+With ``quality`` each measurement window is checked (models.data_quality, default limits):
+a window of bad sensor data or non-steady operation is discarded, the injections held and
+the measurement repeated; cylinders that do not respond to their injection are held as
+saturated. Outputs: ``discarded`` (windows discarded so far), ``saturated[1..N]`` (1: held
+as saturated) and ``discarded_windows`` (String: JSON list of [k, start [s], end [s],
+reason] per discarded window).
 """
+
+import json
+
 
 import numpy as np
 
 from fmus.adapter import Adapter
 from fmus.ports import BALANCER_STATE_CODES, CHANNELS, event_ports, indexed
 from models.balancer import LAWS, Balancer, BalancerConfig
+from models.data_quality import QualityConfig
 from models.errors import ModelError
 from models.estimator import EstimatorConfig
 from models.sensors import EncoderConfig, Events
@@ -66,6 +77,8 @@ class PowerBalanceBalancer(Adapter):
               description=f"sensor tick geometry: {name} (as in the encoder)")
         p("inputs_at_step_end", "Boolean", "parameter", start=False,
           description="inputs set before doStep(t, h) are the events up to t + h (Gauss-Seidel master)")
+        p("quality", "Boolean", "parameter", start=False,
+          description="check each window: discard bad data or non-steady operation, hold saturated cylinders")
         u0 = cfg.get("u_nominal_s", [0.0] * self.n_cyl)
         self._vr_u0 = np.array([p(name, "Real", "parameter", start=float(u), unit="s",
                                   description="initial injection duration")
@@ -86,6 +99,12 @@ class PowerBalanceBalancer(Adapter):
                                 unit="s", description="injection duration")
         self._vr_E = self.ports(indexed("E", self.n_cyl), "Real", "output", variability="discrete",
                                 unit="J", description="latest work estimate, eq. (4)")
+        self._vr_discarded = p("discarded", "Integer", "output",
+                               description="measurement windows discarded so far (quality)")
+        self._vr_saturated = self.ports(indexed("saturated", self.n_cyl), "Integer", "output",
+                                        description="1: cylinder held as saturated (quality)")
+        self._vr_windows = p("discarded_windows", "String", "output", start="[]",
+                             description="JSON list of [k, start [s], end [s], reason] per discarded window")
         self._vr_iter = p("iteration", "Integer", "output", description="updates applied so far")
         self._vr_state = p("state", "Integer", "output",
                            description="0 settling, 1 measuring, 2 updating, 3 done")
@@ -113,7 +132,8 @@ class PowerBalanceBalancer(Adapter):
             close_margin=v("close_margin"), a_J_per_s=v("a") if v("a") > 0 else None,
             u_min_s=engine.u_min_s, u_max_s=engine.u_max_s,
             estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder), **sens)
-        self.balancer = Balancer(engine, config, self.values(self._vr_u0))
+        self.balancer = Balancer(engine, config, self.values(self._vr_u0),
+                                 quality=QualityConfig() if v("quality") else None)
         self.at_end = bool(v("inputs_at_step_end"))
         self._publish()
 
@@ -137,6 +157,10 @@ class PowerBalanceBalancer(Adapter):
         self._reals[self._vr_E] = np.where(np.isfinite(b.E_J), b.E_J, 0.0)
         self._ints[self._vr_iter] = b.iteration
         self._ints[self._vr_state] = _STATE_CODE[b.state]
+        self._ints[self._vr_saturated] = b.saturated
+        if self._ints[self._vr_discarded] != len(b.discarded):
+            self._ints[self._vr_discarded] = len(b.discarded)
+            self._other[self._vr_windows] = json.dumps([list(d) for d in b.discarded])
 
     def _save_model(self):
         return self.balancer.get_state()

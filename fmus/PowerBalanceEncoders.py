@@ -13,14 +13,26 @@ and this one (`models.sensors.Encoder.update`), one step late. With ``inputs_at_
 (a Gauss-Seidel master that steps the plant first) they are the values at t + h and the
 encoder starts at exitInitializationMode from the inputs set then, which must be the
 plant's initial outputs; each step then reports the events of (t, t + h].
+
+Flywheel sensor faults (models.faults `FaultyEncoder`): ``sensor_fault`` ("none",
+"missing_ticks", "stuck_timer", "noise") between ``sensor_fault_start`` and
+``sensor_fault_end`` [s] (0: never), every ``sensor_fault_every``-th tick lost, noise of
+``sensor_fault_noise`` [s] RMS drawn with ``sensor_fault_seed``.
 """
 
 import numpy as np
 
 from fmus.adapter import Adapter, fmi_entry
 from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
-from models.errors import SimulationError
+from models.errors import ModelError, SimulationError
+from models.faults import SENSOR_FAULTS, FaultyEncoder, SensorFault
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
+
+
+#: models.faults.SensorFault field -> encoder FMU parameter
+_FAULT_PARAMETERS = {"kind": "sensor_fault", "start_s": "sensor_fault_start",
+                     "end_s": "sensor_fault_end", "every": "sensor_fault_every",
+                     "amount": "sensor_fault_noise"}
 
 
 class PowerBalanceEncoders(Adapter):
@@ -53,6 +65,18 @@ class PowerBalanceEncoders(Adapter):
         p("mark_seed", "Integer", "parameter", start=0, description="seed of the mark errors")
         p("inputs_at_step_end", "Boolean", "parameter", start=False,
           description="inputs set before doStep(t, h) are values at t + h (Gauss-Seidel master)")
+        f = SensorFault("noise", amount=1.0)
+        p("sensor_fault", "String", "parameter", start="none",
+          description="flywheel sensor fault: none, " + ", ".join(SENSOR_FAULTS))
+        p("sensor_fault_start", "Real", "parameter", start=f.start_s, unit="s",
+          description="sensor fault from")
+        p("sensor_fault_end", "Real", "parameter", start=0.0, unit="s",
+          description="sensor fault until (0: never)")
+        p("sensor_fault_every", "Integer", "parameter", start=f.every,
+          description="missing_ticks: every so many-th flywheel tick is lost")
+        p("sensor_fault_noise", "Real", "parameter", start=0.0, unit="s",
+          description="noise: RMS timing noise on the flywheel ticks")
+        p("sensor_fault_seed", "Integer", "parameter", start=f.seed, description="seed of that noise")
         self._vr_in = np.array([p(name, "Real", "input", unit=unit, description=desc)
                                 for name, unit, desc in ANGLE_SPEED_PORTS])
         self._vr_n, self._vr_t = {}, {}
@@ -81,20 +105,39 @@ class PowerBalanceEncoders(Adapter):
                                     timer_error_ppm=v("timer_error_ppm"), jitter_s=v("jitter"),
                                     ideal=v("ideal"), seed=v("seed"), slots=self.slots)
         self.at_end = bool(v("inputs_at_step_end"))
+        self.faults = self._faults()
         self.encoder = None
         self._publish(None)
+
+    def _faults(self) -> tuple:
+        """The models.faults SensorFault the sensor_fault parameters describe."""
+        v = self.value
+        if v("sensor_fault") == "none":
+            return ()
+        end = v("sensor_fault_end")
+        try:
+            return (SensorFault(v("sensor_fault"), v("sensor_fault_start"),
+                                end if end != 0.0 else np.inf, v("sensor_fault_every"),
+                                v("sensor_fault_noise"), v("sensor_fault_seed")),)
+        except ModelError as exc:               # name the FMU variable, not the model's field
+            field, _, rest = str(exc).partition(": ")
+            raise ModelError(f"{_FAULT_PARAMETERS.get(field, 'sensor_fault')}: {rest}") from None
+
+    def _new_encoder(self, t, x):
+        encoder = Encoder(self.config, t, *x)
+        return FaultyEncoder(encoder, self.faults) if self.faults else encoder
 
     @fmi_entry
     def exit_initialization_mode(self):
         super().exit_initialization_mode()
         if self.at_end:
-            self.encoder = Encoder(self.config, self._t, *self._reals[self._vr_in])
+            self.encoder = self._new_encoder(self._t, self._reals[self._vr_in])
 
     def _step(self, t, h):
         ts = t + h if self.at_end else t
         x = self._reals[self._vr_in]
         if self.encoder is None:
-            self.encoder = Encoder(self.config, ts, *x)
+            self.encoder = self._new_encoder(ts, x)
             self._publish(None)
             return
         try:
@@ -121,8 +164,8 @@ class PowerBalanceEncoders(Adapter):
             self.encoder = None
             return
         if self.encoder is None:
-            t, phi_f, w_f, phi_g, w_g = state["last"]
-            self.encoder = Encoder(self.config, t, phi_f, w_f, phi_g, w_g)
+            last = (state["encoder"] if self.faults else state)["last"]
+            self.encoder = self._new_encoder(last[0], last[1:])
         self.encoder.set_state(state)
 
 

@@ -9,7 +9,11 @@ Outputs: ``flywheel_angle`` [rad], ``flywheel_speed`` [rad/s], ``generator_angle
 
 Parameters: ``engine`` (shipped name or TOML path, same cylinder count as the ports),
 ``load`` (fraction of rated power), and the injector errors ``injector_gain[1..N]`` and
-``injector_offset[1..N]`` [kg].
+``injector_offset[1..N]`` [kg]; the fault schedule of models.faults (`FaultyPlant`): an
+injector fault on ``fault_cylinder`` (0: none) delivering ``fault_factor`` times its fuel
+from ``fault_start`` [s] (0: fuel cut), drifting by ``fault_drift`` [1/s] until
+``fault_end`` [s] (0: never), and a load step: every cylinder's fuel changes by
+``load_step`` (fraction, 0: none) from ``load_step_time`` [s].
 
 doStep(t, h) is ``Plant.advance(h, u)`` with the inputs set before it; the outputs are
 then the plant's state at t + h. Outputs do not depend directly on u.
@@ -19,6 +23,8 @@ import numpy as np
 
 from fmus.adapter import Adapter, restore, snapshot
 from fmus.ports import ANGLE_SPEED_PORTS, indexed
+from models.errors import ModelError
+from models.faults import FaultyPlant, InjectorFault, LoadStep
 from models.plant import Plant
 
 
@@ -40,6 +46,18 @@ class PowerBalancePlant(Adapter):
                                    description="injector gain error (delivered / nominal fuel)")
         self._vr_offset = self.ports(indexed("injector_offset", n), "Real", "parameter", start=0.0,
                                      unit="kg", description="injector fuel offset per injection")
+        p("fault_cylinder", "Integer", "parameter", start=0,
+          description="cylinder 1..N with an injector fault (0: none)")
+        p("fault_factor", "Real", "parameter", start=1.0,
+          description="fuel the faulty injector delivers from fault_start, x nominal (0: fuel cut)")
+        p("fault_drift", "Real", "parameter", start=0.0,
+          description="drift of fault_factor after fault_start [1/s]")
+        p("fault_start", "Real", "parameter", start=0.0, unit="s", description="injector fault from")
+        p("fault_end", "Real", "parameter", start=0.0, unit="s",
+          description="the drift stops at this time (0: never)")
+        p("load_step_time", "Real", "parameter", start=0.0, unit="s", description="time of the load step")
+        p("load_step", "Real", "parameter", start=0.0,
+          description="fuel change of every cylinder at load_step_time (fraction, 0: no step)")
         u0 = cfg.get("u_nominal_s", [0.0] * n)
         self._vr_u = np.array([p(name, "Real", "input", start=float(u), unit="s",
                                  description="injection duration")
@@ -56,10 +74,27 @@ class PowerBalancePlant(Adapter):
 
     def _build(self):
         engine = self.engine_parameter(self.n_cyl)
-        self.plant = Plant(engine, self.value("load"), injector_gain=self.values(self._vr_gain),
-                           injector_offset_kg=self.values(self._vr_offset))
-        self._reals[self._vr_unom] = self.plant.u_nominal_s
+        self.core = Plant(engine, self.value("load"), injector_gain=self.values(self._vr_gain),
+                          injector_offset_kg=self.values(self._vr_offset))
+        faults = self._faults()
+        self.plant = FaultyPlant(self.core, faults) if faults else self.core
+        self._reals[self._vr_unom] = self.core.u_nominal_s
         self._publish()
+
+    def _faults(self) -> tuple:
+        """The models.faults schedule the fault parameters describe."""
+        v = self.value
+        faults = []
+        if v("fault_cylinder") != 0:
+            end = v("fault_end")
+            faults.append(_named(InjectorFault, _INJECTOR_FAULT, v("fault_cylinder"), v("fault_start"),
+                                 v("fault_factor"), v("fault_drift"), end if end != 0.0 else np.inf))
+            if v("fault_cylinder") > self.n_cyl:
+                raise ModelError(f"fault_cylinder: must be 0 (none) or a cylinder 1..{self.n_cyl}, "
+                                 f"got {v('fault_cylinder')}")
+        if v("load_step") != 0.0:
+            faults.append(_named(LoadStep, _LOAD_STEP, v("load_step_time"), v("load_step")))
+        return tuple(faults)
 
     def _step(self, t, h):
         self.plant.advance(h, self._reals[self._vr_u])
@@ -74,8 +109,24 @@ class PowerBalancePlant(Adapter):
 
     # Plant.get_state/set_state pass the modal state through (x, v) and back, which is
     # not bit-exact; the FMU state is an exact attribute snapshot instead.
+    # (FaultyPlant keeps no state of its own but the last applied injections, an output.)
     def _save_model(self):
-        return snapshot(self.plant)
+        return snapshot(self.core)
 
     def _restore_model(self, state):
-        restore(self.plant, state)
+        restore(self.core, state)
+
+
+#: models.faults field -> plant FMU parameter
+_INJECTOR_FAULT = {"cylinder": "fault_cylinder", "start_s": "fault_start", "factor": "fault_factor",
+                   "drift_per_s": "fault_drift", "end_s": "fault_end"}
+_LOAD_STEP = {"start_s": "load_step_time", "fraction": "load_step"}
+
+
+def _named(fault, parameters, *args):
+    """``fault(*args)``; a ModelError names the FMU parameter instead of the model's field."""
+    try:
+        return fault(*args)
+    except ModelError as exc:
+        field, _, rest = str(exc).partition(": ")
+        raise ModelError(f"{parameters.get(field, field)}: {rest}") from None

@@ -155,6 +155,18 @@ class FaultyEncoder:
     def __getattr__(self, name):
         return getattr(self._encoder, name)
 
+    def get_state(self) -> dict:
+        """The wrapped encoder's state (`Encoder.get_state`) and the faults' own (a copy)."""
+        return {"encoder": self._encoder.get_state(), "count": self._count, "last": self._last,
+                "rng": [self._rng[id(f)].bit_generator.state for f in self.faults]}
+
+    def set_state(self, state: dict) -> None:
+        """Restore a state returned by `get_state`."""
+        self._encoder.set_state(state["encoder"])
+        self._count, self._last = state["count"], state["last"]
+        for f, rng in zip(self.faults, state["rng"]):
+            self._rng[id(f)].bit_generator.state = rng
+
     def update(self, t, phi_f, w_f, phi_g, w_g) -> Events:
         """The encoder's events of (t_prev, t] with the faults applied."""
         ev = self._encoder.update(t, phi_f, w_f, phi_g, w_g)

@@ -52,7 +52,7 @@ def ssd_path(path) -> Path:
 
 
 def run_libcosim(path, record=(), record_interval: float | None = None,
-                 stop_time: float | None = None) -> np.ndarray:
+                 stop_time: float | None = None, last_strings: dict | None = None) -> np.ndarray:
     """Run the SSP system at ``path`` in libcosim and return the recorded variables.
 
     Parameters
@@ -65,6 +65,9 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
         [s], a whole multiple of the step; None = every step.
     stop_time : float or None
         [s]; default the file's DefaultExperiment stopTime.
+    last_strings : dict or None
+        Keys (component, variable) of String outputs; their values at the stop time are
+        put into it.
 
     Returns
     -------
@@ -91,9 +94,18 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
         index = execution.slave_index_from_instance_name(comp)
         observer.start_time_series(index, var.value_reference, _SAMPLES[var.type][2])
         probes.append((index, var))
+    strings = list(last_strings or ())
+    if strings:
+        last = CosimObserver.create_last_value()
+        execution.add_observer(last)
     stop_ns = round(system.stop_time * 1e9)
     if not execution.simulate_until(stop_ns):
         raise CosimError(f"libcosim failed before t = {system.stop_time} s: {execution.status()}")
+    for comp, name in strings:
+        var = system.variable(comp, name)
+        value = last.last_string_values(execution.slave_index_from_instance_name(comp),
+                                        [var.value_reference])[0]
+        last_strings[comp, name] = value.decode() if isinstance(value, bytes) else value
     count = n_steps + 1
     steps, times = (c_int64 * count)(), (c_int64 * count)()
     columns = []

@@ -6,6 +6,7 @@ process, `models.closed_loop.run_closed_loop`, no FMI: the reference).
 """
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from dataclasses import dataclass
@@ -200,16 +201,21 @@ def _result(case: Case, master: str, E, E_true, u, orders, amplitudes, sim_s, wa
                      float(sim_s), float(wall_s), timeseries, ssp, faults)
 
 
-def fault_report(r) -> dict:
-    """The `faults` entry of summary.json from a models.closed_loop.ClosedLoopResult."""
-    saturated = np.zeros_like(r.bound) if r.saturated is None else r.saturated
-    return {"discarded": [{"k": int(k), "start_s": a, "end_s": b, "reason": why}
-                          for k, a, b, why in r.discarded],
+def fault_report(discarded, saturated, E_J) -> dict:
+    """The `faults` entry of summary.json, the same from every master.
+
+    discarded : (k, start [s], end [s], reason) of each discarded window.
+    saturated : (n+1, N) bool, cylinders held as saturated by update k.
+    E_J : (n+1, N) work estimates per iteration [J].
+    """
+    saturated = np.asarray(saturated, dtype=bool)
+    return {"discarded": [{"k": int(k), "start_s": float(a), "end_s": float(b), "reason": why}
+                          for k, a, b, why in discarded],
             "saturated_cylinders": [int(i) + 1 for i in np.flatnonzero(saturated[-1])],
             "saturated_from_update": [int(np.argmax(saturated[:, i])) for i in
                                       np.flatnonzero(saturated[-1])],
-            "std_unbalance_unsaturated_J": [float(np.std(E[~saturated[-1]]))
-                                            for E in r.E_J]}
+            "std_unbalance_unsaturated_J": [float(np.std(np.asarray(E)[~saturated[-1]]))
+                                            for E in E_J]}
 
 
 class _ProgressPlant:
@@ -280,7 +286,7 @@ def _run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult
     wall = time.perf_counter() - start
     return _result(case, "monolithic", r.E_J, r.E_true_J, r.u_s, r.orders,
                    r.order_amplitude_Nm, r.sim_time_s, wall, watched.timeseries(e.n_cyl),
-                   faults=fault_report(r) if faults.active else None)
+                   faults=fault_report(r.discarded, r.saturated, r.E_J) if faults.active else None)
 
 
 ROLE_FMUS = {"plant": "PowerBalancePlant", "encoders": "PowerBalanceEncoders",
@@ -306,6 +312,16 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
                     cutoff_order=c.cutoff_order, a=case.a_J_per_s,
                     sensitivity_file=str(sensitivity_file) if sensitivity_file else "")
     balancer.update({f"u0[{i + 1}]": float(u) for i, u in enumerate(case.u0_s)})
+    f = sc.faults
+    if f.active:                      # models.faults / models.data_quality in the FMUs
+        plant.update(fault_cylinder=f.cylinder, fault_factor=f.factor, fault_drift=f.drift_per_s,
+                     fault_start=f.start_s, fault_end=f.end_s or 0.0,
+                     load_step_time=f.load_step_s or 0.0,
+                     load_step=f.load_step if f.load_step_s is not None else 0.0)
+        encoders.update(sensor_fault=f.sensor, sensor_fault_start=f.sensor_start_s,
+                        sensor_fault_end=f.sensor_end_s or 0.0, sensor_fault_every=f.sensor_every,
+                        sensor_fault_noise=f.sensor_noise_s if f.sensor == "noise" else 0.0)
+        balancer["quality"] = True
     if sc.plant_fmu.path is not None:
         plant = {}   # a vendor plant keeps its own parameters
     return {"plant": plant, "encoders": encoders, "balancer": balancer}
@@ -323,15 +339,20 @@ def _write_sensitivity(case: Case, folder: Path) -> Path | None:
     return path
 
 
-def _record_list(system, n_cyl: int) -> list[tuple[str, str]]:
-    """Variables recorded every step: plant outputs and balancer outputs."""
+def _record_list(system, n_cyl: int, faults: bool = False) -> list[tuple[str, str]]:
+    """Variables recorded every step: plant outputs and balancer outputs (with `faults`
+    also the balancer's discarded count and saturated flags)."""
     plant = system.fmus["plant"].variables
     wanted = [("plant", v) for v in ("flywheel_angle", "flywheel_speed", "generator_angle",
                                      "generator_speed", "mean_power")]
     wanted += [("plant", f"E_true[{i}]") for i in range(1, n_cyl + 1)]
     wanted = [(c, v) for c, v in wanted if v in plant]
     wanted += [("balancer", f"{p}[{i}]") for p in ("u", "E") for i in range(1, n_cyl + 1)]
-    return wanted + [("balancer", "iteration"), ("balancer", "state")]
+    wanted += [("balancer", "iteration"), ("balancer", "state")]
+    if faults:
+        wanted += [("balancer", "discarded")]
+        wanted += [("balancer", f"saturated[{i}]") for i in range(1, n_cyl + 1)]
+    return wanted
 
 
 class _WatchingRecorder:
@@ -366,9 +387,10 @@ def _cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Pat
     from orchestrator.default_system import PortMap, default_system
     from orchestrator.ssp import write_ssp
 
-    if scenario.faults.active:
-        raise InputError(f"faults: fault scenarios and window checks run in the monolithic "
-                         f"master only (--master monolithic), not {master!r}")
+    faults = scenario.faults.active
+    if faults and scenario.plant_fmu.path is not None and scenario.faults.plant_faults():
+        raise InputError("faults: engine faults (cylinder, load_step_s) act in our plant FMU; "
+                         "a vendor plant (plant_fmu.path) cannot take them")
     algorithm = scenario.cosim.algorithm if master == "fmpy" else "jacobi"
     case = build_case(scenario, work)
     e, h = case.engine, scenario.cosim.step_s
@@ -380,20 +402,23 @@ def _cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Pat
         port_map = PortMap(names=dict(scenario.plant_fmu.ports))
     expected = expected_duration_s(scenario, e.cycle_s)
     stop = round((expected + 2 * e.cycle_s) / h) * h
+    if faults:          # time for discarded windows measured again (one per measurement)
+        stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
     params = fmu_parameters(case, algorithm, _write_sensitivity(case, out_dir))
     system = default_system(fmus, stop, params, step_size=h, port_map=port_map,
                             name=scenario.name, algorithm=algorithm)
     ssp = write_ssp(system, work / "system.ssp")
-    record = _record_list(system, e.n_cyl)
+    record = _record_list(system, e.n_cyl, faults)
     bar = Progress(f"{scenario.name} [{master}]", expected, scenario.controller.iterations,
                    progress)
     start = time.perf_counter()
     try:
+        windows_json = {("balancer", "discarded_windows"): "[]"} if faults else None
         if master == "fmpy":
-            data = _run_in_fmpy(system, algorithm, record, bar, e.cycle_s)
+            data = _run_in_fmpy(system, algorithm, record, bar, e.cycle_s, windows_json)
         else:
             from orchestrator.libcosim_master import run_libcosim
-            data = run_libcosim(ssp, record, None, stop)
+            data = run_libcosim(ssp, record, None, stop, last_strings=windows_json)
             bar(float(data["time"][-1]), scenario.controller.iterations)
     finally:
         bar.close()
@@ -403,11 +428,19 @@ def _cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Pat
     data = data[data["time"] <= t_done]
     orders, amps = _orders_from_record(case, data, windows)
     every = max(1, round(scenario.cosim.record_interval_s / h))
-    return _result(case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp)
+    report = None
+    if faults:
+        discarded = json.loads(windows_json["balancer", "discarded_windows"])
+        report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
+    return _result(case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp,
+                   faults=report)
 
 
-def _run_in_fmpy(system, algorithm: str, record, bar: Progress, cycle_s: float) -> np.ndarray:
-    """Step the system in orchestrator.execution until the balancer is done."""
+def _run_in_fmpy(system, algorithm: str, record, bar: Progress, cycle_s: float,
+                 last_strings: dict | None = None) -> np.ndarray:
+    """Step the system in orchestrator.execution until the balancer is done; with
+    `last_strings` ((component, variable) keys of String outputs), put their final values
+    into it."""
     from fmus.ports import BALANCER_STATE_CODES
     from orchestrator.execution import Execution
     from orchestrator.recorder import Recorder
@@ -421,6 +454,9 @@ def _run_in_fmpy(system, algorithm: str, record, bar: Progress, cycle_s: float) 
         while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
             ex.step(min(chunk, round((system.stop_time - ex.time) / system.step_size)),
                     stop_when=("balancer", "state", done))
+        for comp, name in last_strings or ():
+            value = ex.slaves[comp].fmu.getString([system.variable(comp, name).value_reference])[0]
+            last_strings[comp, name] = value.decode() if isinstance(value, bytes) else value
         ex.terminate()
     except BaseException as exc:
         if getattr(exc, "result", None) is None:
@@ -452,6 +488,11 @@ def iterations_from_record(data: np.ndarray, n_cyl: int, iterations: int):
         window = (it == k) & (state == code["measuring"])
         if not window.any():
             raise CosimError(f"no samples of measurement {k} in the recording")
+        # the last run of measuring samples: a discarded window before it was measured again
+        first = np.flatnonzero(window)
+        breaks = np.flatnonzero(np.diff(first) > 1)
+        if breaks.size:
+            window[:first[breaks[-1] + 1]] = False
         after = np.flatnonzero((it > k) | (state == code["done"]))
         after = after[after > np.flatnonzero(window)[-1]][0]
         E.append(E_out[after])
@@ -461,6 +502,17 @@ def iterations_from_record(data: np.ndarray, n_cyl: int, iterations: int):
         windows.append(window)
     return (np.array(E), np.array(E_true) if E_true_out is not None else None, np.array(u),
             float(data["time"][done[0]]), windows)
+
+
+def saturation_from_record(data: np.ndarray, n_cyl: int, n_rec: int) -> np.ndarray:
+    """(n_rec, N) bool: the balancer's ``saturated`` flags as update k left them (the first
+    sample of iteration k; none before the first update), as Balancer.saturated_history."""
+    it = data["balancer.iteration"].astype(int)
+    flags = np.column_stack([data[f"balancer.saturated[{i}]"] for i in range(1, n_cyl + 1)]) != 0
+    out = np.zeros((n_rec, n_cyl), dtype=bool)
+    for k in range(1, n_rec):
+        out[k] = flags[np.flatnonzero(it >= k)[0]]
+    return out
 
 
 def _orders_from_record(case: Case, data: np.ndarray, windows):

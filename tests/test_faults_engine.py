@@ -153,9 +153,3 @@ def test_bad_fault_options_are_refused_with_their_key(tmp_path, capsys, text, me
     path.write_text(text)
     assert main(["scenarios", "--show", str(path)]) == 2
     assert message in capsys.readouterr().err
-
-
-def test_fault_scenario_in_a_cosimulation_master_is_refused_with_exit_2(tmp_path, capsys):
-    from orchestrator.cli import main
-    assert main(["run", "misfire", "--out", str(tmp_path), "--quiet", "--no-figures"]) == 2
-    assert "monolithic master only" in capsys.readouterr().err
