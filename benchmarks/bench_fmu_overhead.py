@@ -4,8 +4,8 @@ For the plant, the encoders and the balancer (default engine and step) it prints
 by side in one run, the cost of one communication step
 
 - direct: the models/ call alone (Plant.advance, Encoder.update, Balancer.update),
-- FMI raw: set inputs, doStep, get outputs with the raw fmi2SetReal/fmi2DoStep/fmi2GetReal
-  on pre-built ctypes arrays (what orchestrator.algorithm does),
+- FMI raw: set inputs, doStep, get outputs with the bare ctypes fmi2SetReal/fmi2DoStep/
+  fmi2GetReal on pre-built ctypes arrays (what orchestrator.algorithm does),
 - FMI fmpy: the same through fmpy's FMU2Slave wrappers (ctypes arrays built per call),
 
 and, inside the adapter, pythonfmu's per-variable get_real/set_real against the
@@ -68,7 +68,7 @@ class Raw:
                 (c_uint * len(ints))(*[self.vr[n] for n in ints]), (c_int * len(ints))())
 
     def step_raw(self, ins, in_values, outs):
-        f, c = self.fmu, self.fmu.component
+        f, c = self.fmu.dll, self.fmu.component     # the bare ctypes functions, as the master calls them
         vr_r, buf_r, vr_i, buf_i = ins
         buf_r[:] = in_values[:len(buf_r)]
         f.fmi2SetReal(c, vr_r, len(vr_r), buf_r)
@@ -209,6 +209,18 @@ def main(argv=None):
     c_layer_floor(paths["PowerBalanceEncoders"], reps)
 
 
+def best(fn, reps, rounds=10):
+    """Least mean time of fn(k) over ``rounds`` blocks of reps / rounds calls, each block
+    timed as a whole (a shared machine's load only adds time)."""
+    m, times = max(1, reps // rounds), []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for k in range(m):
+            fn(k)
+        times.append((time.perf_counter() - t0) / m)
+    return min(times)
+
+
 def c_layer_floor(path, reps):
     """Cost of one FMI call through ctypes and pythonfmu's C layer alone: the same raw calls
     on an encoder FMU instance whose Python get_real/set_real/do_step do nothing (the part
@@ -217,23 +229,24 @@ def c_layer_floor(path, reps):
     raw = Raw(path, instance_name="floor")
     vr32 = [raw.vr[f"{ch}_t[{i}]"] for ch in CHANNELS for i in range(1, 9)]
     vr4 = [raw.vr[x] for x in SHAFT]
-    f, c = raw.fmu, raw.fmu.component
+    f, c = raw.fmu.dll, raw.fmu.component
     b4 = (c_double * 4)(*shaft(0.0))
-    calls = {"fmi2GetReal(1)": lambda k: f.fmi2GetReal(c, (c_uint * 1)(vr32[0]), 1, (c_double * 1)()),
+    vr1_c, b1 = (c_uint * 1)(vr32[0]), (c_double * 1)()
+    calls = {"fmi2GetReal(1)": lambda k: f.fmi2GetReal(c, vr1_c, 1, b1),
              "fmi2GetReal(32)": lambda k: f.fmi2GetReal(c, vr32_c, 32, b32),
              "fmi2SetReal(4)": lambda k: f.fmi2SetReal(c, vr4_c, 4, b4),
              "fmi2SetReal(32)": lambda k: f.fmi2SetReal(c, vr32_c, 32, b32),
              "fmi2DoStep": lambda k: f.fmi2DoStep(c, 0.0, H, 1)}
     vr32_c, vr4_c, b32 = (c_uint * 32)(*vr32), (c_uint * 4)(*vr4), (c_double * 32)()
-    with_adapter = {name: per_step(fn, reps) for name, fn in calls.items()
+    with_adapter = {name: best(fn, reps) for name, fn in calls.items()
                     if name not in ("fmi2DoStep", "fmi2SetReal(32)")}   # outputs cannot be set
-    instance = next(o for o in gc.get_objects() if isinstance(o, PowerBalanceEncoders)
-                    and o.instance_name == "floor" and o._hosted)
+    instance = next(o for o in gc.get_objects()   # its class comes from the FMU's resources/
+                    if type(o).__name__ == "PowerBalanceEncoders" and o.instance_name == "floor")
     zeros = [0.0] * 32
     instance.get_real = lambda vrs: zeros
     instance.set_real = lambda vrs, values: None
     instance.do_step = lambda t, h: True
-    floor = {name: per_step(fn, reps) for name, fn in calls.items()}
+    floor = {name: best(fn, reps) for name, fn in calls.items()}
     print("FMI call cost [us]: ctypes + pythonfmu C layer alone (Python methods no-ops), "
           "then with the adapter's methods")
     for name in calls:
