@@ -10,7 +10,9 @@ Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error
 
 `simulate` does all three. On every error path each FMU that was instantiated is
 terminated (if initialised) and freed, the recorder is closed with the rows so far, and
-the error names the FMU, the FMI call and the simulated time.
+the error names the FMU, the FMI call and the simulated time. An FMU that returned
+fmi2Fatal gets no further call (FMI 2.0: not even fmi2Terminate or fmi2FreeInstance); the
+error message and the log say so.
 
 FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
 :class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. So does
@@ -101,6 +103,8 @@ class FMUCallError(CosimError):
         messages = " | ".join(_messages.get(component, ()))
         text = f"{component}: {call} returned {status} at simulated time t = {time:.9g} s"
         text += f" ({detail})" if detail else ""
+        if status == "Fatal":
+            text += "; not terminated or freed (FMI 2.0: no call to an FMU after fmi2Fatal)"
         text += f"; FMU log: {messages}" if messages else ""
         super().__init__(text)
 
@@ -112,6 +116,7 @@ class Slave:
         self.name, self.info = name, info
         self.time = 0.0
         self.initialized = False
+        self.fatal = False  # returned fmi2Fatal: no further call may be made to it
         self.component = None
         self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=_extract_once(info.path),
                              modelIdentifier=info.model_identifier, instanceName=name)
@@ -127,6 +132,7 @@ class Slave:
         if status == 1:
             log.warning("%s: %s returned Warning at t = %.9g s", self.name, call, self.time)
             return
+        self.fatal = self.fatal or status == 4
         raise FMUCallError(self.name, call, self.time, name, detail)
 
     def instantiate(self, start_time: float, stop_time: float) -> None:
@@ -182,7 +188,13 @@ class Slave:
             self.check(status, f"fmi2DoStep(h = {h:.9g} s)", detail)
 
     def release(self) -> None:
-        """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises."""
+        """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises. Neither for
+        an instance that returned fmi2Fatal (FMI 2.0): it is only forgotten."""
+        if self.component is not None and self.fatal:
+            log.error("%s: returned fmi2Fatal; not terminated or freed (FMI 2.0: no further "
+                      "call to it)", self.name)
+            self.component = None
+            self.initialized = False
         if self.component is not None:
             if self.initialized:
                 try:

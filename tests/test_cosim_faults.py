@@ -66,9 +66,36 @@ def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, 
     for name in err.result.dtype.names:
         np.testing.assert_array_equal(back[name], err.result[name])
     assert np.all(np.isfinite(back["faulty.y"]))             # the NaN row is not recorded
-    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+    # FMI 2.0: no call to an FMU after it returned fmi2Fatal, not even fmi2Terminate
+    assert trace.read_text().split() == ["exit_initialization_mode"] + \
+        ([] if status == "Fatal" else ["terminate"])
     assert execution.state == "failed"
     assert all(s.component is None for s in execution.slaves.values())
+
+
+@pytest.mark.parametrize("mode", ["raise", "discard"])
+def test_an_fmu_that_returned_fatal_is_neither_terminated_nor_freed(fmus, tmp_path, mode, caplog):
+    """After fmi2Fatal the FMU gets no further call (FMI 2.0); the others are terminated and
+    freed as after any other failure, and the message and the log say so."""
+    trace = tmp_path / "trace.txt"
+    execution = Execution(faulty_system(fmus, mode, trace))
+    execution.initialize()
+    freed = []
+    for name, slave in execution.slaves.items():
+        free = slave.fmu.freeInstance
+        slave.fmu.freeInstance = lambda name=name, free=free: (freed.append(name), free())
+    with pytest.raises(FMUCallError) as info:
+        execution.run_until(1.0)
+    note = "not terminated or freed (FMI 2.0: no call to an FMU after fmi2Fatal)"
+    if mode == "raise":
+        assert note in str(info.value)
+        assert freed == ["gain", "integ"]
+        assert trace.read_text().split() == ["exit_initialization_mode"]
+        assert "faulty: returned fmi2Fatal; not terminated or freed" in caplog.text
+    else:
+        assert note not in str(info.value)
+        assert freed == ["faulty", "gain", "integ"]
+        assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
 
 
 def test_fault_during_initialisation_frees_the_fmus_already_instantiated(fmus, tmp_path):
@@ -187,7 +214,7 @@ def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp
     assert "interrupted (received SIGTERM)" in err and "slow: fmi2DoStep" in err
     assert "Traceback" not in err
     assert read_csv(csv)["time"].tolist() == [0.0]           # the initial row, on disk
-    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+    assert trace.read_text().split() == ["exit_initialization_mode"]   # Fatal: not terminated
 
 
 def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(tmp_path, tmp_path_factory,
@@ -212,11 +239,13 @@ def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(tmp_path, tmp
     assert main(["run", str(tmp_path / "short.toml"), "--out", str(out), "--quiet",
                  "--no-figures", "--fmu-cache", str(cache)]) == 1
     err = capsys.readouterr().err
-    assert "simulation failed: plant: fmi2DoStep(h = 0.002 s) returned Error at simulated " \
+    from orchestrator.scenario import CosimSection
+    h = CosimSection().step_s                                 # the default step
+    assert f"simulation failed: plant: fmi2DoStep(h = {h:g} s) returned Error at simulated " \
            "time t = 0.5 s" in err and "Traceback" not in err
     failure = json.loads((out / "failure.json").read_text())
     assert (failure["kind"], failure["component"], failure["status"]) == ("failed", "plant", "Error")
     assert failure["time_s"] == pytest.approx(0.5)
     rows = read_csv(out / "timeseries.partial.csv")
-    assert len(rows) == failure["rows"] == 251                # t = 0 .. 0.5 s every 2 ms
+    assert len(rows) == failure["rows"] == round(0.5 / h) + 1    # t = 0 .. 0.5 s every step
     assert rows["time"][-1] == pytest.approx(0.5) and not (out / "summary.json").exists()
