@@ -14,7 +14,8 @@ the error names the FMU, the FMI call and the simulated time. An FMU that return
 fmi2Fatal gets no further call (FMI 2.0: not even fmi2Terminate or fmi2FreeInstance); the
 error message and the log say so.
 
-FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
+FMUs are instantiated with logging on, so that their messages (a Python FMU's exception
+text) reach the log and the error message. FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
 :class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. So does
 a connected or recorded Real output that is NaN or infinite after a step (status "NaN",
 call fmi2GetReal, the output named), before that row is recorded.
@@ -141,7 +142,9 @@ class Slave:
         _messages.pop(self.name, None)
         try:
             _install_logger()
-            self.fmu.instantiate(callbacks=_CALLBACKS)
+            # loggingOn: pythonfmu logs an exception's text (then returns Fatal) only with
+            # it; our FMUs log nothing per step (benchmarks/bench_fmu_logging.py)
+            self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
         except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
             raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
         self.component = self.fmu.component

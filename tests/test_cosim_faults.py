@@ -59,6 +59,10 @@ def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, 
     assert f"faulty: {call} returned {status} at simulated time t = {FAIL_AT:g} s" in str(err)
     if mode == "nan":
         assert "output 'y' = nan after the step to t = 0.06 s" in str(err)
+    if status == "Fatal":        # the FMU's exception text, logged by pythonfmu
+        where = "do_step" if mode == "raise" else "get_real"
+        assert f"FMU log: Fatal py exception encountered:" in str(err)
+        assert f"RuntimeError('injected fault in {where}" in str(err)
     # rows up to the last good communication point, in memory and on disk, identical
     np.testing.assert_allclose(err.result["time"], np.arange(6) * H, atol=1e-15)
     np.testing.assert_allclose(err.result["faulty.y"], np.arange(6) * H, rtol=1e-12)
