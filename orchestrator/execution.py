@@ -15,14 +15,13 @@ fmi2Fatal gets no further call (FMI 2.0: not even fmi2Terminate or fmi2FreeInsta
 error message and the log say so.
 
 FMUs are instantiated with logging on, so that their messages (a Python FMU's exception
-text) reach the log and the error message. FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
-:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. So does
-a connected or recorded Real output that is NaN or infinite after a step (status "NaN",
-call fmi2GetReal, the output named), before that row is recorded.
-SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions` are deferred while FMU
-code runs and raised between communication steps, then unwind the same way.
-"""
-from __future__ import annotations
+text) reach the log and the error message. FMI status: Warning is logged and the run goes
+on; Discard, Error and Fatal stop it with :class:`FMUCallError`, whose ``result`` holds
+the results recorded up to that point. So does a connected or recorded Real output that is
+NaN or infinite after a step (status "NaN", call fmi2GetReal, the output named), before
+that row is recorded. SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions`
+are deferred while FMU code runs and raised between communication steps, then unwind the
+same way. """ from __future__ import annotations
 
 import atexit
 import logging
