@@ -21,7 +21,9 @@ the results recorded up to that point. So does a connected or recorded Real outp
 NaN or infinite after a step (status "NaN", call fmi2GetReal, the output named), before
 that row is recorded. SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions`
 are deferred while FMU code runs and raised between communication steps, then unwind the
-same way. """ from __future__ import annotations
+same way.
+"""
+from __future__ import annotations
 
 import atexit
 import logging
