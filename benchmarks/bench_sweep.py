@@ -6,7 +6,10 @@ included), the speed-up, and the cluster's overhead per run in worker-seconds:
 (workers x cluster wall - sequential wall) / runs, i.e. what each run costs beyond its
 own computation (process start, imports, dispatch, result transfer, writing). The
 sequential runs go first after one warm-up run (imports, FMU build cache), so the
-comparison is the sweep's steady state against the cluster's cold start.
+comparison is the sweep's steady state against the cluster's cold start. Every run also
+records its CPU time: on a machine shared with other work the wall times include waiting
+for a core, so the script also prints the speed-up that the CPU times give with a free
+core per worker, and the load average.
 
     python benchmarks/bench_sweep.py [--master fmpy] [--runs 8] [--workers 2]
 """
@@ -53,13 +56,13 @@ def dispatch_s(client, n: int = 200) -> float:
 
 
 def cold_start_s(rows: list[dict]) -> float:
-    """Extra time of each worker's first run over its later runs (imports, first plant)."""
+    """Extra CPU time of each worker's first run over its later runs (imports, FMU load)."""
     first, later = {}, []
     for r in sorted(rows, key=lambda r: r["index"]):
         if r["worker"] in first:
-            later.append(r["run_wall_s"])
+            later.append(r["run_cpu_s"])
         else:
-            first[r["worker"]] = r["run_wall_s"]
+            first[r["worker"]] = r["run_cpu_s"]
     return sum(first.values()) / len(first) - sum(later) / len(later) if later else float("nan")
 
 
@@ -107,12 +110,17 @@ def main(argv=None) -> None:
     print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
           f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs")
     print(f"    of which: cluster start {t_start:.2f} s once, a worker's first run "
-          f"{cold_start_s(outcome.rows):+.2f} s over its later ones, "
+          f"{cold_start_s(outcome.rows):+.2f} CPU-s over its later ones, "
           f"dispatch {1e3 * t_task:.1f} ms per task")
     cpu_seq = sum(r["run_cpu_s"] for r in seq) / n
     cpu_cluster = sum(r["run_cpu_s"] for r in outcome.rows) / n
     print(f"  CPU time per run               : {cpu_seq:8.2f} s in one process, "
           f"{cpu_cluster:.2f} s on a worker (wall above minus CPU = waiting for a core)")
+    # On a machine shared with other work the wall times include waiting for a core; the
+    # CPU times do not. With a core per worker the sweep would take about this long:
+    idle = t_start + sum(r["run_cpu_s"] for r in outcome.rows) / w
+    print(f"  speed-up with a free core per worker (from the CPU times: cluster start + "
+          f"worker CPU / {w}): {cpu_seq * n / idle:.2f} x")
     print(f"  identical std_reduction per run: {same}")
 
 
