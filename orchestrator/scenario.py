@@ -21,7 +21,7 @@ File layout (every key optional)::
     [plant_fmu]   path, ports = { contract port = "vendor name", ... }
     [faults]      checks, cylinder, factor, drift_per_s, start_s, end_s, load_step_s,
                   load_step, sensor, sensor_start_s, sensor_end_s, sensor_every, sensor_noise_s
-                  (models.faults, models.data_quality; monolithic master only)
+                  (models.faults, models.data_quality; in every master)
 """
 from __future__ import annotations
 
@@ -192,7 +192,7 @@ class ControllerSection:
     settle_cycles: int = _opt(BalancerConfig.settle_cycles, "int", "engine cycles to wait "
                               "after an update (studies/balancer_defaults.py)", lo=0, hi=10000)
     average_cycles: int = _opt(BalancerConfig.average_cycles, "int", "engine cycles averaged "
-                               "per measurement (studies/balancer_defaults.py)", lo=1, hi=10000)
+                               "per measurement, >= 2 (studies/balancer_defaults.py)", lo=1, hi=10000)
     iterations: int = _opt(4, "int", "balancing iterations (updates of u)", lo=0, hi=100)
     cutoff_order: float = _opt(3.0, "float", "low-pass cut-off of the torque estimate "
                                "(stage 2) [order]", lo=0.0, hi=50.0, lo_open=True)
@@ -230,7 +230,8 @@ class PlantFmuSection:
 @dataclass(frozen=True)
 class FaultsSection:
     """Faults and disturbances (models.faults) and the balancer's window checks
-    (models.data_quality): on whenever a fault is set. Monolithic master only."""
+    (models.data_quality): on whenever a fault is set. In every master (the FMUs'
+    fault parameters, orchestrator.run.fmu_parameters)."""
 
     checks: bool = _opt(False, "bool", "balancer checks each window (bad data, not steady: "
                         "discard and measure again; saturated cylinders held)")
@@ -534,6 +535,11 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
             problems.append(f"injectors.{key}: has {len(values)} values; engine "
                             f"{engine.name} has {n} cylinders")
     controller = sections["controller"]
+    if controller.average_cycles < 2:
+        problems.append(f"controller.average_cycles: must be >= 2, got "
+                        f"{controller.average_cycles} (settle_cycles = "
+                        f"{controller.settle_cycles}): a window of one cycle, cut from the "
+                        "quantised cam event, holds no whole cycle of the ideal-sensor reference")
     for i, o in enumerate(controller.orders or ()):
         if abs(2 * o - round(2 * o)) > 1e-9 or o >= n / 2:
             problems.append(f"controller.orders[{i}]: must be a multiple of 0.5 below the "
@@ -629,14 +635,25 @@ def scenario_to_toml(scenario: Scenario) -> str:
     for sec_name, cls in SECTIONS.items():
         section = getattr(scenario, sec_name)
         lines += ["", f"[{sec_name}]"]
+        idle = _no_effect(sec_name, section)
         for f in dataclasses.fields(cls):
             value = getattr(section, f.name)
             text = f"{f.name} = {_toml(value)}" if value not in (None, {}) else f"# {f.name} ="
+            if f.name in idle:
+                text = f"# {text}"
             doc = f.metadata["doc"]
             if f.metadata["choices"]:
                 doc += ": " + " | ".join(f.metadata["choices"])
             lines.append(f"{text:<44} # {doc}")
     return "\n".join(lines) + "\n"
+
+
+def _no_effect(sec_name: str, section) -> set[str]:
+    """Keys shown commented out because they have no effect (and the loader refuses them
+    beside the keys in effect): injectors.seed without injectors.spread."""
+    if sec_name == "injectors" and section.spread is None:
+        return {"seed"}
+    return set()
 
 
 def _toml(value) -> str:

@@ -6,6 +6,7 @@ import pytest
 
 from orchestrator.errors import InputError
 from orchestrator.scenario import (
+    SCENARIO_DIR,
     PAPER_INJECTOR_GAIN, Scenario, load_scenario, scenario_from_dict, scenario_names,
     scenario_to_toml,
 )
@@ -186,3 +187,26 @@ def test_shown_toml_reloads_to_the_same_scenario(tmp_path):
     f = tmp_path / "paper.toml"
     f.write_text(scenario_to_toml(s))
     assert dataclasses.replace(load_scenario(f), source="") == s
+
+
+@pytest.mark.parametrize("name", [p.stem for p in sorted(SCENARIO_DIR.glob("*.toml"))])
+def test_every_shipped_scenario_shown_loads_back_as_a_scenario_file(tmp_path, name, capsys):
+    """`powerbalance scenarios --show NAME` prints a file that loads to the same scenario
+    (keys without effect, such as injectors.seed beside explicit gains, commented out)."""
+    from orchestrator.cli import main
+    assert main(["scenarios", "--show", name]) == 0
+    f = tmp_path / f"{name}.toml"
+    f.write_text(capsys.readouterr().out)
+    assert dataclasses.replace(load_scenario(f), source="") == \
+        dataclasses.replace(load_scenario(name), source="")
+
+
+@pytest.mark.parametrize("settle", [0, 3])
+def test_a_one_cycle_window_is_refused_at_validation_with_exit_2(tmp_path, capsys, settle):
+    from orchestrator.cli import main
+    f = tmp_path / "one.toml"
+    f.write_text(f"[controller]\nsettle_cycles = {settle}\naverage_cycles = 1\n")
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"controller.average_cycles: must be >= 2, got 1 (settle_cycles = {settle})" in err
+    assert "Traceback" not in err and not (tmp_path / "out").exists()
