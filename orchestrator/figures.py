@@ -17,6 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
+from orchestrator.results import _atomic  # noqa: E402
+
 FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
 
 
@@ -27,10 +29,13 @@ def _title(summary: dict, what: str) -> str:
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    """Write `fig` as PNG under a temporary name, then rename it to `path` (an earlier
+    run's figure stays intact if drawing or writing fails)."""
+    try:
+        fig.tight_layout()
+        return _atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def normalised_std(summary: dict) -> np.ndarray:

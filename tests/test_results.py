@@ -102,3 +102,25 @@ def test_read_summary_refuses_a_folder_without_one(tmp_path):
     (tmp_path / "summary.json").write_text('{"scenario": "x"}')
     with pytest.raises(InputError, match="not a powerbalance summary .missing engine, "):
         read_summary(tmp_path)
+
+
+def test_a_failure_while_plotting_leaves_the_earlier_figures_intact(tmp_path, monkeypatch):
+    """Figures are written under a temporary name and renamed: a run whose plotting fails
+    half-way through writing a file leaves the earlier run's figure as it was, no stray file."""
+    import matplotlib.figure
+    first = [p.read_bytes() for p in write_figures(synthetic(tmp_path).summary(), tmp_path)]
+    save = matplotlib.figure.Figure.savefig
+
+    def failing(fig, fname, **kw):
+        with open(fname, "wb") as f:          # a partial file, then the failure
+            f.write(b"\x89PNG partial")
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", failing)
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_figures(synthetic(tmp_path, factor=0.2).summary(), tmp_path)
+    assert [(tmp_path / n).read_bytes() for n in FIGURES] == first
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".png") == sorted(FIGURES)
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", save)
+    second = write_figures(synthetic(tmp_path, factor=0.2).summary(), tmp_path)
+    assert [p.read_bytes() for p in second] != first       # a good run replaces them
