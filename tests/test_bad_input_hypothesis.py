@@ -22,10 +22,7 @@ from models.errors import EngineDataError
 from orchestrator.cli import main
 from orchestrator.scenario import load_scenario, scenario_to_toml
 
-PAPER = tomllib.loads(scenario_to_toml(load_scenario("paper")))
-# every key spelled out, except the random-gain seed: with explicit gains it is refused
-# ("set either gain or spread and seed"), which would hide every other edit
-del PAPER["injectors"]["seed"]
+PAPER = tomllib.loads(scenario_to_toml(load_scenario("paper")))   # every key in effect
 W7L32 = tomllib.loads((ENGINE_DIR / "w7l32.toml").read_text())
 #: A short balancing (two measurements of two cycles) for the files that are run.
 SHORT = {"iterations": 1, "settle_cycles": 1, "average_cycles": 2}
