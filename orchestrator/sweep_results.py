@@ -126,19 +126,50 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
         fig, ax = plt.subplots(figsize=(6, 4))
         values = [r.get(key) for r in ok]
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            ax.plot(values, reduction, "o", alpha=0.7)
+            group = _group_key(ok, varied, key)
+            labels = sorted({_label(r.get(group)) for r in ok}) if group else [None]
+            for lab in labels:
+                pick = [group is None or _label(r.get(group)) == lab for r in ok]
+                ax.plot(np.array(values)[pick], reduction[pick], "o", alpha=0.7,
+                        label=None if group is None else f"{group} = {lab}")
+            if group is not None:
+                ax.legend(fontsize="small")
         else:
-            labels = sorted({json.dumps(v) if not isinstance(v, str) else v for v in values})
-            groups = [[red for v, red in zip(values, reduction)
-                       if (v if isinstance(v, str) else json.dumps(v)) == lab] for lab in labels]
+            labels = sorted({_label(v) for v in values})
+            groups = [[red for v, red in zip(values, reduction) if _label(v) == lab]
+                      for lab in labels]
             ax.boxplot(groups)
             ax.set_xticks(range(1, len(labels) + 1), labels, rotation=15)
-        ax.set_xlabel(f"{key}")
+        ax.set_xlabel(_describe(key))
         ax.set_ylabel("std reduction of the unbalance [-]")
         ax.set_title(f"Reduction against {key}")
         ax.grid(alpha=0.3)
         files.append(_save(fig, folder / f"reduction_vs_{key}.png"))
     return files
+
+
+def _describe(key: str) -> str:
+    """Axis label of a scenario key: the path and its documentation (with the unit)."""
+    import dataclasses
+
+    from orchestrator.scenario import SECTIONS
+
+    section, _, name = key.partition(".")
+    docs = {f.name: f.metadata.get("doc") for f in dataclasses.fields(SECTIONS[section])} \
+        if section in SECTIONS else {}
+    return f"{key}: {docs[name]}" if docs.get(name) else key
+
+
+def _label(value) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def _group_key(rows: list[dict], varied: list[str], x: str, most: int = 6) -> str | None:
+    """The first other varied key with at most `most` values: points are coloured by it."""
+    for key in varied:
+        if key != x and len({_label(r.get(key)) for r in rows}) <= most:
+            return key
+    return None
 
 
 def _save(fig, path: Path) -> Path:
