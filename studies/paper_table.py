@@ -28,7 +28,7 @@ import numpy as np
 from models.balancer import BalancerConfig
 from models.balancing import diagonal_convergence_factor, diagonal_mu_limit
 from models.closed_loop import (
-    DEFAULT_GAIN_STD, DEFAULT_SEED, default_encoder, default_plant, run_closed_loop,
+    DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_STEP_S, default_encoder, default_plant, run_closed_loop,
 )
 from models.engine_data import load_engine
 from models.sensitivity import identify_on_plant, model_sensitivity, sensitivity_structure
@@ -111,8 +111,8 @@ def main(argv=None):
     print(f"Engine {e.name}, {e.speed_rpm:g} rpm, load {LOAD:.0%}, injector gains 1 + e_n "
           f"(std {DEFAULT_GAIN_STD:g}, seed {a.seed}): {np.round(plant0.gain, 4).tolist()}")
     print(f"u_nominal = {u_nom * 1e3:.4f} ms; settle {a.settle} cycles, average {a.average} "
-          f"cycles, communication step 2 ms; sensors: 167 kHz timer (30 ppm error), 40 ticks/rev, "
-          f"120 generator pulses/rev")
+          f"cycles, communication step {DEFAULT_STEP_S * 1e3:g} ms; sensors: 167 kHz timer "
+          f"(30 ppm error), 40 ticks/rev, 120 generator pulses/rev")
 
     # ---------------------------------------------------------------- 1. sensitivity
     sens = identify(plant0)
