@@ -168,7 +168,7 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     t0 = float(plant.t)
     true_sum = np.zeros((n_rec, n))
     true_cnt = np.zeros(n_rec)
-    ref = _Reference(plant, encoder_config, cfg.estimator, n_rec) if reference else None
+    ref = _Reference(plant, encoder_config, cfg, n_rec) if reference else None
     u = balancer.u.copy()
     i = n_discarded = 0
     while balancer.state != "done":
@@ -197,7 +197,7 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
             if ref is not None:
                 ref.parts = []
         if ref is not None:
-            ref.step(t, plant, measuring or balancer.state == "measuring", balancer, k)
+            ref.step(t, plant, events, measuring or balancer.state == "measuring", balancer, k)
     E = balancer.E_history_J.copy()
     E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
     orders, amps = _order_table(balancer.torque_orders, n)
@@ -219,35 +219,55 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
 
 
 class _Reference:
-    """Ideal sensors beside the real ones: estimates over the balancer's windows."""
+    """Ideal sensors beside the real ones: estimates over the balancer's windows.
 
-    def __init__(self, plant, encoder_config, estimator_config, n_rec):
-        from models.estimator import EstimatorConfig
+    A window is the balancer's cam to cam: both encoders report the same cam crossings in
+    the same steps, so the ideal window runs from the ideal cam event of the same crossing
+    as the balancer's opening cam (its timer-quantised time lies after the ideal one) to
+    close_margin of a cycle past the average_cycles-th ideal cam event after it.
+    """
+
+    def __init__(self, plant, encoder_config, balancer_config, n_rec):
         from models.sensors import Encoder
 
         ideal = dataclasses.replace(encoder_config, ideal=True, jitter_s=0.0, slots=None)
         self.encoder = Encoder(ideal, plant.t, plant.flywheel_angle, plant.flywheel_speed,
                                plant.generator_angle, plant.generator_speed)
-        self.estimator = dataclasses.replace(estimator_config, encoder=ideal)
-        self.parts = []
+        self.estimator = dataclasses.replace(balancer_config.estimator, encoder=ideal)
+        self.average_cycles = balancer_config.average_cycles
+        self.close_margin = balancer_config.close_margin
+        self.parts = []          # (ideal events, the real cam events) of the window's steps
         self.E_J = np.full((n_rec, plant.engine.n_cyl), np.nan)
         self.orders = [None] * n_rec
 
-    def step(self, t, plant, in_window, balancer, k):
+    def step(self, t, plant, events, in_window, balancer, k):
         from models.estimator import estimate_work
         from models.sensors import Events
 
         ev = self.encoder.update(t, plant.flywheel_angle, plant.flywheel_speed,
                                  plant.generator_angle, plant.generator_speed)
         if in_window:
-            self.parts.append(ev)
+            self.parts.append((ev, np.sort(np.asarray(events.cam_s, dtype=float))))
         if np.isfinite(balancer.E_history_J[k, 0]) and self.orders[k] is None:
-            lo, hi = balancer.window_s[k]
-            window = Events.concatenate(self.parts).between(lo, hi)
+            lo, hi = self._window(balancer.window_s[k][0])
+            window = Events.concatenate(p[0] for p in self.parts).between(lo, hi)
             est = estimate_work(window, plant.engine, self.estimator)
             self.E_J[k] = est.E_J
             self.orders[k] = np.asarray(est.torque_orders)
             self.parts = []
+
+    def _window(self, start_s):
+        """(start, end) [s] of the ideal window whose opening cam is the real one at start_s."""
+        ideal = np.concatenate([np.empty(0)] + [np.asarray(p[0].cam_s, dtype=float) for p in self.parts])
+        real = np.concatenate([np.empty(0)] + [p[1] for p in self.parts])
+        m = int(np.searchsorted(real, start_s))
+        c = self.average_cycles
+        if ideal.size != real.size or m + c >= ideal.size or real[m] != start_s:
+            raise SimulationError(
+                f"t = {start_s:.6f} s: the ideal-sensor reference holds {ideal.size} cam events "
+                f"against the sensors' {real.size}; cannot match the balancer's window")
+        last = ideal[m + c]
+        return ideal[m], last + self.close_margin * (last - ideal[m + c - 1])
 
     def amplitudes(self, n_cyl):
         from models.orders import orders_below_ignition

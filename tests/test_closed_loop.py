@@ -148,3 +148,17 @@ def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine
     assert r.reduction[-1] <= 0.05
     assert r.std_J[-1] / r.E_J[-1].mean() < 0.001
     assert np.all(np.abs(r.total_J / r.total_J[0] - 1) < 0.005)
+
+
+@pytest.mark.parametrize("average_cycles", [1, 2])
+def test_reference_window_is_the_balancers_cam_to_cam_window(engine, sens, average_cycles):
+    # the ideal-sensor reference of a timer-quantised run averages the same cycles as the
+    # balancer: at k = 0 (same u0, same cams) it equals E(0) of a run with ideal sensors
+    cfg = BalancerConfig(law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=1,
+                         settle_cycles=1, average_cycles=average_cycles)
+    real = run_closed_loop(default_plant(engine), default_encoder(), cfg)
+    ideal = run_closed_loop(default_plant(engine), default_encoder(ideal=True), cfg)
+    np.testing.assert_allclose(real.E_ref_J[0], ideal.E_J[0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(ideal.E_ref_J, ideal.E_J, rtol=1e-12, atol=0)
+    assert np.all(np.isfinite(real.E_ref_J))
+    assert not np.allclose(real.E_J[0], ideal.E_J[0], rtol=1e-9)   # the sensors do differ
