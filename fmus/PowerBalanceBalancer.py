@@ -30,11 +30,10 @@ reason] per discarded window).
 
 import json
 
-
 import numpy as np
 
 from fmus.adapter import Adapter
-from fmus.ports import BALANCER_STATE_CODES, CHANNELS, event_ports, indexed
+from fmus.ports import BALANCER_STATE_CODES, CHANNELS, DEFAULT_SLOTS, event_ports, indexed
 from models.balancer import LAWS, Balancer, BalancerConfig
 from models.data_quality import QualityConfig
 from models.errors import ModelError
@@ -84,7 +83,7 @@ class PowerBalanceBalancer(Adapter):
                                   description="initial injection duration")
                                 for name, u in zip(indexed("u0", self.n_cyl), u0)])
         self._vr_n, self._vr_t = {}, {}
-        slots = int(cfg.get("slots", 8))
+        slots = int(cfg.get("slots", DEFAULT_SLOTS))
         for port in event_ports(slots, "input"):
             ch = port.name.split("_")[0]
             vr = p(port.name, port.type, "input", variability="discrete", unit=port.unit,
