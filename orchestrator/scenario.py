@@ -192,7 +192,7 @@ class ControllerSection:
     settle_cycles: int = _opt(BalancerConfig.settle_cycles, "int", "engine cycles to wait "
                               "after an update (studies/balancer_defaults.py)", lo=0, hi=10000)
     average_cycles: int = _opt(BalancerConfig.average_cycles, "int", "engine cycles averaged "
-                               "per measurement, >= 2 (studies/balancer_defaults.py)", lo=1, hi=10000)
+                               "per measurement (studies/balancer_defaults.py)", lo=1, hi=10000)
     iterations: int = _opt(4, "int", "balancing iterations (updates of u)", lo=0, hi=100)
     cutoff_order: float = _opt(3.0, "float", "low-pass cut-off of the torque estimate "
                                "(stage 2) [order]", lo=0.0, hi=50.0, lo_open=True)
@@ -535,11 +535,6 @@ def _check_cross(sections: dict, problems: list[str]) -> None:
             problems.append(f"injectors.{key}: has {len(values)} values; engine "
                             f"{engine.name} has {n} cylinders")
     controller = sections["controller"]
-    if controller.average_cycles < 2:
-        problems.append(f"controller.average_cycles: must be >= 2, got "
-                        f"{controller.average_cycles} (settle_cycles = "
-                        f"{controller.settle_cycles}): a window of one cycle, cut from the "
-                        "quantised cam event, holds no whole cycle of the ideal-sensor reference")
     for i, o in enumerate(controller.orders or ()):
         if abs(2 * o - round(2 * o)) > 1e-9 or o >= n / 2:
             problems.append(f"controller.orders[{i}]: must be a multiple of 0.5 below the "

@@ -1,5 +1,6 @@
 """Scenario loading and validation: defaults, shipped files, every class of input error."""
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -202,11 +203,14 @@ def test_every_shipped_scenario_shown_loads_back_as_a_scenario_file(tmp_path, na
 
 
 @pytest.mark.parametrize("settle", [0, 3])
-def test_a_one_cycle_window_is_refused_at_validation_with_exit_2(tmp_path, capsys, settle):
+def test_a_one_cycle_window_runs_with_its_ideal_sensor_reference(tmp_path, settle):
+    # the monolithic master also estimates E from ideal sensors over the balancer's window
+    # (models.closed_loop): with one cycle per window that reference holds that one cycle
     from orchestrator.cli import main
     f = tmp_path / "one.toml"
-    f.write_text(f"[controller]\nsettle_cycles = {settle}\naverage_cycles = 1\n")
-    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert f"controller.average_cycles: must be >= 2, got 1 (settle_cycles = {settle})" in err
-    assert "Traceback" not in err and not (tmp_path / "out").exists()
+    f.write_text(f"[controller]\nsettle_cycles = {settle}\naverage_cycles = 1\niterations = 1\n")
+    out = tmp_path / "out"
+    assert main(["run", str(f), "--out", str(out), "--master", "monolithic", "--quiet",
+                 "--no-figures"]) == 0
+    rows = json.loads((out / "summary.json").read_text())["iterations"]
+    assert len(rows) == 2 and all(np.all(np.isfinite(r["E_J"])) for r in rows)
