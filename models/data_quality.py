@@ -110,7 +110,7 @@ def check_sensor_data(events: Events, encoder, config: QualityConfig = QualityCo
         q = 1.0 / encoder.timer_hz
         intervals = np.diff(rows, axis=1)
         noise = float(np.sqrt(np.mean(np.diff(intervals, axis=0) ** 2)) / q)
-        tooth = _tooth_error_rad(rows, encoder.flywheel_ticks_per_rev, config.tooth_order)
+        tooth = _tooth_error_rad(rows, config.tooth_order)
         if not encoder.ideal and noise > config.max_noise_counts:
             problems.append(f"noise: tick intervals change by {noise:.2f} timer periods RMS "
                             f"from cycle to cycle; at most {config.max_noise_counts:g}")
@@ -120,7 +120,7 @@ def check_sensor_data(events: Events, encoder, config: QualityConfig = QualityCo
     return SensorReport(len(counts), tuple(counts), noise, tooth, tuple(problems))
 
 
-def _tooth_error_rad(rows: np.ndarray, ticks_per_rev: int, order: int) -> float:
+def _tooth_error_rad(rows: np.ndarray, order: int) -> float:
     """RMS tick angle error [rad] above ``order`` per revolution in the cycle-mean tick times."""
     period = rows[:, -1:] - rows[:, :1]
     phase = (rows - rows[:, :1]) / period                 # per cycle, 0 .. (ticks-1)/ticks
