@@ -26,9 +26,6 @@ from orchestrator.errors import InputError
 #: Master algorithms (orchestrator.algorithm); a system names the one it is built for.
 ALGORITHM_NAMES = ("gauss-seidel", "jacobi")
 
-#: FMI 2.0 scalar types the master exchanges and the Python type of their values.
-VALUE_TYPES = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
-
 #: Units known to the unit conversion: name -> (SI unit, factor, offset), SI = factor * x + offset.
 UNITS = {
     "rad": ("rad", 1.0, 0.0),
