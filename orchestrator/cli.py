@@ -11,6 +11,7 @@ from pathlib import Path
 
 from orchestrator.errors import CosimError, InputError
 from orchestrator.signals import Terminated, exit_status, interrupted_by, signals_as_exceptions
+from orchestrator.sweep import add_sweep_subcommand, sweep_main
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
     cmp.add_argument("--out", type=Path, metavar="PNG", default=Path("compare.png"),
                      help="figure file (default: compare.png)")
+    add_sweep_subcommand(sub)
     return parser
 
 
@@ -166,7 +168,7 @@ def cmd_compare(args) -> int:
 
 
 COMMANDS = {"run": cmd_run, "scenarios": cmd_scenarios, "build": cmd_build,
-            "validate": cmd_validate, "compare": cmd_compare}
+            "validate": cmd_validate, "compare": cmd_compare, "sweep": sweep_main}
 
 
 if __name__ == "__main__":
