@@ -22,9 +22,9 @@ Flywheel sensor faults (models.faults `FaultyEncoder`): ``sensor_fault`` ("none"
 
 import numpy as np
 
-from fmus.adapter import Adapter, fmi_entry
+from fmus.adapter import Adapter, fmi_entry, with_parameter_names
 from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
-from models.errors import ModelError, SimulationError
+from models.errors import SimulationError
 from models.faults import SENSOR_FAULTS, FaultyEncoder, SensorFault
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
 
@@ -115,13 +115,10 @@ class PowerBalanceEncoders(Adapter):
         if v("sensor_fault") == "none":
             return ()
         end = v("sensor_fault_end")
-        try:
-            return (SensorFault(v("sensor_fault"), v("sensor_fault_start"),
-                                end if end != 0.0 else np.inf, v("sensor_fault_every"),
-                                v("sensor_fault_noise"), v("sensor_fault_seed")),)
-        except ModelError as exc:               # name the FMU variable, not the model's field
-            field, _, rest = str(exc).partition(": ")
-            raise ModelError(f"{_FAULT_PARAMETERS.get(field, 'sensor_fault')}: {rest}") from None
+        return (with_parameter_names(SensorFault, _FAULT_PARAMETERS, v("sensor_fault"),
+                                     v("sensor_fault_start"), end if end != 0.0 else np.inf,
+                                     v("sensor_fault_every"), v("sensor_fault_noise"),
+                                     v("sensor_fault_seed"), unknown="sensor_fault"),)
 
     def _new_encoder(self, t, x):
         encoder = Encoder(self.config, t, *x)

@@ -21,7 +21,7 @@ then the plant's state at t + h. Outputs do not depend directly on u.
 
 import numpy as np
 
-from fmus.adapter import Adapter, restore, snapshot
+from fmus.adapter import Adapter, restore, snapshot, with_parameter_names
 from fmus.ports import ANGLE_SPEED_PORTS, indexed
 from models.errors import ModelError
 from models.faults import FaultyPlant, InjectorFault, LoadStep
@@ -87,13 +87,14 @@ class PowerBalancePlant(Adapter):
         faults = []
         if v("fault_cylinder") != 0:
             end = v("fault_end")
-            faults.append(_named(InjectorFault, _INJECTOR_FAULT, v("fault_cylinder"), v("fault_start"),
-                                 v("fault_factor"), v("fault_drift"), end if end != 0.0 else np.inf))
+            faults.append(with_parameter_names(InjectorFault, _INJECTOR_FAULT, v("fault_cylinder"),
+                                               v("fault_start"), v("fault_factor"), v("fault_drift"),
+                                               end if end != 0.0 else np.inf))
             if v("fault_cylinder") > self.n_cyl:
                 raise ModelError(f"fault_cylinder: must be 0 (none) or a cylinder 1..{self.n_cyl}, "
                                  f"got {v('fault_cylinder')}")
         if v("load_step") != 0.0:
-            faults.append(_named(LoadStep, _LOAD_STEP, v("load_step_time"), v("load_step")))
+            faults.append(with_parameter_names(LoadStep, _LOAD_STEP, v("load_step_time"), v("load_step")))
         return tuple(faults)
 
     def _step(self, t, h):
@@ -121,12 +122,3 @@ class PowerBalancePlant(Adapter):
 _INJECTOR_FAULT = {"cylinder": "fault_cylinder", "start_s": "fault_start", "factor": "fault_factor",
                    "drift_per_s": "fault_drift", "end_s": "fault_end"}
 _LOAD_STEP = {"start_s": "load_step_time", "fraction": "load_step"}
-
-
-def _named(fault, parameters, *args):
-    """``fault(*args)``; a ModelError names the FMU parameter instead of the model's field."""
-    try:
-        return fault(*args)
-    except ModelError as exc:
-        field, _, rest = str(exc).partition(": ")
-        raise ModelError(f"{parameters.get(field, field)}: {rest}") from None

@@ -106,6 +106,20 @@ def restore(obj, state: dict) -> None:
     vars(obj).update({k: copy.copy(v) for k, v in state.items()})
 
 
+def with_parameter_names(make, parameters: dict, *args, unknown: str | None = None):
+    """``make(*args)``; a ModelError names the FMU parameter instead of the model's field.
+
+    parameters : model field -> FMU parameter. A field not in it is kept, or replaced by
+        ``unknown`` if given.
+    """
+    try:
+        return make(*args)
+    except ModelError as exc:
+        field, _, rest = str(exc).partition(": ")
+        name = parameters.get(field, field if unknown is None else unknown)
+        raise ModelError(f"{name}: {rest}") from None
+
+
 def fmi_entry(method):
     """Mark a method that pythonfmu's C layer calls: an exception it raises is kept from
     corrupting the interpreter.
