@@ -3,7 +3,8 @@
     python benchmarks/bench_master.py [--iterations 4] [--step 0.004] [--repeat 1]
 
 The default case (models.closed_loop: W7L32 at 50 % load, seeded injector gain errors,
-section 5.2 sensors, diagonal law, four iterations of 3 + 20 cycles) runs
+section 5.2 sensors, diagonal law, four iterations of 3 + 120 cycles, the BalancerConfig
+defaults) runs
 
 1. monolithic: ``models.closed_loop.run_closed_loop`` (plant, encoder and balancer objects
    in one loop, no FMI);
