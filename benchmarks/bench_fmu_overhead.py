@@ -161,7 +161,7 @@ def main(argv=None):
         lambda k: wrapped.step_fmpy(vr_s, list(samples[k]), [], [], vr_r, vr_i)], n)
     rows.append(("encoders", direct, fmi_raw, fmi_fmpy, len(SHAFT), len(slot_outs)))
 
-    # ---- balancer: the encoder's events of the same motion (defaults: 3 + 20 cycles per iteration)
+    # ---- balancer: the encoder's events of the same motion (defaults: 3 + 120 cycles per iteration)
     events = [Encoder(EncoderConfig(), 0.0, *samples[0])]
     events = [events[0].update((k + 1) * H, *samples[k + 1]) for k in range(n + WARM)]
     fields = [f for f, _ in CHANNELS.values()]
