@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import shutil
+import sys
 from collections import deque
 from ctypes import byref, c_char_p, c_double, c_uint
 
@@ -86,6 +87,18 @@ def _install_logger() -> None:
     fmpy user may replace (and then free), so this is called before every instantiate."""
     _CALLBACKS.logger = _LOGGER
     addLoggerProxy(byref(_CALLBACKS))
+
+
+def _keep_host_path_first(path_before: list[str]) -> None:
+    """Undo the sys.path growth of a pythonfmu instantiate.
+
+    A pythonfmu FMU inserts its resources/ folder (copies of the packages it bundles,
+    pythonfmu without its binaries) at the front of sys.path on every instantiate. Keep the
+    host's entries first and each added folder once, at the end, so that a long-lived
+    process (a sweep worker) neither grows sys.path per run nor imports those copies later.
+    """
+    added = [p for p in dict.fromkeys(sys.path) if p not in set(path_before)]
+    sys.path[:] = path_before + added
 
 
 class FMUCallError(CosimError):
@@ -145,7 +158,9 @@ class Slave:
             _install_logger()
             # loggingOn: pythonfmu logs an exception's text (then returns Fatal) only with
             # it; our FMUs log nothing per step (benchmarks/bench_fmu_logging.py)
+            path_before = list(sys.path)
             self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
+            _keep_host_path_first(path_before)
         except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
             raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
         self.component = self.fmu.component

@@ -220,3 +220,16 @@ def test_sigint_is_deferred_to_a_step_boundary_and_unwinds_cleanly(fmus, tmp_pat
     assert all(s.component is None for s in execution.slaves.values())
     rows = read_csv(path)
     assert len(rows) == execution.k // 10 + 1  # every row up to the interruption is on disk
+
+
+def test_repeated_runs_keep_the_host_sys_path_first_and_do_not_grow_it(fmus):
+    import sys
+
+    simulate(loop_system(fmus, stop=0.01))
+    after_first = list(sys.path)
+    for _ in range(2):
+        simulate(loop_system(fmus, stop=0.01))
+    assert sys.path == after_first                       # no growth per run
+    resources = [i for i, p in enumerate(sys.path) if p.endswith("resources")]
+    hosts = [i for i, p in enumerate(sys.path) if not p.endswith("resources")]
+    assert resources and max(hosts) < min(resources)     # the FMUs' copies come last
