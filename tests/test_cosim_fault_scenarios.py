@@ -29,10 +29,10 @@ SCENARIOS = {
 }
 
 
-def summary(tmp_path, name, master):
+def summary(tmp_path, name, master, algorithm=None):
     path = tmp_path / f"{name}.toml"
-    path.write_text(SCENARIOS[name])
-    out = tmp_path / f"{name}-{master}"
+    path.write_text(SCENARIOS[name] + (f'[cosim]\nalgorithm = "{algorithm}"\n' if algorithm else ""))
+    out = tmp_path / f"{name}-{master}{'-' + algorithm if algorithm else ''}"
     assert main(["run", str(path), "--master", master, "--out", str(out), "--quiet",
                  "--no-figures"]) == 0
     return json.loads((out / "summary.json").read_text())
@@ -69,6 +69,20 @@ def test_a_sensor_fault_scenario_runs_in_libcosim(tmp_path):
         [d["reason"] for d in mono["faults"]["discarded"]]
     for a, b in zip(cosim["iterations"], mono["iterations"], strict=True):
         np.testing.assert_allclose(a["E_J"], b["E_J"], rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["misfire", "load-step"])
+def test_fault_scenarios_in_libcosim_give_the_fmpy_jacobi_numbers(tmp_path, name):
+    """Both masters step the same SSP in Jacobi: bit for bit the same per iteration,
+    although libcosim runs to the stop time (twice the expected length with faults) and
+    reads discarded_windows from a last-value observer there, fmpy stops when done."""
+    ours, theirs = summary(tmp_path, name, "fmpy", "jacobi"), summary(tmp_path, name, "libcosim")
+    assert ours["faults"] == theirs["faults"] and len(ours["iterations"]) > 2
+    for a, b in zip(ours["iterations"], theirs["iterations"], strict=True):
+        for key in ("E_J", "E_true_J", "u"):
+            np.testing.assert_array_equal(a[key], b[key])
+    assert ours["simulated_time_s"] == theirs["simulated_time_s"]
+    assert ours["faults"]["discarded" if name == "load-step" else "saturated_cylinders"]
 
 
 def test_plant_fmu_applies_the_fault_schedule_of_models_faults():
