@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
-from orchestrator.results import _atomic  # noqa: E402
+from orchestrator.atomic import atomic_write  # noqa: E402
 
 FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
 
@@ -28,12 +28,12 @@ def _title(summary: dict, what: str) -> str:
            f"{summary['master']}"
 
 
-def _save(fig, path: Path) -> Path:
-    """Write `fig` as PNG under a temporary name, then rename it to `path` (an earlier
-    run's figure stays intact if drawing or writing fails)."""
+def save_png(fig, path: Path, dpi: int = 110) -> Path:
+    """Write `fig` as PNG under a temporary name, then rename it to `path`, and close it
+    (an earlier run's figure stays intact, and `fig` is closed, if drawing or writing fails)."""
     try:
         fig.tight_layout()
-        return _atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        return atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(fig)
 
@@ -57,7 +57,7 @@ def fig2_work(summary: dict, path: Path) -> Path:
            title=_title(summary, "Normalised cylinder work at the flywheel (Fig. 2)"))
     ax.legend(ncol=4, fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def fig3_orders(summary: dict, path: Path) -> Path | None:
@@ -75,7 +75,7 @@ def fig3_orders(summary: dict, path: Path) -> Path | None:
            title=_title(summary, "Torque orders below ignition frequency (Fig. 3)"))
     ax.legend()
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def fig5_std(summary: dict, path: Path) -> Path:
@@ -88,7 +88,7 @@ def fig5_std(summary: dict, path: Path) -> Path:
                                         f"unbalance (Fig. 5): reduction "
                                         f"{summary['std_reduction']:.0%}"))
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def work_estimate(summary: dict, path: Path) -> Path | None:
@@ -106,7 +106,7 @@ def work_estimate(summary: dict, path: Path) -> Path | None:
            title=_title(summary, "Estimated against true cylinder work"))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def write_figures(summary: dict, out_dir: Path) -> list[Path]:
@@ -147,4 +147,4 @@ def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path
     for a in (ax, bx):
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)

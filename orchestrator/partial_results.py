@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.results import _atomic, write_timeseries_csv
+from orchestrator.atomic import atomic_write
+from orchestrator.results import write_timeseries_csv
 
 FAILURE = "failure.json"
 PARTIAL = "timeseries.partial.csv"
@@ -42,8 +43,8 @@ def write_partial(out_dir: Path, scenario: str, master: str, exc: BaseException,
             info[key] = getattr(exc, attr)
     written = []
     if rows is not None and len(rows):
-        written.append(_atomic(out_dir / PARTIAL, lambda p: write_timeseries_csv(p, rows)))
-    written.append(_atomic(out_dir / FAILURE, lambda p: p.write_text(
+        written.append(atomic_write(out_dir / PARTIAL, lambda p: write_timeseries_csv(p, rows)))
+    written.append(atomic_write(out_dir / FAILURE, lambda p: p.write_text(
         json.dumps(info, indent=2) + "\n", encoding="utf-8")))
     return written
 

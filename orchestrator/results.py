@@ -20,13 +20,13 @@ summary.json::
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from orchestrator.atomic import atomic_write
 from orchestrator.errors import InputError
 
 SUMMARY = "summary.json"
@@ -138,25 +138,15 @@ def write_results(result: RunResult, out_dir: Path) -> list[Path]:
     """Write summary.json, timeseries.csv and system.ssp into `out_dir`; the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [_atomic(out_dir / SUMMARY, lambda p: p.write_text(
+    written = [atomic_write(out_dir / SUMMARY, lambda p: p.write_text(
         json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"))]
     if result.timeseries is not None:
-        written.append(_atomic(out_dir / TIMESERIES,
-                               lambda p: write_timeseries_csv(p, result.timeseries)))
+        written.append(atomic_write(out_dir / TIMESERIES,
+                                    lambda p: write_timeseries_csv(p, result.timeseries)))
     if result.system_ssp is not None:
-        written.append(_atomic(out_dir / SYSTEM, lambda p: shutil.copyfile(result.system_ssp, p)))
+        written.append(atomic_write(out_dir / SYSTEM,
+                                    lambda p: shutil.copyfile(result.system_ssp, p)))
     return written
-
-
-def _atomic(path: Path, write) -> Path:
-    """Call write(tmp) on a temporary name next to `path`, then rename it to `path`."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
 
 
 def write_timeseries_csv(path: Path, rows: np.ndarray) -> None:

@@ -55,6 +55,7 @@ import numpy as np
 
 from orchestrator import scenario as scn
 from orchestrator import sweep_results
+from orchestrator.atomic import atomic_write
 from orchestrator.errors import InputError
 
 SWEEP_DIR = Path(str(resources.files("orchestrator") / "sweeps"))
@@ -481,9 +482,9 @@ def _row_of(out: Path, run: Run) -> dict:
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    """Write `obj` as indented JSON to `path` atomically (orchestrator.atomic)."""
+    text = json.dumps(obj, indent=2, default=str) + "\n"
+    atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
 @contextlib.contextmanager

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.atomic import atomic_write
+
 LEAD = ["index", "run_key"]
 METRICS = ["status", "error", "std_reduction", "initial_std_unbalance_J",
            "final_std_unbalance_J", "final_unbalance_rel", "iterations", "real_time_factor",
@@ -92,17 +94,16 @@ def write_results(rows: list[dict], varied: list[str], out: Path) -> list[Path]:
 
     out = Path(out)
     t = table(rows, varied)
-    files = [out / "results.parquet", out / "results.csv"]
-    pyarrow.parquet.write_table(t, files[0])
-    pyarrow.csv.write_csv(t, files[1])
+    files = [atomic_write(out / "results.parquet", lambda p: pyarrow.parquet.write_table(t, p)),
+             atomic_write(out / "results.csv", lambda p: pyarrow.csv.write_csv(t, p))]
     return files + plot_figures(rows, varied, out / "figures")
 
 
 def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path]:
     """Distribution of the achieved reduction, and the reduction against each varied key."""
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from orchestrator.figures import save_png  # selects the Agg backend
 
     ok = [r for r in rows if r["status"] == "ok"]
     if not ok:
@@ -121,7 +122,7 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
     ax.set_ylabel("runs [-]")
     ax.set_title(f"Achieved reduction over {len(ok)} runs ({len(rows) - len(ok)} failed)")
     ax.legend()
-    files.append(_save(fig, folder / "reduction_distribution.png"))
+    files.append(save_png(fig, folder / "reduction_distribution.png", dpi=120))
     for key in varied:
         fig, ax = plt.subplots(figsize=(6, 4))
         values = [r.get(key) for r in ok]
@@ -144,7 +145,7 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
         ax.set_ylabel("std reduction of the unbalance [-]")
         ax.set_title(f"Reduction against {key}")
         ax.grid(alpha=0.3)
-        files.append(_save(fig, folder / f"reduction_vs_{key}.png"))
+        files.append(save_png(fig, folder / f"reduction_vs_{key}.png", dpi=120))
     return files
 
 
@@ -170,15 +171,6 @@ def _group_key(rows: list[dict], varied: list[str], x: str, most: int = 6) -> st
         if key != x and len({_label(r.get(key)) for r in rows}) <= most:
             return key
     return None
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 def report(rows: list[dict], executed: list[str], skipped: list[str], out: Path,
