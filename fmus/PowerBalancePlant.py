@@ -21,7 +21,7 @@ then the plant's state at t + h. Outputs do not depend directly on u.
 
 import numpy as np
 
-from fmus.adapter import Adapter, restore, snapshot, with_parameter_names
+from fmus.adapter import Adapter, with_parameter_names
 from fmus.ports import ANGLE_SPEED_PORTS, indexed
 from models.errors import ModelError
 from models.faults import FaultyPlant, InjectorFault, LoadStep
@@ -108,15 +108,13 @@ class PowerBalancePlant(Adapter):
         self._reals[self._vr_E] = pl.indicated_work_J
         self._reals[self._vr_P] = pl.mean_power_W
 
-    # Plant.get_state/set_state pass the modal state through (x, v) and back, which is
-    # not bit-exact; the FMU state is an exact attribute snapshot instead.
-    # (FaultyPlant keeps no state of its own but the last applied injections, an output.)
+    # Plant.get_state/set_state are bit-exact (tests/test_plant.py); FaultyPlant keeps no
+    # state of its own but the last applied injections, an output.
     def _save_model(self):
-        return snapshot(self.core)
+        return self.core.get_state()
 
     def _restore_model(self, state):
-        restore(self.core, state)
-
+        self.core.set_state(state)
 
 #: models.faults field -> plant FMU parameter
 _INJECTOR_FAULT = {"cylinder": "fault_cylinder", "start_s": "fault_start", "factor": "fault_factor",

@@ -24,7 +24,6 @@ restores copies of it, so a state can be restored any number of times.
 
 from __future__ import annotations
 
-import copy
 import ctypes
 import functools
 import json
@@ -93,17 +92,6 @@ def resolve_engine(value: str, resources):
     if resources and value and (Path(resources) / value).is_file():
         return load_engine(Path(resources) / value)
     return load_engine(value)
-
-
-def snapshot(obj) -> dict:
-    """Exact copy of an object's state: its attributes, each copied one level deep
-    (numpy arrays get their own data; immutable tables and caches are shared)."""
-    return {k: copy.copy(v) for k, v in vars(obj).items()}
-
-
-def restore(obj, state: dict) -> None:
-    """Restore a `snapshot` (copied again, so that it can be restored any number of times)."""
-    vars(obj).update({k: copy.copy(v) for k, v in state.items()})
 
 
 def with_parameter_names(make, parameters: dict, *args, unknown: str | None = None):
