@@ -356,13 +356,19 @@ def load_scenario(name_or_path: str | Path = "paper") -> Scenario:
         Listing every problem found, one per line, each with its key path.
     """
     path = resolve_scenario_path(name_or_path)
+    return scenario_from_dict(read_toml(path), name=path.stem, source=str(path),
+                              base_dir=path.parent)
+
+
+def read_toml(path: Path) -> dict:
+    """The parsed TOML file at `path`; InputError naming the file if it cannot be read or
+    is not valid TOML."""
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read: {exc}") from None
-    return scenario_from_dict(data, name=path.stem, source=str(path), base_dir=path.parent)
 
 
 def scenario_from_dict(data: dict, name: str = "paper", source: str = "",

@@ -170,12 +170,7 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
         range fails that run only (a Monte Carlo draw may leave the allowed range).
     """
     path = resolve_sweep_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
+    data = scn.read_toml(path)
     problems: list[str] = []
     for key in data:
         if key not in SECTIONS:
