@@ -119,6 +119,13 @@ class BalancerConfig:
         return np.full(n, float(self.a_J_per_s))
 
 
+def window_end_s(closing_cam_s, previous_cam_s, close_margin: float):
+    """End of a measurement window [s]: `close_margin` of a cycle (the last cam-to-cam
+    period) past its closing cam event, so that the tick ending the window is included
+    (the balancer's ``close_at_s``; BalancerConfig.close_margin)."""
+    return closing_cam_s + close_margin * (closing_cam_s - previous_cam_s)
+
+
 def harmonic_index(orders, available: int) -> np.ndarray:
     """Harmonic numbers k = 2 x order of the engine orders ``orders``, checked against the
     number of harmonics ``available`` in a WorkEstimate.torque_orders array."""

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.balancer import Balancer, BalancerConfig
+from models.balancer import Balancer, BalancerConfig, window_end_s
 from models.balancing import unbalance_std
 from models.errors import ModelError, SimulationError
 
@@ -266,8 +266,7 @@ class _Reference:
             raise SimulationError(
                 f"t = {start_s:.6f} s: the ideal-sensor reference holds {ideal.size} cam events "
                 f"against the sensors' {real.size}; cannot match the balancer's window")
-        last = ideal[m + c]
-        return ideal[m], last + self.close_margin * (last - ideal[m + c - 1])
+        return ideal[m], window_end_s(ideal[m + c], ideal[m + c - 1], self.close_margin)
 
     def amplitudes(self, n_cyl):
         from models.orders import orders_below_ignition

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.balancer import window_end_s
 from models.errors import ModelError
 from models.sensors import CHANNELS, Events
 
@@ -155,7 +156,7 @@ def split_window(events: Events, close_margin: float = 0.25):
         return None
 
     def part(a, b):
-        end = cams[b] + close_margin * (cams[b] - cams[b - 1])
+        end = window_end_s(cams[b], cams[b - 1], close_margin)
         return Events(*(np.asarray(getattr(events, c), dtype=float)[
             (np.asarray(getattr(events, c)) >= cams[a]) & (np.asarray(getattr(events, c)) <= end)]
             for c in CHANNELS))

@@ -519,6 +519,7 @@ def _orders_from_record(case: Case, data: np.ndarray, windows):
     """Torque orders below ignition of the first and last measurement, estimated again from
     the recorded plant shaft outputs through the same sensors and estimator (analysis only:
     the balancer FMU does not output them). (None, None) without the plant's shaft outputs."""
+    from models.balancer import window_end_s
     from models.estimator import estimate_work
     from models.orders import orders_below_ignition
     from models.sensors import encode_trajectory
@@ -538,8 +539,9 @@ def _orders_from_record(case: Case, data: np.ndarray, windows):
         # the opening cam event is the one reported in the step of the first measuring
         # sample (its timer-quantised time may lie just after that sample)
         cams = ev.cam_s[np.argmin(np.abs(ev.cam_s - data["time"][idx[0]])):]
-        last = cams[cfg.average_cycles]
-        start, end = cams[0], last + cfg.close_margin * (last - cams[cfg.average_cycles - 1])
+        start = cams[0]
+        end = window_end_s(cams[cfg.average_cycles], cams[cfg.average_cycles - 1],
+                           cfg.close_margin)
         kept = [x[(x >= start) & (x <= end)] for x in
                 (ev.flywheel_s, ev.generator_s, ev.cam_s, ev.generator_index_s)]
         est = estimate_work(type(ev)(*kept), case.engine, cfg.estimator)
