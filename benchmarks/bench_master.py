@@ -37,6 +37,7 @@ from fmus.build import build_fmus
 from models.balancer import BalancerConfig
 from models.closed_loop import (DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_STEP_S, DEFAULT_TIMER_HZ,
                                 default_encoder, default_plant, injector_errors, run_closed_loop)
+from models.plant import nominal_injection_and_gain
 from orchestrator.default_system import write_default_ssp
 from orchestrator.execution import simulate
 from orchestrator.libcosim_master import run_libcosim
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
 
     reference = default_plant()
     engine, n = reference.engine, reference.engine.n_cyl
-    a = engine.injector_rate_kg_s * reference.tables.work_comb_J_per_kg
+    a = nominal_injection_and_gain(engine, reference.tables)[1]
     config = BalancerConfig(law="diagonal", a_J_per_s=a, n_iterations=args.iterations,
                             u_min_s=engine.u_min_s, u_max_s=engine.u_max_s)
     mono, wall_mono, cpu_mono = best_of(

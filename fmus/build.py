@@ -37,7 +37,7 @@ from fmus.adapter import BUILD_CONFIG_FILE
 from fmus.ports import DEFAULT_SLOTS
 from models.engine_data import DEFAULT_ENGINE, list_engines, load_engine
 from models.errors import ModelError
-from models.plant import Plant
+from models.plant import Plant, nominal_injection_and_gain
 
 ADAPTERS = ("PowerBalancePlant", "PowerBalanceEncoders", "PowerBalanceBalancer")
 FMUS_DIR = Path(__file__).resolve().parent
@@ -89,9 +89,8 @@ def start_values(choices: dict, engine_file: Path | None) -> dict:
     indicated work per kg of fuel [J/kg]).
     """
     data = load_engine(engine_file or choices["engine"])
-    plant = Plant(data, choices["load"])
-    return {**choices, "u_nominal_s": plant.u_nominal_s.tolist(),
-            "a_J_per_s": data.injector_rate_kg_s * plant.tables.work_comb_J_per_kg}
+    u_nominal_s, a_J_per_s = nominal_injection_and_gain(data, Plant(data, choices["load"]).tables)
+    return {**choices, "u_nominal_s": u_nominal_s.tolist(), "a_J_per_s": a_J_per_s}
 
 
 def content_key(config: dict, engine_file: Path | None) -> str:

@@ -60,6 +60,14 @@ _GL_NODE, _GL_WEIGHT = np.polynomial.legendre.leggauss(24)
 _GL_NODE, _GL_WEIGHT = 0.5 * (_GL_NODE + 1.0), 0.5 * _GL_WEIGHT
 
 
+def nominal_injection_and_gain(engine: EngineData, tables) -> tuple[np.ndarray, float]:
+    """Injections with ideal injectors that give the load of `tables` (cylinder_tables),
+    u_nominal [s] (n_cyl,), and the diagonal sensitivity of an ideal injector for eq. (17),
+    a = dE_n/du_n = k W_comb [J/s] (k delivery rate [kg/s], W_comb work per kg of fuel [J/kg])."""
+    u_nominal_s = np.full(engine.n_cyl, float(injection_for_fuel_s(tables.fuel_ref_kg, engine)))
+    return u_nominal_s, float(engine.injector_rate_kg_s * tables.work_comb_J_per_kg)
+
+
 def _hold_weights(x, nodes):
     """Weights b_s of the exact step z(1) = mu z(0) + dt sum_s b_s g(nodes_s) for an input g that is
     the Lagrange polynomial through `nodes` (in steps, the step runs from 0 to 1).
@@ -126,7 +134,7 @@ class Plant:
         self._step_ns = int(round(step_s * _NS))
         self._block_steps = max(1, int(block_s / step_s + 1e-9))
         self.tables = tab = cylinder_tables(e, load, n_grid)
-        self.u_nominal_s = np.full(nc, float(injection_for_fuel_s(tab.fuel_ref_kg, e)))
+        self.u_nominal_s = nominal_injection_and_gain(e, tab)[0]
         self.w_s = w_s = e.omega_rad_s
         self._cranks = cr = np.array(e.crank_index)
         self._tdc = e.tdc_rad

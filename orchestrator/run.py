@@ -156,9 +156,10 @@ class Case:
 def build_case(scenario: Scenario, work_dir: Path) -> Case:
     """Engine, injectors, sensors and balancer configuration of `scenario`."""
     from models.balancer import BalancerConfig
-    from models.cylinder import cylinder_tables, injection_for_fuel_s
+    from models.cylinder import cylinder_tables
     from models.engine_data import load_engine
     from models.estimator import EstimatorConfig
+    from models.plant import nominal_injection_and_gain
     from models.sensitivity import model_sensitivity
 
     engine_file = scenario.engine.engine_file(work_dir)
@@ -167,10 +168,8 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
     c = scenario.controller
     encoder = scenario.sensors.encoder_config()
     estimator = EstimatorConfig(cutoff_order=c.cutoff_order, encoder=encoder)
-    tables = cylinder_tables(engine, scenario.engine.load)
-    u0 = np.full(n, float(injection_for_fuel_s(tables.fuel_ref_kg, engine)))  # Plant.u_nominal_s
-    # eq. (17): a = dE_n/du_n of an ideal injector, k W_comb (as fmus.build's default)
-    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg
+    # Plant.u_nominal_s and eq. (17)'s a = k W_comb (as fmus.build's start values)
+    u0, a = nominal_injection_and_gain(engine, cylinder_tables(engine, scenario.engine.load))
     sens, orders, extra = None, (), {}
     if c.method != "diagonal":
         sens = model_sensitivity(engine, scenario.engine.load, estimator)
