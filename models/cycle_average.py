@@ -83,18 +83,27 @@ def _average_cycle(times: np.ndarray) -> tuple[np.ndarray, float, float]:
     return t[:-1] - i * period / p, period, drift
 
 
-def _flywheel_cycles(ticks, cams, per_cycle, cycles):
-    """Index of the TDC tick that starts each of the last `cycles` whole cycles."""
-    first = np.searchsorted(ticks, cams, side="right")  # first tick after each cam event
+def _first_after_each_reference(events, refs, expected, field, what, ref_name):
+    """Index of the first event after each reference event; every complete interval between
+    two references must hold `expected` events, else no event may be trusted (lost events,
+    or an encoder configuration that differs from the sensor's)."""
+    first = np.searchsorted(events, refs, side="right")
     counts = np.diff(first)
-    wrong = (counts != per_cycle) & (first[1:] < ticks.size)
+    wrong = (counts != expected) & (first[1:] < events.size)
     if np.any(wrong):
         c = int(np.flatnonzero(wrong)[0])
         raise SimulationError(
-            f"events.flywheel_s: {counts[c]} ticks between the cam events at t = {cams[c]:.9g} s and "
-            f"{cams[c + 1]:.9g} s; expected {per_cycle} (events lost, or the estimator's encoder "
+            f"{field}: {counts[c]} {what} between the {ref_name} at t = {refs[c]:.9g} s and "
+            f"{refs[c + 1]:.9g} s; expected {expected} (events lost, or the estimator's encoder "
             "configuration differs from the sensor's)"
         )
+    return first
+
+
+def _flywheel_cycles(ticks, cams, per_cycle, cycles):
+    """Index of the TDC tick that starts each of the last `cycles` whole cycles."""
+    first = _first_after_each_reference(ticks, cams, per_cycle, "events.flywheel_s", "ticks",
+                                        "cam events")
     starts = first[:-1][first[1:] < ticks.size]  # whole cycles: the closing TDC tick is present
     available = starts.size
     n = available if cycles is None else cycles
@@ -110,15 +119,8 @@ def _generator_angle(pulses, index, per_rev, dphi):
     """Generator angle [rad] at each pulse, 0 at the pulse after the first index event."""
     if index.size == 0:
         raise ModelError("events.generator_index_s: no generator index event in the window")
-    first = np.searchsorted(pulses, index, side="right")
-    gaps = np.diff(first)
-    wrong = (gaps != per_rev) & (first[1:] < pulses.size)
-    if np.any(wrong):
-        c = int(np.flatnonzero(wrong)[0])
-        raise SimulationError(
-            f"events.generator_s: {gaps[c]} pulses between the index events at t = {index[c]:.9g} s "
-            f"and {index[c + 1]:.9g} s; expected {per_rev} (events lost or encoder configuration differs)"
-        )
+    first = _first_after_each_reference(pulses, index, per_rev, "events.generator_s", "pulses",
+                                        "index events")
     return (np.arange(pulses.size) - first[0]) * dphi
 
 
