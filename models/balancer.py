@@ -195,7 +195,7 @@ class Balancer:
         self.discarded: list = []            # (k, start [s], end [s], reason) per discarded window
         self.saturated = np.zeros(n, dtype=bool)               # held: no response or at a limit
         self.saturated_history = np.zeros((n_rec, n), dtype=bool)   # by update k
-        self._buf = {c: np.empty(0) for c in _CHANNELS}
+        self._buf = {c: [] for c in _CHANNELS}
 
     # ------------------------------------------------------------------ state save/restore
     _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
@@ -207,7 +207,7 @@ class Balancer:
         """A deep copy of the complete controller state (numbers and numpy arrays)."""
         s = {k: getattr(self, k) for k in self._SCALARS}
         s.update({k: getattr(self, k).copy() for k in self._ARRAYS})
-        s.update({"buf_" + c: v.copy() for c, v in self._buf.items()})
+        s.update({"buf_" + c: self._window_times(c) for c in _CHANNELS})
         s["discarded"] = list(self.discarded)
         return s
 
@@ -219,7 +219,7 @@ class Balancer:
             setattr(self, k, s[k])
         for k in self._ARRAYS:
             setattr(self, k, np.array(s[k], copy=True))
-        self._buf = {c: np.array(s["buf_" + c], copy=True) for c in _CHANNELS}
+        self._buf = {c: [np.array(s["buf_" + c], dtype=float, copy=True)] for c in _CHANNELS}
         self.discarded = list(s.get("discarded", ()))
 
     # ------------------------------------------------------------------ streaming
@@ -257,20 +257,27 @@ class Balancer:
             self.state = "measuring"
             self.cycles = 0
             self.window_start_s = tc
-            self._buf = {c: np.empty(0) for c in _CHANNELS}
+            self._buf = {c: [] for c in _CHANNELS}
         elif self.state == "measuring" and self.cycles == self.config.average_cycles:
             self.close_at_s = tc + self.config.close_margin * self.cycle_period_s
 
     def _collect(self, events, t_lo: float, t_hi: float) -> None:
+        """Keep the events in [t_lo, t_hi]; per channel a list of per-step chunks, joined
+        once when the window closes (not one growing copy per step)."""
         for c in _CHANNELS:
             x = np.asarray(getattr(events, c), dtype=float)
-            x = x[(x >= t_lo) & (x <= t_hi)]
             if x.size:
-                self._buf[c] = np.concatenate([self._buf[c], x])
+                x = x[(x >= t_lo) & (x <= t_hi)]
+                if x.size:
+                    self._buf[c].append(x)
+
+    def _window_times(self, channel: str) -> np.ndarray:
+        """The event times collected so far in the window on ``channel`` (a new array)."""
+        return np.concatenate([np.empty(0)] + self._buf[channel])
 
     def _close_window(self) -> None:
         k = self.iteration
-        window = Events(*(self._buf[c] for c in _CHANNELS))
+        window = Events(*(self._window_times(c) for c in _CHANNELS))
         if self.quality is not None and self._discard_if_unfit(k, window):
             return
         est = self._estimate(window, self.engine, self.config.estimator)
@@ -284,7 +291,7 @@ class Balancer:
         if self.torque_orders.shape[1] != M.size:
             self.torque_orders = np.full((self.E_history_J.shape[0], M.size), np.nan + 0j)
         self.torque_orders[k] = M
-        self._buf = {c: np.empty(0) for c in _CHANNELS}
+        self._buf = {c: [] for c in _CHANNELS}
         self.cycles = 0
         self.close_at_s = np.nan
         if k == self.config.n_iterations:
@@ -326,7 +333,7 @@ class Balancer:
             return False
         self.discarded.append((k, float(self.window_start_s), float(self.close_at_s),
                                "; ".join(problems)))
-        self._buf = {c: np.empty(0) for c in _CHANNELS}
+        self._buf = {c: [] for c in _CHANNELS}
         self.cycles = 0
         self.close_at_s = np.nan
         self.state = "settling"
