@@ -226,6 +226,19 @@ def _unit_hermite_inverse(alpha, beta, y):
     return 0.5 * (lo + hi) if np.ndim(y) else float(0.5 * (lo + hi)[0])
 
 
+def _unit_hermite_inverse_float(alpha, beta, y):
+    """`_unit_hermite_inverse` for Python floats (the streaming hot path): the same Newton
+    arithmetic, operation for operation, with a plain float convergence test."""
+    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
+    d3, d2 = 3.0 * c3, 2.0 * c2
+    s = y
+    for _ in range(_NEWTON_ITERATIONS):
+        s = s - (((c3 * s + c2) * s + alpha) * s - y) / ((d3 * s + d2) * s + alpha)
+    if abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14 and 0.0 <= s <= 1.0:
+        return s
+    return _unit_hermite_inverse(alpha, beta, y)
+
+
 def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
     """Times at which the Hermite-interpolated angle crosses offset + j pitch + errors[j mod M].
 
@@ -259,7 +272,7 @@ def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax)
         if errors is not None:
             target = target + errors[j % errors.size]
         if p0 < target <= p1:
-            times.append(t0 + _unit_hermite_inverse(alpha, beta, (target - p0) / dp) * h)
+            times.append(t0 + _unit_hermite_inverse_float(alpha, beta, (target - p0) / dp) * h)
     return times
 
 
