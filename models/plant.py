@@ -565,21 +565,23 @@ class Plant:
         """Speed of every mass [rad/s]."""
         return self.w_s + self._state[1]
 
+    # one mass's angle or speed: the same sums as `angles` / `speeds` at one element, no
+    # array built (these four are read every communication step)
     @property
     def flywheel_angle(self) -> float:
-        return float(self.angles[self.engine.flywheel_index])
+        return float(self.w_s * self.t + self._phi0 + self._state[0][self.engine.flywheel_index])
 
     @property
     def flywheel_speed(self) -> float:
-        return float(self.speeds[self.engine.flywheel_index])
+        return float(self.w_s + self._state[1][self.engine.flywheel_index])
 
     @property
     def generator_angle(self) -> float:
-        return float(self.angles[self.engine.generator_index])
+        return float(self.w_s * self.t + self._phi0 + self._state[0][self.engine.generator_index])
 
     @property
     def generator_speed(self) -> float:
-        return float(self.speeds[self.engine.generator_index])
+        return float(self.w_s + self._state[1][self.engine.generator_index])
 
     @property
     def shaft_torque_Nm(self) -> np.ndarray:
