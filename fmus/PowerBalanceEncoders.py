@@ -145,13 +145,17 @@ class PowerBalanceEncoders(Adapter):
         self._publish(events)
 
     def _publish(self, events):
+        """Counts and slot times of the step; unused slots 0. The slots beyond the count
+        last published are 0 already, so only those it used are cleared."""
         reals, ints = self._reals, self._ints
         for vr_n, span, field in self._publish_to:
             times = () if events is None else getattr(events, field)
-            n = len(times)
+            n, before = len(times), int(ints[vr_n])
+            if before > n:
+                reals[span.start + n:span.start + before] = 0.0
+            if n:
+                reals[span.start:span.start + n] = times
             ints[vr_n] = n
-            reals[span] = 0.0
-            reals[span.start:span.start + n] = times
 
     def _save_model(self):
         return None if self.encoder is None else self.encoder.get_state()
