@@ -109,7 +109,7 @@ class PowerBalanceBalancer(Adapter):
                            description="0 settling, 1 measuring, 2 updating, 3 done")
         self.finish_ports()
         self._slots_from = [(ch, self._vr_n[ch], self.span(self._vr_t[ch])) for ch in CHANNELS]
-        self.balancer = None
+        self.balancer = self._published = None
 
     def _build(self):
         v = self.value
@@ -133,6 +133,7 @@ class PowerBalanceBalancer(Adapter):
             estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder), **sens)
         self.balancer = Balancer(engine, config, self.values(self._vr_u0),
                                  quality=QualityConfig() if v("quality") else None)
+        self._published = None
         self.at_end = bool(v("inputs_at_step_end"))
         self._publish()
 
@@ -151,7 +152,15 @@ class PowerBalanceBalancer(Adapter):
         return self._reals[span.start:span.start + n].copy()
 
     def _publish(self):
+        """Outputs from the balancer, rewritten only when they may have changed: u and E_J
+        are replaced (never changed in place) when a window closes, which also changes the
+        state, iteration or discard count; saturated is compared by value."""
         b = self.balancer
+        key = (b.u, b.E_J, b.saturated.tobytes(), b.iteration, b.state, len(b.discarded))
+        last = self._published
+        if last is not None and b.u is last[0] and b.E_J is last[1] and key[2:] == last[2:]:
+            return
+        self._published = key
         self._reals[self._vr_u] = b.u
         self._reals[self._vr_E] = np.where(np.isfinite(b.E_J), b.E_J, 0.0)
         self._ints[self._vr_iter] = b.iteration
@@ -166,6 +175,7 @@ class PowerBalanceBalancer(Adapter):
 
     def _restore_model(self, state):
         self.balancer.set_state(state)
+        self._published = None
 
 
 def _read_sensitivity(path, n):
