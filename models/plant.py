@@ -85,6 +85,17 @@ def _hold_weights(x, nodes):
     return basis @ kernel
 
 
+
+def _time_derivative(f, dt):
+    """``np.gradient(f, dt, axis=0)``: central differences inside, one-sided at the ends,
+    the same arithmetic without np.gradient's generic set-up (once per plant block)."""
+    out = np.empty_like(f)
+    out[1:-1] = (f[2:] - f[:-2]) / (2.0 * dt)
+    out[0] = (f[1] - f[0]) / dt
+    out[-1] = (f[-1] - f[-2]) / dt
+    return out
+
+
 class _Block:
     """Solution over internal steps t0 + k dt, k = 0..m, and the events inside it."""
 
@@ -469,7 +480,7 @@ class Plant:
             past = self._mem[mem_idx]
             y_past = past[0].view(float) @ Rr
             tau = float(np.mean(y0[:nc] - y_past[:nc])) / self.w_s
-            slope = np.gradient(past, dt, axis=0)
+            slope = _time_derivative(past, dt)
             past += tau * slope
             np.multiply(P1, z0 - past[0], out=z[1:])
             z[1:] += past[1:]
