@@ -225,11 +225,11 @@ def test_sigint_is_deferred_to_a_step_boundary_and_unwinds_cleanly(fmus, tmp_pat
 def test_repeated_runs_keep_the_host_sys_path_first_and_do_not_grow_it(fmus):
     import sys
 
+    before = list(sys.path)
     simulate(loop_system(fmus, stop=0.01))
     after_first = list(sys.path)
     for _ in range(2):
         simulate(loop_system(fmus, stop=0.01))
     assert sys.path == after_first                       # no growth per run
-    resources = [i for i, p in enumerate(sys.path) if p.endswith("resources")]
-    hosts = [i for i, p in enumerate(sys.path) if not p.endswith("resources")]
-    assert resources and max(hosts) < min(resources)     # the FMUs' copies come last
+    assert sys.path[:len(before)] == before              # what was there stays first
+    assert all(p.endswith("resources") for p in sys.path[len(before):])
