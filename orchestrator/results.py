@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from models.balancing import unbalance_std
 from orchestrator.atomic import atomic_write
 from orchestrator.errors import InputError
 
@@ -53,7 +54,7 @@ class IterationResult:
     @property
     def std_unbalance_J(self) -> float:
         """Standard deviation of the unbalance E_n - E_bar [J], eqs. (6), (12)."""
-        return float(np.std(np.asarray(self.E_J) - np.mean(self.E_J)))
+        return unbalance_std(self.E_J)
 
     @property
     def total_work_J(self) -> float:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from models.balancing import unbalance_std
 from orchestrator.errors import CosimError, InputError
 from orchestrator.results import IterationResult, OrderMagnitudes, RunResult, write_results
 from orchestrator.scenario import Scenario
@@ -213,7 +214,7 @@ def fault_report(discarded, saturated, E_J) -> dict:
             "saturated_cylinders": [int(i) + 1 for i in np.flatnonzero(saturated[-1])],
             "saturated_from_update": [int(np.argmax(saturated[:, i])) for i in
                                       np.flatnonzero(saturated[-1])],
-            "std_unbalance_unsaturated_J": [float(np.std(np.asarray(E)[~saturated[-1]]))
+            "std_unbalance_unsaturated_J": [unbalance_std(np.asarray(E)[~saturated[-1]])
                                             for E in E_J]}
 
 
