@@ -6,6 +6,7 @@ Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import sys
 from pathlib import Path
 
@@ -84,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    # a crash in native code (an FMU's binary, a library) prints the Python stack of
+    # every thread instead of a bare "Aborted" or "Segmentation fault"
+    if not faulthandler.is_enabled():
+        faulthandler.enable()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
