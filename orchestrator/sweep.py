@@ -46,7 +46,6 @@ import socket
 import sys
 import tempfile
 import time
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -271,8 +270,8 @@ def _base_scenario(head: dict, folder: Path, problems: list[str]) -> tuple[Path 
     candidate = folder / value
     try:
         path = scn.resolve_scenario_path(candidate if candidate.is_file() else value)
-        base = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (InputError, tomllib.TOMLDecodeError, OSError) as exc:
+        base = scn.read_toml(path)
+    except InputError as exc:
         problems.append(f"sweep.scenario: {exc}")
         return None, {}
     return path.resolve(), base
