@@ -9,13 +9,17 @@ sequential runs go first after one warm-up run (imports, FMU build cache), so th
 comparison is the sweep's steady state against the cluster's cold start. Every run also
 records its CPU time: on a machine shared with other work the wall times include waiting
 for a core, so the script also prints the speed-up that the CPU times give with a free
-core per worker, and the load average.
+core per worker, and the load average. Last, the ceiling: the same runs on plain
+processes that have each done one run already (no dask, no start-up, no result writing),
+i.e. the best speed-up two processes get on this machine at all.
 
     python benchmarks/bench_sweep.py [--master fmpy] [--runs 8] [--workers 2]
 """
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import multiprocessing
 import os
 import tempfile
 import textwrap
@@ -66,6 +70,31 @@ def cold_start_s(rows: list[dict]) -> float:
     return sum(first.values()) / len(first) - sum(later) / len(later) if later else float("nan")
 
 
+def warm_pool_s(tasks: list[dict], workers: int) -> float:
+    """Wall time [s] of `tasks` on `workers` plain processes that have each done one run
+    already (multiprocessing, no dask, no start-up in the time): the speed-up that two
+    processes on this machine allow at best, with every overhead of a cluster removed."""
+    with concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        warm = [pool.submit(_warm_once, tasks[0]) for _ in range(workers)]
+        concurrent.futures.wait(warm)
+        t0 = time.perf_counter()
+        rows = list(pool.map(_run_row, tasks))
+        wall = time.perf_counter() - t0
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    return wall
+
+
+def _warm_once(task: dict) -> None:
+    """One run, then a pause, so that each pool process takes exactly one warm-up run."""
+    sw.execute_run(task)
+    time.sleep(2.0)
+
+
+def _run_row(task: dict) -> dict:
+    return sw.execute_run(task)["row"]
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--master", default="fmpy", choices=sw.MASTERS)
@@ -92,6 +121,8 @@ def main(argv=None) -> None:
         t_cluster = time.perf_counter() - t0
         assert not outcome.failed, [r["error"] for r in outcome.failed]
         same = all(a["std_reduction"] == b["std_reduction"] for a, b in zip(seq, outcome.rows))
+
+        t_pool = warm_pool_s([r.task() for r in runs], args.workers)
 
         t0 = time.perf_counter()
         with sw.DaskClient(workers=args.workers) as client:
@@ -121,6 +152,8 @@ def main(argv=None) -> None:
     idle = t_start + sum(r["run_cpu_s"] for r in outcome.rows) / w
     print(f"  speed-up with a free core per worker (from the CPU times: cluster start + "
           f"worker CPU / {w}): {cpu_seq * n / idle:.2f} x")
+    print(f"  ceiling: the same runs on {w} plain processes already warm (no dask, no start-up): "
+          f"{t_pool:.2f} s, {t_seq / t_pool:.2f} x")
     print(f"  identical std_reduction per run: {same}")
 
 
