@@ -42,6 +42,7 @@ with the same zero. Speeds [rad/s].
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -99,9 +100,16 @@ def _time_derivative(f, dt):
 class _Block:
     """Solution over internal steps t0 + k dt, k = 0..m, and the events inside it."""
 
-    __slots__ = ("t0_ns", "dt", "m", "z", "fuel_start", "fuel_block", "fuel_cmd", "latch_k", "work_start",
-                 "work_block", "report_k", "power_start", "power_new", "boundary_k", "energy_start", "cum",
-                 "energy_at_boundary", "first_event_k", "mem_idx")
+    __slots__ = ("t0_ns", "dt", "m", "z", "y_out", "fuel_cmd", "latch_k", "event_k", "fuel_seg", "work_seg",
+                 "power_start", "power_new", "boundary_k", "energy_start", "cum", "energy_at_boundary", "mem_idx")
+
+
+class _Layout:
+    """What a block needs that depends only on its position in the cycle, its steps and phi_grid0:
+    event indices (`Plant._event_index`), the masks of the events passed at each distinct event
+    index, the table positions of the nominal crank angles and the cycle-memory indices."""
+
+    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "masks", "ubase", "mem_idx")
 
 
 class Plant:
@@ -116,7 +124,10 @@ class Plant:
     step_s : internal step [s]; a call advance(h) with h not a multiple of it uses
         max(4, ceil(h / step_s)) equal steps, without look-ahead or cycle memory (slower);
         the cycle memory also needs a cycle that is a whole number of steps (750 rpm: yes)
-    block_s : span solved by one set of fixed-point sweeps (and looked ahead) [s]
+    block_s : span solved by one set of fixed-point sweeps (and looked ahead) [s], at most a
+        quarter cycle. Blocks are laid out from the start of each cycle (the last one of a
+        cycle may be shorter), so that every cycle is cut at the same points as the cycle
+        memory it is guessed from: a stationary block then converges in one sweep
     tol_speed : convergence of the sweeps, largest change of any crank speed [rad/s]
     max_sweeps : sweeps per block before a SimulationError
     n_grid : crank-angle grid points per cycle of the cylinder tables
@@ -125,7 +136,7 @@ class Plant:
     """
 
     def __init__(self, engine: EngineData | str, load: float, injector_gain=None, injector_offset_kg=None,
-                 *, step_s: float = 2.5e-4, block_s: float = 0.02, tol_speed: float = 1e-7,
+                 *, step_s: float = 2.5e-4, block_s: float = 0.04, tol_speed: float = 1e-7,
                  max_sweeps: int = 40, n_grid: int = 14401, periodic_start: bool = True):
         e = load_engine(engine) if isinstance(engine, str) else engine
         if not isinstance(e, EngineData):
@@ -168,14 +179,18 @@ class Plant:
         B = np.zeros((2 * n, nc))
         B[n + cr, np.arange(nc)] = 1.0 / sm.J[cr]
         Wc = self._Vinv @ B
-        g = e.generator_index
+        g, fw = e.generator_index, e.flywheel_index
         kc = np.hstack([sm.K[cr], sm.C[cr]])
-        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks, generator x and v.
+        # rows read per sweep: crank x, crank v, (K x + C v) at the cranks, generator x and v,
+        # flywheel x and v (the last four are the outputs read every communication step).
         # Arrays are time-major, (step, row); complex products as real matrix products on the
         # interleaved (re, im) view: g = f @ W (complex g), y = Re(z @ R^T) = z.view(float) @ Rr.
-        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g]]])
+        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g, fw, n + fw]]])
         self._Rr = np.empty((2 * R.shape[1], R.shape[0]))
         self._Rr[0::2], self._Rr[1::2] = R.real.T, -R.imag.T
+        self._Rr_q = np.ascontiguousarray(self._Rr[:, :3 * nc])      # the sweep's unknowns
+        self._Rr_out = np.ascontiguousarray(self._Rr[:, 3 * nc:])    # xg, vg, xf, vf
+        self._r_mean = self._Rr[:, :nc].mean(axis=1)                  # mean crank deviation
         self._W = np.empty((nc, 2 * Wc.shape[0]))
         self._W[:, 0::2], self._W[:, 1::2] = Wc.real.T, Wc.imag.T
         self._disc = {}
@@ -214,6 +229,8 @@ class Plant:
         self._mem_aligned = abs(self._n_mem * self._step_ns - cycle_ns) < 1e-3
         self._mem = np.zeros((self._n_mem, self._lam.size), dtype=complex)
         self._mem_ok = np.zeros(self._n_mem, dtype=bool)
+        self._mem_full = False
+        self._layouts = {}
         # ---- operating point
         self._t_ns = 0
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
@@ -235,7 +252,7 @@ class Plant:
         e, tab = self.engine, self.tables
         self._t_ns = 0
         self._z = z
-        self._s = None
+        self._s = self._out = None
         self._u_key, self._fuel_cmd = None, None
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
         self.indicated_work_J = tab.work_motored_J + self.fuel_kg * tab.work_comb_J_per_kg
@@ -312,6 +329,7 @@ class Plant:
             xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
             self._mem[:] = np.vstack([xm, vm]).T @ self._Vinv.T
             self._mem_ok[:] = True
+            self._mem_full = True
         return x[:, 0], v[:, 0]
 
     def _discretisation(self, dt, m):
@@ -376,7 +394,7 @@ class Plant:
             while steps:
                 blk, k = self._blk, self._k
                 if blk is None or blk.dt != dt or k == blk.m or self._stale(blk, k, fuel_cmd):
-                    self._blk = blk = self._solve(self._present(), dt, self._block_steps, fuel_cmd)
+                    self._blk = blk = self._solve(self._present(), dt, self._next_block_steps(), fuel_cmd)
                     self._k = k = 0
                 take = min(steps, blk.m - k)
                 self._k = k + take
@@ -402,6 +420,17 @@ class Plant:
         ahead = blk.latch_k > k
         return bool(ahead.any()) and bool(np.any(blk.fuel_cmd[ahead] != fuel_cmd[ahead]))
 
+    def _next_block_steps(self):
+        """Steps of the next block of internal steps: to the next multiple of block_s from the
+        start of the cycle (the cycle memory's cut points), unless that is under 4 steps."""
+        m = self._block_steps
+        if self._mem_aligned and self._t_ns % self._step_ns == 0:
+            pos = (self._t_ns // self._step_ns) % self._n_mem
+            rest = min(m - pos % m, self._n_mem - pos)
+            if rest >= min(4, m):
+                return rest
+        return m
+
     def _present(self):
         """(t [ns], z, fuel, work, mean power, cycle energy) now: the start of a new block."""
         if self._blk is not None:
@@ -413,18 +442,15 @@ class Plant:
         """Set the visible state from the block at the present index."""
         blk, k = self._blk, self._k
         self._z = blk.z[k]
-        self._s = None
-        if k < blk.first_event_k:
-            self.fuel_kg, self.indicated_work_J = blk.fuel_start, blk.work_start
-        else:
-            self.fuel_kg = np.where(blk.latch_k <= k, blk.fuel_block, blk.fuel_start)
-            self.indicated_work_J = np.where(blk.report_k <= k, blk.work_block, blk.work_start)
+        self._s = self._out = None
+        j = bisect.bisect_right(blk.event_k, k)
+        self.fuel_kg, self.indicated_work_J = blk.fuel_seg[j], blk.work_seg[j]
         if k >= blk.boundary_k:
             self.mean_power_W = blk.power_new
-            self._cycle_energy_J = float(blk.cum[k] - blk.energy_at_boundary)
+            self._cycle_energy_J = blk.cum[k] - blk.energy_at_boundary
         else:
             self.mean_power_W = blk.power_start
-            self._cycle_energy_J = float(blk.energy_start + blk.cum[k])
+            self._cycle_energy_J = blk.energy_start + blk.cum[k]
 
     def _event_index(self, t0, dt, m):
         """Grid indices (1..m) of the first point at or after each cylinder's fuel latch (row 0) and
@@ -432,6 +458,34 @@ class Plant:
         wait = np.mod(self._event_angle - self.w_s * t0, CYCLE) / self.w_s      # time to the next event
         k = np.ceil(wait / dt - 1e-9)
         return np.where((wait > 0) & (k <= m), np.maximum(k, 1), m + 1).astype(np.intp)
+
+    def _layout(self, t0_ns, dt, m):
+        """The `_Layout` of a block of m steps of dt from t0_ns: cached by position in the cycle
+        when the cycle memory applies (computed at that position in the first cycle, so that
+        it does not depend on the history), else computed."""
+        aligned = self._mem_aligned and round(dt * _NS) == self._step_ns and t0_ns % self._step_ns == 0
+        if aligned:
+            pos = (t0_ns // self._step_ns) % self._n_mem
+            key = (pos, m, self._phi0)
+            lay = self._layouts.get(key)
+            if lay is not None:
+                return lay
+            t0_ns = pos * self._step_ns
+        t0 = t0_ns / _NS
+        lay = _Layout()
+        lay.latch_k, lay.report_k = self._event_index(t0, dt, m)
+        lay.latch_in = lay.latch_k <= m
+        lay.event_k = sorted(set(lay.latch_k.tolist() + lay.report_k.tolist()) - {m + 1})
+        lay.masks = [(lay.latch_k <= k, lay.report_k <= k) for k in lay.event_k]
+        # table position of the nominal crank angles plus phi_grid0; the sweep adds x_c
+        th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
+        lay.ubase = (th0 + self.w_s * (dt * np.arange(m + 1))[:, None]) * self._inv_dth + self._u_lo
+        lay.mem_idx = np.arange(pos, pos + m + 1) % self._n_mem if aligned else None
+        if aligned:
+            if len(self._layouts) > 256:
+                self._layouts.clear()
+            self._layouts[key] = lay
+        return lay
 
     def _solve(self, present, dt, m, fuel_cmd):
         """Solve one block of m steps of dt from the present state with command `fuel_cmd`."""
@@ -443,52 +497,49 @@ class Plant:
             # stays as it was one cycle ago, the reference of the next guess
             done = old.mem_idx[:self._k]
             self._mem[done] = old.z[:self._k]
-            self._mem_ok[done] = True
+            if not self._mem_full:
+                self._mem_ok[done] = True
+                self._mem_full = bool(self._mem_ok.all())
         e, nc = self.engine, self.engine.n_cyl
         P1, groups, tk = self._discretisation(dt, m)
+        lay = self._layout(t0_ns, dt, m)
         blk = _Block()
         blk.t0_ns, blk.dt, blk.m = t0_ns, dt, m
-        blk.fuel_start, blk.fuel_cmd, blk.work_start = fuel_start, fuel_cmd, work_start
+        blk.fuel_cmd, blk.latch_k, blk.event_k = fuel_cmd, lay.latch_k, lay.event_k
         blk.power_start, blk.energy_start = power_start, energy_start
-        blk.latch_k, blk.report_k = self._event_index(t0, dt, m)
-        blk.first_event_k = min(blk.latch_k.min(), blk.report_k.min())
-        fuel = np.where(blk.latch_k <= m, fuel_cmd, fuel_start)
-        blk.fuel_block = fuel
+        fuel = np.where(lay.latch_in, fuel_cmd, fuel_start)
         tab = self.tables
-        blk.work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
+        work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
+        # fuel and work after each distinct event index of the block (index 0: before any)
+        blk.fuel_seg, blk.work_seg = [fuel_start], [work_start]
+        for latched, reported in lay.masks:
+            blk.fuel_seg.append(np.where(latched, fuel, fuel_start))
+            blk.work_seg.append(np.where(reported, work_block, work_start))
         Rr = self._Rr
         y0 = z0.view(float) @ Rr
         if not np.isfinite(y0).all():
             self._fail(np.array([t0]), y0[None, :], "state at the start of the step")
-        # table position of the nominal crank angles plus phi_grid0; the sweep adds x_c
-        th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
-        ubase = (th0 + self.w_s * tk[:, None]) * self._inv_dth + self._u_lo
+        ubase = lay.ubase
         inv = self._inv_dth
         # first guess: the modal trajectory one cycle earlier plus the free response of the
         # present difference from it (exact for the linear part); else constant speeds
         nc3 = 3 * nc
-        mem_idx = None
-        if self._mem_aligned and round(dt * _NS) == self._step_ns:
-            i0 = t0_ns // self._step_ns
-            mem_idx = np.arange(i0, i0 + m + 1) % self._n_mem
+        mem_idx = lay.mem_idx
         z = np.empty((m + 1, z0.size), dtype=complex)
         z[0] = z0
         zf = z.view(float)
-        if mem_idx is not None and self._mem_ok[mem_idx].all():
+        if mem_idx is not None and (self._mem_full or self._mem_ok[mem_idx].all()):
             # the gas torques follow the crank angle: shift the past by the time the cranks
             # are ahead of it now, tau = mean crank deviation / w_s (first order in tau)
             past = self._mem[mem_idx]
-            y_past = past[0].view(float) @ Rr
-            tau = float(np.mean(y0[:nc] - y_past[:nc])) / self.w_s
-            slope = _time_derivative(past, dt)
-            past += tau * slope
+            tau = float((z0 - past[0]).view(float) @ self._r_mean) / self.w_s
+            past += tau * _time_derivative(past, dt)
             np.multiply(P1, z0 - past[0], out=z[1:])
             z[1:] += past[1:]
-            guess = (zf @ Rr)[:, :nc3]
+            q = zf @ self._Rr_q
         else:
-            guess = np.repeat(y0[None, :nc3], m + 1, axis=0)
-            guess[:, :nc] += tk[:, None] * y0[nc:2 * nc]
-        q = guess
+            q = np.repeat(y0[None, :nc3], m + 1, axis=0)
+            q[:, :nc] += tk[:, None] * y0[nc:2 * nc]
         hold = np.empty((m, z0.size), dtype=complex)
         W = self._W
         for sweep in range(1, self.max_sweeps + 1):
@@ -522,6 +573,7 @@ class Plant:
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
+        blk.y_out = y[:, nc3:]
         blk.mem_idx = mem_idx
         # energy into the grid (trapezoid over the block) and the cycle mean power
         xg, vg = y[:, nc3], y[:, nc3 + 1]
@@ -529,7 +581,7 @@ class Plant:
         cum = np.empty(m + 1)
         cum[0] = 0.0
         np.cumsum(0.5 * dt * (p_grid[1:] + p_grid[:-1]), out=cum[1:])
-        blk.cum = cum
+        blk.cum = cum.tolist()
         cyc = e.cycle_s
         t1 = t0 + tk[-1]
         j0, j1 = math.floor(t0 / cyc + 1e-12), math.floor(t1 / cyc + 1e-12)
@@ -576,23 +628,32 @@ class Plant:
         """Speed of every mass [rad/s]."""
         return self.w_s + self._state[1]
 
-    # one mass's angle or speed: the same sums as `angles` / `speeds` at one element, no
-    # array built (these four are read every communication step)
+    @property
+    def _outputs(self):
+        """(phi_f, w_f, phi_g, w_g) now, read every communication step: from the rows the block's
+        sweeps already computed (`angles` / `speeds` at these masses up to rounding)."""
+        if self._out is None:
+            r = self._blk.y_out[self._k] if self._blk is not None else self._z.view(float) @ self._Rr_out
+            xg, vg, xf, vf = r.tolist()
+            base = self.w_s * (self._t_ns / _NS) + self._phi0
+            self._out = (base + xf, self.w_s + vf, base + xg, self.w_s + vg)
+        return self._out
+
     @property
     def flywheel_angle(self) -> float:
-        return float(self.w_s * self.t + self._phi0 + self._state[0][self.engine.flywheel_index])
+        return self._outputs[0]
 
     @property
     def flywheel_speed(self) -> float:
-        return float(self.w_s + self._state[1][self.engine.flywheel_index])
+        return self._outputs[1]
 
     @property
     def generator_angle(self) -> float:
-        return float(self.w_s * self.t + self._phi0 + self._state[0][self.engine.generator_index])
+        return self._outputs[2]
 
     @property
     def generator_speed(self) -> float:
-        return float(self.w_s + self._state[1][self.engine.generator_index])
+        return self._outputs[3]
 
     @property
     def shaft_torque_Nm(self) -> np.ndarray:
@@ -640,7 +701,7 @@ class Plant:
         z = s.get("z")
         self._z = (np.array(z, dtype=complex) if z is not None and np.shape(z) == self._z.shape
                    else self._Vinv @ np.concatenate([s["x"], s["v"]]))
-        self._s = None
+        self._s = self._out = None
         self.fuel_kg = np.array(s["fuel_kg"], dtype=float)
         self.indicated_work_J = np.array(s["indicated_work_J"], dtype=float)
         self.mean_power_W = float(s["mean_power_W"])
@@ -652,3 +713,4 @@ class Plant:
         if "memory" in s:
             self._mem[:] = s["memory"]
             self._mem_ok[:] = s["memory_ok"]
+            self._mem_full = bool(self._mem_ok.all())
