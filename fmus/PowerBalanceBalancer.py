@@ -38,7 +38,7 @@ from models.balancer import LAWS, Balancer, BalancerConfig
 from models.data_quality import QualityConfig
 from models.errors import ModelError
 from models.estimator import EstimatorConfig
-from models.sensors import EncoderConfig, Events
+from models.sensors import EncoderConfig
 
 _STATE_CODE = {name: code for code, name in BALANCER_STATE_CODES.items()}
 
@@ -108,7 +108,11 @@ class PowerBalanceBalancer(Adapter):
         self._vr_state = p("state", "Integer", "output",
                            description="0 settling, 1 measuring, 2 updating, 3 done")
         self.finish_ports()
-        self._slots_from = [(ch, self._vr_n[ch], self.span(self._vr_t[ch])) for ch in CHANNELS]
+        # <ch>_n, <ch>_t[1..S] channel after channel: one block of value references
+        self._block = self.span([vr for ch in CHANNELS for vr in (self._vr_n[ch], *self._vr_t[ch])])
+        self._slots = slots
+        self._counts = slice(self._block.start, self._block.stop, slots + 1)
+        self._starts = [1 + k * (slots + 1) for k in range(len(CHANNELS))]   # first time in the block
         self.balancer = self._published = None
 
     def _build(self):
@@ -138,18 +142,23 @@ class PowerBalanceBalancer(Adapter):
         self._publish()
 
     def _step(self, t, h):
-        events = Events(*(self._slot_times(*slots) for slots in self._slots_from))
-        self.balancer.update(t + h if self.at_end else t, events)
+        self.balancer.update_times(t + h if self.at_end else t, self._slot_times())
         self._publish()
 
-    def _slot_times(self, ch, vr_n, span):
-        """A copy of the first ``<ch>_n`` slot times of channel ``ch``."""
-        n = int(self._ints[vr_n])
-        size = span.stop - span.start
-        if not 0 <= n <= size:
-            raise ModelError(f"{ch}_n: {n} events but {size} slots {ch}_t[1..{size}]; "
-                             "expected 0 <= count <= slots")
-        return self._reals[span.start:span.start + n].copy()
+    def _slot_times(self) -> list:
+        """Per channel the first ``<ch>_n`` slot times (lists, CHANNELS order), read from
+        the block of event ports at once."""
+        block = self._reals[self._block].tolist()
+        counts = self._ints[self._counts].tolist()
+        size = self._slots
+        times = []
+        for start, n in zip(self._starts, counts):
+            if not 0 <= n <= size:
+                ch = list(CHANNELS)[len(times)]
+                raise ModelError(f"{ch}_n: {n} events but {size} slots {ch}_t[1..{size}]; "
+                                 "expected 0 <= count <= slots")
+            times.append(block[start:start + n])
+        return times
 
     def _publish(self):
         """Outputs from the balancer, rewritten only when they may have changed: u and E_J

@@ -87,8 +87,11 @@ class PowerBalanceEncoders(Adapter):
                                         variability="discrete", unit="s",
                                         description=f"times of the {what} in the last step")
         self.finish_ports()
-        self._publish_to = [(self._vr_n[ch], self.span(self._vr_t[ch]), field)
-                            for ch, (field, _) in CHANNELS.items()]
+        # <ch>_n, <ch>_t[1..S] channel after channel: one block of value references
+        self._block = self.span([vr for ch in CHANNELS for vr in (self._vr_n[ch], *self._vr_t[ch])])
+        self._counts = slice(self._block.start, self._block.stop, self.slots + 1)
+        self._zeros = [0.0] * self.slots
+        self._empty_row = [0.0] * (self.slots + 1)
         self.encoder = None
 
     def _build(self):
@@ -132,30 +135,35 @@ class PowerBalanceEncoders(Adapter):
 
     def _step(self, t, h):
         ts = t + h if self.at_end else t
-        x = self._reals[self._vr_in]
+        x = self._reals[self._vr_in].tolist()
         if self.encoder is None:
             self.encoder = self._new_encoder(ts, x)
             self._publish(None)
             return
         try:
-            events = self.encoder.update(ts, *x)
+            if self.faults:
+                events = self.encoder.update(ts, *x)
+                times = [getattr(events, field) for field, _ in CHANNELS.values()]
+            else:
+                times = self.encoder.update_times(ts, *x)
         except SimulationError as exc:
             raise SimulationError(f"{type(self).__name__} '{self.instance_name}': "
                                   f"{_fmu_channel_names(str(exc))}") from None
-        self._publish(events)
+        self._publish(times)
 
-    def _publish(self, events):
-        """Counts and slot times of the step; unused slots 0. The slots beyond the count
-        last published are 0 already, so only those it used are cleared."""
-        reals, ints = self._reals, self._ints
-        for vr_n, span, field in self._publish_to:
-            times = () if events is None else getattr(events, field)
-            n, before = len(times), int(ints[vr_n])
-            if before > n:
-                reals[span.start + n:span.start + before] = 0.0
-            if n:
-                reals[span.start:span.start + n] = times
-            ints[vr_n] = n
+    def _publish(self, times):
+        """Counts and slot times of the step (``times``: per channel, CHANNELS order;
+        None: no events); unused slots 0. The ports of all channels are one block of value
+        references, count first, so the block is written at once."""
+        block, counts = self._block, self._counts
+        if times is None:
+            times = ([],) * len(CHANNELS)
+        row = []
+        for x in times:
+            n = len(x)
+            row += [0.0, *x, *self._zeros[n:]] if n else self._empty_row
+        self._reals[block] = row
+        self._ints[counts] = [len(x) for x in times]
 
     def _save_model(self):
         return None if self.encoder is None else self.encoder.get_state()

@@ -28,6 +28,8 @@ deterministic: the same events give the same u.
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -40,6 +42,7 @@ from models.errors import ModelError
 from models.sensors import CHANNELS as _CHANNELS, Events
 
 STATES = ("settling", "measuring", "updating", "done")
+_CAM = _CHANNELS.index("cam_s")
 LAWS = ("diagonal", "full", "orders")
 
 
@@ -225,6 +228,12 @@ class Balancer:
     # ------------------------------------------------------------------ streaming
     def update(self, t: float, events) -> np.ndarray:
         """Consume the events of (t_prev, t] and return the injections u [s] to apply next."""
+        self.update_times(t, [getattr(events, c) for c in _CHANNELS])
+        return self.u.copy()
+
+    def update_times(self, t: float, times) -> None:
+        """`update` from the four channels' event times (sequences in CHANNELS order) and
+        without returning u (a caller that reads ``u`` itself: the FMU)."""
         t = float(t)
         if not t > self.t_last_s:
             raise ModelError(f"t: update at t = {t!r} s after t = {self.t_last_s!r} s; "
@@ -233,18 +242,19 @@ class Balancer:
         if self.state == "updating":
             self.state = "settling"
         if self.state == "done":
-            return self.u.copy()
-        for tc in np.sort(np.asarray(events.cam_s, dtype=float)):
-            if self.state == "measuring" and tc > self.close_at_s:
-                self._collect(events, self.window_start_s, self.close_at_s)
-                self._close_window()
-            self._on_cam(tc)
+            return
+        cams = times[_CAM]
+        if len(cams):
+            for tc in np.sort(np.asarray(cams, dtype=float)):
+                if self.state == "measuring" and tc > self.close_at_s:
+                    self._collect(times, self.window_start_s, self.close_at_s)
+                    self._close_window()
+                self._on_cam(tc)
         if self.state == "measuring":
-            self._collect(events, self.window_start_s,
-                          self.close_at_s if np.isfinite(self.close_at_s) else np.inf)
-            if t >= self.close_at_s:
+            close = self.close_at_s
+            self._collect(times, self.window_start_s, close if math.isfinite(close) else math.inf)
+            if t >= close:
                 self._close_window()
-        return self.u.copy()
 
     def _on_cam(self, tc: float) -> None:
         if np.isfinite(self.last_cam_s):
@@ -261,19 +271,18 @@ class Balancer:
         elif self.state == "measuring" and self.cycles == self.config.average_cycles:
             self.close_at_s = tc + self.config.close_margin * self.cycle_period_s
 
-    def _collect(self, events, t_lo: float, t_hi: float) -> None:
-        """Keep the events in [t_lo, t_hi]; per channel a list of per-step chunks, joined
-        once when the window closes (not one growing copy per step)."""
-        for c in _CHANNELS:
-            x = np.asarray(getattr(events, c), dtype=float)
-            if x.size:
-                x = x[(x >= t_lo) & (x <= t_hi)]
-                if x.size:
-                    self._buf[c].append(x)
+    def _collect(self, times, t_lo: float, t_hi: float) -> None:
+        """Keep the event times in [t_lo, t_hi]; per channel a list of per-step chunks,
+        joined once when the window closes (not one growing copy per step)."""
+        for chunks, x in zip(self._buf.values(), times):
+            if len(x):
+                kept = [v for v in x if t_lo <= v <= t_hi]
+                if kept:
+                    chunks.append(kept)
 
     def _window_times(self, channel: str) -> np.ndarray:
         """The event times collected so far in the window on ``channel`` (a new array)."""
-        return np.concatenate([np.empty(0)] + self._buf[channel])
+        return np.fromiter(itertools.chain.from_iterable(self._buf[channel]), dtype=float)
 
     def _close_window(self) -> None:
         k = self.iteration

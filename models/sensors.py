@@ -226,19 +226,6 @@ def _unit_hermite_inverse(alpha, beta, y):
     return 0.5 * (lo + hi) if np.ndim(y) else float(0.5 * (lo + hi)[0])
 
 
-def _unit_hermite_inverse_float(alpha, beta, y):
-    """`_unit_hermite_inverse` for Python floats (the streaming hot path): the same Newton
-    arithmetic, operation for operation, with a plain float convergence test."""
-    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
-    d3, d2 = 3.0 * c3, 2.0 * c2
-    s = y
-    for _ in range(_NEWTON_ITERATIONS):
-        s = s - (((c3 * s + c2) * s + alpha) * s - y) / ((d3 * s + d2) * s + alpha)
-    if abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14 and 0.0 <= s <= 1.0:
-        return s
-    return _unit_hermite_inverse(alpha, beta, y)
-
-
 def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
     """Times at which the Hermite-interpolated angle crosses offset + j pitch + errors[j mod M].
 
@@ -262,18 +249,43 @@ def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
     return t0[owner] + s * h
 
 
-def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
-    """The same for one sample interval (floats), as a list; the streaming hot path."""
-    times = []
+def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets):
+    """`_hermite_crossings` for one sample interval of Python floats (the streaming hot
+    path), for each (pitch, offset, errors, emax) of ``targets`` (channels of one shaft) a
+    list of times.
+
+    The same arithmetic as `_unit_hermite_inverse`, operation for operation, in floats:
+    Newton stops early only at a fixed point (an iteration that leaves s unchanged leaves
+    it unchanged for good), so the times are bit for bit those of the batch path; errors
+    is a tuple of floats here.
+    """
     dp, h = p1 - p0, t1 - t0
     alpha, beta = w0 * h / dp, w1 * h / dp
-    for j in range(math.floor((p0 - offset - emax) / pitch), math.floor((p1 - offset + emax) / pitch) + 1):
-        target = offset + j * pitch
-        if errors is not None:
-            target = target + errors[j % errors.size]
-        if p0 < target <= p1:
-            times.append(t0 + _unit_hermite_inverse_float(alpha, beta, (target - p0) / dp) * h)
-    return times
+    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
+    d3, d2 = 3.0 * c3, 2.0 * c2
+    out = []
+    for pitch, offset, errors, emax in targets:
+        times = []
+        j_lo = math.floor((p0 - offset - emax) / pitch)
+        j_hi = math.floor((p1 - offset + emax) / pitch)
+        for j in range(j_lo, j_hi + 1):
+            target = offset + j * pitch
+            if errors is not None:
+                target = target + errors[j % len(errors)]
+            if not p0 < target <= p1:
+                continue
+            y = (target - p0) / dp
+            s = y
+            for _ in range(_NEWTON_ITERATIONS):
+                s_next = s - (((c3 * s + c2) * s + alpha) * s - y) / ((d3 * s + d2) * s + alpha)
+                if s_next == s:
+                    break
+                s = s_next
+            if not (abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14 and 0.0 <= s <= 1.0):
+                s = _unit_hermite_inverse(alpha, beta, y)
+            times.append(t0 + s * h)
+        out.append(times)
+    return out
 
 
 def _check_samples(t0, t1, p0, p1, w0, w1, name):
@@ -335,6 +347,10 @@ class _Channels:
         ):
             emax = 0.0 if errors is None else float(np.max(np.abs(errors)))
             self.spec[c] = (shaft, pitch, offset, errors, emax)
+        # shaft -> its channels' (pitch, offset, errors as floats, emax) for step_times
+        self._step_targets = {shaft: [(pitch, offset, None if errors is None else tuple(errors.tolist()), emax)
+                                      for c, (sh, pitch, offset, errors, emax) in self.spec.items() if sh == shaft]
+                              for shaft in ("f", "g")}
         self._timer_true_hz = config.timer_hz * (1.0 + 1e-6 * config.timer_error_ppm)
 
     def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
@@ -356,26 +372,28 @@ class _Channels:
         return Events(*out)
 
     def encode_step(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
-        """`encode` for one sample interval of floats: the same arithmetic in Python floats
-        (bit-identical), numpy only for the jitter draws and the returned arrays."""
+        """`encode` for one sample interval of floats (bit-identical to the batch path)."""
+        return Events(*(np.array(x) for x in self.step_times(t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1)))
+
+    def step_times(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> list:
+        """The event times of one sample interval as four lists of floats (CHANNELS order):
+        the arithmetic of `encode` in Python floats, numpy only for the jitter draws."""
         if not (_samples_fit(t0, t1, f0, f1, wf0, wf1) and _samples_fit(t0, t1, g0, g1, wg0, wg1)):
             _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
             _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
+        fw, cam = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._step_targets["f"])
+        gen, idx = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._step_targets["g"])
+        out = [fw, gen, cam, idx]
         cfg = self.config
+        if cfg.ideal:
+            return out
         true_hz, phase, hz = self._timer_true_hz, cfg.timer_phase, cfg.timer_hz
-        out = []
-        for c in CHANNELS:
-            shaft, pitch, offset, errors, emax = self.spec[c]
-            if shaft == "f":
-                times = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, pitch, offset, errors, emax)
-            else:
-                times = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, pitch, offset, errors, emax)
-            if not cfg.ideal:
-                if cfg.jitter_s > 0:
-                    times = (np.array(times) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(times))).tolist()
-                times = [math.floor(x * true_hz + phase) / hz for x in times]
-            out.append(np.array(times))
-        return Events(*out)
+        for i, (c, times) in enumerate(zip(CHANNELS, out)):
+            if cfg.jitter_s > 0:
+                times = (np.array(times) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(times))).tolist()
+            if times:
+                out[i] = [math.floor(x * true_hz + phase) / hz for x in times]
+        return out
 
     def get_state(self):
         return {c: r.bit_generator.state for c, r in self.rng.items()}
@@ -405,24 +423,27 @@ class Encoder:
 
     def update(self, t: float, phi_f: float, w_f: float, phi_g: float, w_g: float) -> Events:
         """Events whose angles are crossed in (t_prev, t]; raises if a channel overflows its slots."""
+        return Events(*(np.array(x) for x in self.update_times(t, phi_f, w_f, phi_g, w_g)))
+
+    def update_times(self, t: float, phi_f: float, w_f: float, phi_g: float, w_g: float) -> list:
+        """`update` without the Events: the four channels' times as lists of floats
+        (CHANNELS order), for a caller that copies them on (the FMU's slots)."""
         t0, f0, wf0, g0, wg0 = self._last
         t, phi_f, w_f, phi_g, w_g = float(t), float(phi_f), float(w_f), float(phi_g), float(w_g)
         speed = max(w_f, w_g, wf0, wg0)
         if not speed < self._timer_speed_ok:        # near or past the limit: the exact check
             self.config.check_timer(speed, t)
-        events = self._channels.encode_step(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
+        times = self._channels.step_times(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
         slots = self.config.slots
-        if slots is not None:
-            for c in CHANNELS:
-                n = getattr(events, c).size
-                if n > slots:
-                    raise SimulationError(
-                        f"{c}: {n} events in the step ({t0:.9g}, {t:.9g}] s but only {slots} slots; "
-                        f"the step of {t - t0:.3g} s is too long for the speed (use a shorter step "
-                        f"or slots >= {n})"
-                    )
+        if slots is not None and max(map(len, times)) > slots:
+            c, n = next((c, len(x)) for c, x in zip(CHANNELS, times) if len(x) > slots)
+            raise SimulationError(
+                f"{c}: {n} events in the step ({t0:.9g}, {t:.9g}] s but only {slots} slots; "
+                f"the step of {t - t0:.3g} s is too long for the speed (use a shorter step "
+                f"or slots >= {n})"
+            )
         self._last = (t, phi_f, w_f, phi_g, w_g)
-        return events
+        return times
 
     def get_state(self) -> dict:
         return {"last": tuple(self._last), "rng": self._channels.get_state()}

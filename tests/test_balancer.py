@@ -227,3 +227,27 @@ def test_orders_law_drives_orders_down_decoupled():
     assert abs(g @ (bal.u - u0)) < 1e-9 * np.abs(g) @ np.abs(bal.u - u0)
     with pytest.raises(ModelError, match="orders"):
         BalancerConfig(law="orders", A=A, S_orders=S[1:3], orders=(0.5, 0.7))
+
+
+def test_update_times_from_lists_equals_update_from_events():
+    """The FMU's entry (four lists of times, u read from the balancer) runs the same
+    controller as update(t, Events): same u every step, same estimates."""
+    A = overlap_A()
+    cfg = BalancerConfig(law="full", mu=0.8, A=A, n_iterations=2, settle_cycles=1, average_cycles=2)
+    plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
+    plant_b = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
+    a = Balancer(SimpleNamespace(n_cyl=N), cfg, plant.u0, estimate=plant.estimate)
+    b = Balancer(SimpleNamespace(n_cyl=N), cfg, plant.u0, estimate=plant_b.estimate)
+    fields = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
+    t = 0.0
+    while a.state != "done":
+        ev = plant.events(t, t + H)
+        u = a.update(t + H, ev)
+        b.update_times(t + H, [getattr(ev, f).tolist() for f in fields])
+        t += H
+        plant.apply(t, u)
+        plant_b.apply(t, b.u)
+        np.testing.assert_array_equal(b.u, u)
+        assert b.state == a.state
+    np.testing.assert_array_equal(b.E_history_J, a.E_history_J)
+    assert plant_b.windows == plant.windows and len(plant.windows) == 3

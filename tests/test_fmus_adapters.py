@@ -114,6 +114,13 @@ def test_encoder_slot_overflow_names_the_channel():
         enc.do_step(0.02, 0.02)
 
 
+def test_balancer_event_count_beyond_the_slots_names_the_port():
+    bal = initialised(PowerBalanceBalancer(instance_name="b"), {"a": 1e7})
+    bal.set_integer(vrs(bal, ["gen_n"]), [9])
+    with pytest.raises(ModelError, match=r"gen_n: 9 events but 8 slots gen_t\[1..8\]"):
+        bal.do_step(0.0, 0.002)
+
+
 @pytest.mark.parametrize("params, message", [
     ({"strings": {"method": "newton"}}, r"method: must be one of \('diagonal', 'full', 'orders'\)"),
     ({"strings": {"engine": "w6l32"}}, r"engine: 'w6l32' has 6 cylinders but this FMU was built with 7"),

@@ -199,3 +199,21 @@ def test_state_round_trip_reproduces_the_events():
     a, b = Events.concatenate(first), Events.concatenate(again)
     np.testing.assert_array_equal(a.flywheel_s, b.flywheel_s)
     np.testing.assert_array_equal(a.generator_s, b.generator_s)
+
+
+def test_stream_with_mark_errors_equals_batch_and_update_times_equals_update():
+    """The streaming path (floats, Newton stopped at its fixed point) gives the batch
+    path's crossing times bit for bit (ideal sensors: no timer count hides a last-bit
+    difference); update_times gives update's times as lists."""
+    cfg = EncoderConfig(flywheel_mark_error_rad=random_mark_errors(40, 2e-3, 1),
+                        generator_mark_error_rad=random_mark_errors(120, 5e-4, 2), ideal=True)
+    t = np.arange(0, 1.0 + 1e-12, 4e-3)
+    traj = rippled(t, a=5e-3)
+    batch = encode_trajectory(cfg, t, *traj)
+    streamed = stream(cfg, t, *traj)
+    enc = Encoder(cfg, t[0], *(x[0] for x in traj))
+    lists = [enc.update_times(t[k], *(x[k] for x in traj)) for k in range(1, t.size)]
+    for i, c in enumerate(("flywheel_s", "generator_s", "cam_s", "generator_index_s")):
+        assert getattr(batch, c).size > 0
+        np.testing.assert_array_equal(getattr(streamed, c), getattr(batch, c))
+        assert [x for step in lists for x in step[i]] == getattr(batch, c).tolist()
