@@ -70,6 +70,8 @@ class PowerBalancePlant(Adapter):
                                 description="true indicated work of the latest completed cycle")
         self._vr_P = p("mean_power", "Real", "output", unit="W", description="mean engine power")
         self.finish_ports()
+        # the per-step copies in and out as slices (basic indexing, no index arrays)
+        self._sl_u, self._sl_shaft, self._sl_E = self.span(self._vr_u), self.span(self._vr_shaft), self.span(self._vr_E)
         self.plant = None
 
     def _build(self):
@@ -98,15 +100,14 @@ class PowerBalancePlant(Adapter):
         return tuple(faults)
 
     def _step(self, t, h):
-        self.plant.advance(h, self._reals[self._vr_u])
+        self.plant.advance(h, self._reals[self._sl_u])      # a view: the plant keeps no reference to it
         self._publish()
 
     def _publish(self):
-        pl = self.plant
-        self._reals[self._vr_shaft] = (pl.flywheel_angle, pl.flywheel_speed,
-                                       pl.generator_angle, pl.generator_speed)
-        self._reals[self._vr_E] = pl.indicated_work_J
-        self._reals[self._vr_P] = pl.mean_power_W
+        pl, r = self.plant, self._reals
+        r[self._sl_shaft] = (pl.flywheel_angle, pl.flywheel_speed, pl.generator_angle, pl.generator_speed)
+        r[self._sl_E] = pl.indicated_work_J
+        r[self._vr_P] = pl.mean_power_W
 
     # Plant.get_state/set_state are bit-exact (tests/test_plant.py); FaultyPlant keeps no
     # state of its own but the last applied injections, an output.

@@ -87,14 +87,14 @@ def _hold_weights(x, nodes):
 
 
 
-def _time_derivative(f, dt):
-    """``np.gradient(f, dt, axis=0)``: central differences inside, one-sided at the ends,
-    the same arithmetic without np.gradient's generic set-up (once per plant block)."""
-    out = np.empty_like(f)
-    out[1:-1] = (f[2:] - f[:-2]) / (2.0 * dt)
-    out[0] = (f[1] - f[0]) / dt
-    out[-1] = (f[-1] - f[-2]) / dt
-    return out
+def _shift_in_time(f, tau, dt):
+    """f <- f + tau df/dt in place, for samples f (time, ...) dt apart; df/dt as ``np.gradient``
+    (central differences inside, one-sided at the ends)."""
+    a = tau / dt
+    first, last = a * (f[1] - f[0]), a * (f[-1] - f[-2])
+    f[1:-1] += (0.5 * a) * (f[2:] - f[:-2])
+    f[0] += first
+    f[-1] += last
 
 
 class _Block:
@@ -533,7 +533,7 @@ class Plant:
             # are ahead of it now, tau = mean crank deviation / w_s (first order in tau)
             past = self._mem[mem_idx]
             tau = float((z0 - past[0]).view(float) @ self._r_mean) / self.w_s
-            past += tau * _time_derivative(past, dt)
+            _shift_in_time(past, tau, dt)
             np.multiply(P1, z0 - past[0], out=z[1:])
             z[1:] += past[1:]
             q = zf @ self._Rr_q
