@@ -555,9 +555,9 @@ class Plant:
                 for s in range(1, b.shape[0]):
                     term += b[s] * g[p0 + s:p0 + s + n_rows]
                 hold[r0:r1] = term
-            acc = np.cumsum(hold, axis=0)
-            acc += z0
-            np.multiply(P1, acc, out=z[1:])
+            hold[0] += z0
+            np.cumsum(hold, axis=0, out=hold)                     # z0 + sum_{j<k} hold_j
+            np.multiply(P1, hold, out=z[1:])
             y = zf @ Rr
             change = np.abs(y[:, nc:2 * nc] - v_c).max()
             if change < self.tol_speed:

@@ -203,13 +203,13 @@ def test_hold_weights_are_exact_integrals():
 
 
 def test_results_do_not_depend_on_the_call_pattern(stationary):
-    """2 ms calls served from 20 ms look-ahead blocks and 2 ms blocks agree to the discretisation
+    """2 and 4 ms calls served from 20 to 40 ms look-ahead blocks and 2 ms blocks agree to the discretisation
     error (the cubic hold is one-sided at block ends), also when the command changes mid-block
     (the block is solved again from the present); events are identical."""
     s = stationary.get_state()
     u1 = stationary.u_nominal_s * np.linspace(0.97, 1.03, E.n_cyl)
     runs = []
-    for block_s, h in ((0.02, E.cycle_s), (0.02, H), (H, H)):
+    for block_s, h in ((0.04, E.cycle_s), (0.04, H), (H, H), (0.03, 2 * H), (0.02, H)):
         p = Plant(E, 0.5, block_s=block_s)
         p.set_state(s)
         for k in range(int(round(E.cycle_s / h))):
@@ -220,3 +220,44 @@ def test_results_do_not_depend_on_the_call_pattern(stationary):
         assert np.max(np.abs(speeds - runs[1][0])) * RPM < 2e-4
         assert np.array_equal(fuel, runs[1][1]) and np.array_equal(work, runs[1][2])
     assert not np.array_equal(runs[0][1], runs[1][1])
+
+
+def test_blocks_cut_each_cycle_at_the_same_points(stationary):
+    """Blocks start at multiples of block_s from the start of each cycle, also when block_s does not
+    divide the cycle (30 ms: the last block of a cycle is 10 ms) and after a command change
+    mid-block, so that the cycle memory is cut where the present cycle is: stationary blocks
+    converge in one sweep (with the cuts drifting from cycle to cycle they needed about three)."""
+    p = Plant(E, 0.5, block_s=0.03)
+    p.set_state(stationary.get_state())
+    u = p.u_nominal_s
+    u1 = u * np.linspace(0.99, 1.01, E.n_cyl)
+    cycle_ns = round(E.cycle_s * 1e9)
+    allowed = {round(k * 0.03e9) for k in range(6)}
+    starts, sweeps = [], []
+    for k in range(int(round(4 * E.cycle_s / 4e-3))):
+        before = p._blk
+        p.advance(4e-3, u1 if k == 50 else u)          # one step with another command
+        if p._blk is not before:
+            starts.append((p._blk.t0_ns - stationary.get_state()["t_ns"]) % cycle_ns)
+            sweeps.append((p.t, p.last_sweeps))
+    # re-solved from the present when the command changes (t = 40 ms in the cycle) and back (44 ms)
+    assert set(starts) == allowed | {40_000_000, 44_000_000}
+    late = [n for t, n in sweeps if t > stationary.t + 3 * E.cycle_s]
+    assert late and max(late) == 1
+
+
+def test_shaft_outputs_are_the_state_of_flywheel_and_generator(stationary):
+    """The four ports read every step equal `angles` / `speeds` at those masses, served from a block
+    and rebuilt from the modal state alone."""
+    p = Plant(E, 0.5)
+    p.set_state(stationary.get_state())
+    f, g = E.flywheel_index, E.generator_index
+    for h in (4e-3, 4e-3, 1e-4):
+        p.advance(h, p.u_nominal_s)
+        got = [p.flywheel_angle, p.flywheel_speed, p.generator_angle, p.generator_speed]
+        assert got == pytest.approx([p.angles[f], p.speeds[f], p.angles[g], p.speeds[g]], rel=0, abs=1e-9)
+    s = p.get_state()
+    del s["z"]                                            # no block: from x, v
+    q = Plant(E, 0.5)
+    q.set_state(s)
+    assert [q.flywheel_angle, q.flywheel_speed, q.generator_angle, q.generator_speed] == pytest.approx(got, abs=1e-9)
