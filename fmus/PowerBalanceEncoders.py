@@ -87,11 +87,12 @@ class PowerBalanceEncoders(Adapter):
                                         variability="discrete", unit="s",
                                         description=f"times of the {what} in the last step")
         self.finish_ports()
+        self._in = self.span(self._vr_in)
         # <ch>_n, <ch>_t[1..S] channel after channel: one block of value references
         self._block = self.span([vr for ch in CHANNELS for vr in (self._vr_n[ch], *self._vr_t[ch])])
         self._counts = slice(self._block.start, self._block.stop, self.slots + 1)
-        self._zeros = [0.0] * self.slots
-        self._empty_row = [0.0] * (self.slots + 1)
+        self._starts = [1 + k * (self.slots + 1) for k in range(len(CHANNELS))]   # first time in the block
+        self._empty_block = [0.0] * (self._block.stop - self._block.start)
         self.encoder = None
 
     def _build(self):
@@ -135,7 +136,7 @@ class PowerBalanceEncoders(Adapter):
 
     def _step(self, t, h):
         ts = t + h if self.at_end else t
-        x = self._reals[self._vr_in].tolist()
+        x = self._reals[self._in].tolist()
         if self.encoder is None:
             self.encoder = self._new_encoder(ts, x)
             self._publish(None)
@@ -155,15 +156,13 @@ class PowerBalanceEncoders(Adapter):
         """Counts and slot times of the step (``times``: per channel, CHANNELS order;
         None: no events); unused slots 0. The ports of all channels are one block of value
         references, count first, so the block is written at once."""
-        block, counts = self._block, self._counts
-        if times is None:
-            times = ([],) * len(CHANNELS)
-        row = []
-        for x in times:
-            n = len(x)
-            row += [0.0, *x, *self._zeros[n:]] if n else self._empty_row
-        self._reals[block] = row
-        self._ints[counts] = [len(x) for x in times]
+        row = self._empty_block.copy()
+        if times is not None:
+            for start, x in zip(self._starts, times):
+                if len(x):
+                    row[start:start + len(x)] = x
+        self._reals[self._block] = row
+        self._ints[self._counts] = [0] * len(CHANNELS) if times is None else [len(x) for x in times]
 
     def _save_model(self):
         return None if self.encoder is None else self.encoder.get_state()

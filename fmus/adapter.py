@@ -125,13 +125,18 @@ def fmi_entry(method):
         try:
             return method(self, *args)
         except Exception:
-            if self._hosted:
-                for obj in (self, type(self), self.log_queue):
-                    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+            _keep_alive(self)
             raise
         finally:
             self._in_entry = False
     return call
+
+
+def _keep_alive(adapter):
+    """The extra references of `fmi_entry` for an exception on its way to the C layer."""
+    if adapter._hosted:
+        for obj in (adapter, type(adapter), adapter.log_queue):
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
 
 class Adapter(Fmi2Slave):
@@ -361,15 +366,20 @@ class Adapter(Fmi2Slave):
             raise ModelError(f"{type(self).__name__} '{self.instance_name}': {exc}") from None
         self._dirty = False
 
-    @fmi_entry
     def do_step(self, current_time, step_size):
-        if not self._initialised:
-            raise ModelError(f"{type(self).__name__}: doStep before exitInitializationMode")
-        if not (step_size > 0 and abs(current_time - self._t) <= 1e-6 * step_size):
-            raise ModelError(f"doStep: current_time = {current_time!r}, step_size = {step_size!r}; "
-                             f"expected current_time = {self._t!r} (the end of the previous step) "
-                             "and step_size > 0")
-        self._step(current_time, step_size)
+        # an `fmi_entry` written out (once per step and FMU, the wrapper's call costs):
+        # no adapter's _step calls another entry point
+        try:
+            if not self._initialised:
+                raise ModelError(f"{type(self).__name__}: doStep before exitInitializationMode")
+            if not (step_size > 0 and abs(current_time - self._t) <= 1e-6 * step_size):
+                raise ModelError(f"doStep: current_time = {current_time!r}, step_size = {step_size!r}; "
+                                 f"expected current_time = {self._t!r} (the end of the previous step) "
+                                 "and step_size > 0")
+            self._step(current_time, step_size)
+        except Exception:
+            _keep_alive(self)
+            raise
         self._t = current_time + step_size
         return True
 

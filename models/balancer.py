@@ -28,8 +28,8 @@ deterministic: the same events give the same u.
 
 from __future__ import annotations
 
-import itertools
 import math
+from array import array
 from dataclasses import dataclass
 from typing import Callable
 
@@ -143,6 +143,11 @@ def harmonic_index(orders, available: int) -> np.ndarray:
 
 
 
+def _empty_buffers() -> dict:
+    """Per channel an empty buffer of the window's event times (C doubles)."""
+    return {c: array("d") for c in _CHANNELS}
+
+
 class Balancer:
     """Streaming power balancer (see the module docstring for the state machine).
 
@@ -198,7 +203,7 @@ class Balancer:
         self.discarded: list = []            # (k, start [s], end [s], reason) per discarded window
         self.saturated = np.zeros(n, dtype=bool)               # held: no response or at a limit
         self.saturated_history = np.zeros((n_rec, n), dtype=bool)   # by update k
-        self._buf = {c: [] for c in _CHANNELS}
+        self._buf = _empty_buffers()
 
     # ------------------------------------------------------------------ state save/restore
     _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
@@ -222,7 +227,7 @@ class Balancer:
             setattr(self, k, s[k])
         for k in self._ARRAYS:
             setattr(self, k, np.array(s[k], copy=True))
-        self._buf = {c: [np.array(s["buf_" + c], dtype=float, copy=True)] for c in _CHANNELS}
+        self._buf = {c: array("d", np.asarray(s["buf_" + c], dtype=float).tobytes()) for c in _CHANNELS}
         self.discarded = list(s.get("discarded", ()))
 
     # ------------------------------------------------------------------ streaming
@@ -267,22 +272,20 @@ class Balancer:
             self.state = "measuring"
             self.cycles = 0
             self.window_start_s = tc
-            self._buf = {c: [] for c in _CHANNELS}
+            self._buf = _empty_buffers()
         elif self.state == "measuring" and self.cycles == self.config.average_cycles:
             self.close_at_s = tc + self.config.close_margin * self.cycle_period_s
 
     def _collect(self, times, t_lo: float, t_hi: float) -> None:
-        """Keep the event times in [t_lo, t_hi]; per channel a list of per-step chunks,
-        joined once when the window closes (not one growing copy per step)."""
-        for chunks, x in zip(self._buf.values(), times):
+        """Keep the event times in [t_lo, t_hi], appended to the channels' buffers of C
+        doubles (no growing numpy copy per step, no Python float kept per event)."""
+        for buf, x in zip(self._buf.values(), times):
             if len(x):
-                kept = [v for v in x if t_lo <= v <= t_hi]
-                if kept:
-                    chunks.append(kept)
+                buf.extend([v for v in x if t_lo <= v <= t_hi])
 
     def _window_times(self, channel: str) -> np.ndarray:
         """The event times collected so far in the window on ``channel`` (a new array)."""
-        return np.fromiter(itertools.chain.from_iterable(self._buf[channel]), dtype=float)
+        return np.array(self._buf[channel], dtype=float)
 
     def _close_window(self) -> None:
         k = self.iteration
@@ -300,7 +303,7 @@ class Balancer:
         if self.torque_orders.shape[1] != M.size:
             self.torque_orders = np.full((self.E_history_J.shape[0], M.size), np.nan + 0j)
         self.torque_orders[k] = M
-        self._buf = {c: [] for c in _CHANNELS}
+        self._buf = _empty_buffers()
         self.cycles = 0
         self.close_at_s = np.nan
         if k == self.config.n_iterations:
@@ -342,7 +345,7 @@ class Balancer:
             return False
         self.discarded.append((k, float(self.window_start_s), float(self.close_at_s),
                                "; ".join(problems)))
-        self._buf = {c: [] for c in _CHANNELS}
+        self._buf = _empty_buffers()
         self.cycles = 0
         self.close_at_s = np.nan
         self.state = "settling"

@@ -249,41 +249,55 @@ def _hermite_crossings(t0, t1, p0, p1, w0, w1, pitch, offset, errors, emax):
     return t0[owner] + s * h
 
 
-def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets):
+def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets, timer):
     """`_hermite_crossings` for one sample interval of Python floats (the streaming hot
-    path), for each (pitch, offset, errors, emax) of ``targets`` (channels of one shaft) a
-    list of times.
+    path): for each (pitch, offset, errors, emax) of ``targets`` (the channels of one shaft)
+    a list of times, quantised as in `_Channels.encode` if ``timer`` = (true frequency [Hz],
+    phase [counts], nominal frequency [Hz]) is given; None if the samples fail
+    `_check_samples` (the caller raises its error).
 
-    The same arithmetic as `_unit_hermite_inverse`, operation for operation, in floats:
-    Newton stops early only at a fixed point (an iteration that leaves s unchanged leaves
-    it unchanged for good), so the times are bit for bit those of the batch path; errors
-    is a tuple of floats here.
+    The same arithmetic as `_check_samples`, `_unit_hermite_inverse` and the quantisation,
+    operation for operation, in floats: Newton stops early only at a fixed point (an
+    iteration that leaves s unchanged leaves it unchanged for good) and reuses that
+    iteration's residual, so the times are bit for bit those of the batch path; errors is
+    a tuple of floats here.
     """
+    if not (t1 > t0 and w0 > 0 and w1 > 0 and p1 > p0 and abs(p1) < math.inf and abs(w1) < math.inf):
+        return None
     dp, h = p1 - p0, t1 - t0
     alpha, beta = w0 * h / dp, w1 * h / dp
     c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
+    if c3 > 0 and c2 < 0 and -c2 < 3.0 * c3 and 3.0 * c3 * alpha - c2 * c2 <= 0:
+        return None
     d3, d2 = 3.0 * c3, 2.0 * c2
+    true_hz, phase, hz = timer or (None, None, None)
     out = []
     for pitch, offset, errors, emax in targets:
         times = []
-        j_lo = math.floor((p0 - offset - emax) / pitch)
-        j_hi = math.floor((p1 - offset + emax) / pitch)
-        for j in range(j_lo, j_hi + 1):
+        j, j_end = math.floor((p0 - offset - emax) / pitch), math.floor((p1 - offset + emax) / pitch)
+        while j <= j_end:
             target = offset + j * pitch
             if errors is not None:
                 target = target + errors[j % len(errors)]
+            j += 1
             if not p0 < target <= p1:
                 continue
             y = (target - p0) / dp
             s = y
             for _ in range(_NEWTON_ITERATIONS):
-                s_next = s - (((c3 * s + c2) * s + alpha) * s - y) / ((d3 * s + d2) * s + alpha)
+                r = ((c3 * s + c2) * s + alpha) * s - y
+                s_next = s - r / ((d3 * s + d2) * s + alpha)
                 if s_next == s:
                     break
                 s = s_next
-            if not (abs(((c3 * s + c2) * s + alpha) * s - y) <= 1e-14 and 0.0 <= s <= 1.0):
+            else:
+                r = ((c3 * s + c2) * s + alpha) * s - y
+            if not (abs(r) <= 1e-14 and 0.0 <= s <= 1.0):
                 s = _unit_hermite_inverse(alpha, beta, y)
-            times.append(t0 + s * h)
+            if true_hz is None:
+                times.append(t0 + s * h)
+            else:
+                times.append(math.floor((t0 + s * h) * true_hz + phase) / hz)
         out.append(times)
     return out
 
@@ -319,16 +333,6 @@ def _check_samples(t0, t1, p0, p1, w0, w1, name):
         )
 
 
-def _samples_fit(t0, t1, p0, p1, w0, w1) -> bool:
-    """Whether `_check_samples` passes for one sample interval (floats, no numpy)."""
-    if not (t1 > t0 and w0 > 0 and w1 > 0 and p1 > p0 and abs(p1) < math.inf and abs(w1) < math.inf):
-        return False
-    dp, h = p1 - p0, t1 - t0
-    alpha, beta = w0 * h / dp, w1 * h / dp
-    c3, c2 = alpha + beta - 2.0, 3.0 - 2.0 * alpha - beta
-    return not (c3 > 0 and c2 < 0 and -c2 < 3.0 * c3 and 3.0 * c3 * alpha - c2 * c2 <= 0)
-
-
 class _Channels:
     """Per-channel event generation shared by the streaming and the batch encoder."""
 
@@ -352,6 +356,7 @@ class _Channels:
                                       for c, (sh, pitch, offset, errors, emax) in self.spec.items() if sh == shaft]
                               for shaft in ("f", "g")}
         self._timer_true_hz = config.timer_hz * (1.0 + 1e-6 * config.timer_error_ppm)
+        self._timer = (self._timer_true_hz, config.timer_phase, config.timer_hz)
 
     def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
         """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
@@ -378,21 +383,20 @@ class _Channels:
     def step_times(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> list:
         """The event times of one sample interval as four lists of floats (CHANNELS order):
         the arithmetic of `encode` in Python floats, numpy only for the jitter draws."""
-        if not (_samples_fit(t0, t1, f0, f1, wf0, wf1) and _samples_fit(t0, t1, g0, g1, wg0, wg1)):
+        cfg = self.config
+        jitter = not cfg.ideal and cfg.jitter_s > 0
+        timer = None if cfg.ideal or jitter else self._timer
+        f = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._step_targets["f"], timer)
+        g = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._step_targets["g"], timer)
+        if f is None or g is None:
             _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
             _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
-        fw, cam = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._step_targets["f"])
-        gen, idx = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._step_targets["g"])
-        out = [fw, gen, cam, idx]
-        cfg = self.config
-        if cfg.ideal:
-            return out
-        true_hz, phase, hz = self._timer_true_hz, cfg.timer_phase, cfg.timer_hz
-        for i, (c, times) in enumerate(zip(CHANNELS, out)):
-            if cfg.jitter_s > 0:
-                times = (np.array(times) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(times))).tolist()
-            if times:
-                out[i] = [math.floor(x * true_hz + phase) / hz for x in times]
+        out = [f[0], g[0], f[1], g[1]]
+        if jitter:
+            true_hz, phase, hz = self._timer
+            for i, c in enumerate(CHANNELS):
+                x = (np.array(out[i]) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(out[i]))).tolist()
+                out[i] = [math.floor(v * true_hz + phase) / hz for v in x]
         return out
 
     def get_state(self):

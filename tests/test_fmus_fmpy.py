@@ -175,7 +175,7 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
-        from tests.conftest_fmus import Slave
+        from tests.conftest_fmus import Slave, shaft_trajectory
         for k in range(3):
             for name, params in (("PowerBalanceBalancer", {{"method": "x"}}),
                                  ("PowerBalancePlant", {{"engine": "w6l32"}})):
@@ -185,6 +185,15 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
                 except FMICallException:
                     s.fmu.freeInstance()
                 gc.collect()
+            s = Slave({str(built_fmus["PowerBalanceEncoders"])!r}, f"overflow{{k}}")   # fails in doStep
+            s.initialise()
+            for t in (0.0, 0.02):
+                s.set_values(dict(zip({SHAFT!r}, shaft_trajectory(t))))
+                try:
+                    s.step(0.02)
+                except FMICallException:
+                    s.fmu.freeInstance()
+            gc.collect()
         ok = Slave({str(built_fmus["PowerBalancePlant"])!r}, "ok")
         ok.initialise()
         ok.step(0.002)
