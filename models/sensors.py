@@ -351,12 +351,15 @@ class _Channels:
         ):
             emax = 0.0 if errors is None else float(np.max(np.abs(errors)))
             self.spec[c] = (shaft, pitch, offset, errors, emax)
-        # shaft -> its channels' (pitch, offset, errors as floats, emax) for step_times
-        self._step_targets = {shaft: [(pitch, offset, None if errors is None else tuple(errors.tolist()), emax)
-                                      for c, (sh, pitch, offset, errors, emax) in self.spec.items() if sh == shaft]
-                              for shaft in ("f", "g")}
         self._timer_true_hz = config.timer_hz * (1.0 + 1e-6 * config.timer_error_ppm)
+        # for step_times: per shaft its channels' (pitch, offset, errors as floats, emax);
+        # the timer quantises in the crossing loop unless jitter comes first
+        fw, gen, cam, idx = ((pitch, offset, None if errors is None else tuple(errors.tolist()), emax)
+                             for _, pitch, offset, errors, emax in self.spec.values())
+        self._targets_f, self._targets_g = (fw, cam), (gen, idx)
         self._timer = (self._timer_true_hz, config.timer_phase, config.timer_hz)
+        self._jitter = not config.ideal and config.jitter_s > 0
+        self._step_timer = None if config.ideal or self._jitter else self._timer
 
     def encode(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
         """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
@@ -383,19 +386,16 @@ class _Channels:
     def step_times(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> list:
         """The event times of one sample interval as four lists of floats (CHANNELS order):
         the arithmetic of `encode` in Python floats, numpy only for the jitter draws."""
-        cfg = self.config
-        jitter = not cfg.ideal and cfg.jitter_s > 0
-        timer = None if cfg.ideal or jitter else self._timer
-        f = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._step_targets["f"], timer)
-        g = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._step_targets["g"], timer)
+        f = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._targets_f, self._step_timer)
+        g = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._targets_g, self._step_timer)
         if f is None or g is None:
             _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
             _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
         out = [f[0], g[0], f[1], g[1]]
-        if jitter:
+        if self._jitter:
             true_hz, phase, hz = self._timer
             for i, c in enumerate(CHANNELS):
-                x = (np.array(out[i]) + self.rng[c].normal(0.0, cfg.jitter_s, size=len(out[i]))).tolist()
+                x = (np.array(out[i]) + self.rng[c].normal(0.0, self.config.jitter_s, size=len(out[i]))).tolist()
                 out[i] = [math.floor(v * true_hz + phase) / hz for v in x]
         return out
 
