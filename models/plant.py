@@ -32,8 +32,13 @@ expansion stroke ends (theta_n = pi); the rest of the cycle does not depend on t
 Co-simulation steps: `advance(h)` with h a multiple of the internal step solves blocks
 of `block_s` ahead with the latest injection command and serves the following calls from
 that block while the command for the latches still ahead in it is unchanged (otherwise
-the block is solved again from the present). Every output is the state at the present
-time; results depend on the call pattern only through the discretisation error.
+the block is solved again from the present, up to the next regular cut). Blocks are cut
+at the same points of every cycle (multiples of block_s from its start), those of the
+cycle memory: the one-sided hold at a block's ends then matches the remembered cycle, and
+a stationary block converges in one sweep (with cuts drifting from cycle to cycle, e.g.
+30 ms blocks before, the guess was off by that discretisation difference: ~3 sweeps).
+Every output is the state at the present time; results depend on the call pattern only
+through the discretisation error.
 
 Angles follow docs/architecture.md: phi_f = 0 (mod 4 pi) is cylinder 1's firing TDC and
 the run starts there (within 1e-6 rad), the flywheel turns 4 pi per cycle, generator angle
