@@ -24,6 +24,7 @@ from models.errors import ModelError, SimulationError
 
 CHANNELS = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
 _NEWTON_ITERATIONS = 6
+_NEWTON_STEPS = range(_NEWTON_ITERATIONS)   # iterated per event on the streaming path
 
 
 @dataclass(frozen=True)
@@ -284,7 +285,7 @@ def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets, timer):
                 continue
             y = (target - p0) / dp
             s = y
-            for _ in range(_NEWTON_ITERATIONS):
+            for _ in _NEWTON_STEPS:
                 r = ((c3 * s + c2) * s + alpha) * s - y
                 s_next = s - r / ((d3 * s + d2) * s + alpha)
                 if s_next == s:
