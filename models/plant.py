@@ -111,10 +111,10 @@ class _Block:
 
 class _Layout:
     """What a block needs that depends only on its position in the cycle, its steps and phi_grid0:
-    event indices (`Plant._event_index`), the masks of the events passed at each distinct event
-    index, the table positions of the nominal crank angles and the cycle-memory indices."""
+    event indices (`Plant._event_index`), the latches and reports passed at each distinct event
+    index (rows), the table positions of the nominal crank angles and the cycle-memory indices."""
 
-    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "masks", "ubase", "mem_idx")
+    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "latched", "reported", "ubase", "mem_idx")
 
 
 class Plant:
@@ -187,14 +187,15 @@ class Plant:
         g, fw = e.generator_index, e.flywheel_index
         kc = np.hstack([sm.K[cr], sm.C[cr]])
         # rows read per sweep: crank x, crank v, (K x + C v) at the cranks, generator x and v,
-        # flywheel x and v (the last four are the outputs read every communication step).
+        # flywheel x and v (these four are the outputs read every communication step), grid torque.
         # Arrays are time-major, (step, row); complex products as real matrix products on the
         # interleaved (re, im) view: g = f @ W (complex g), y = Re(z @ R^T) = z.view(float) @ Rr.
-        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g, fw, n + fw]]])
+        grid = e.grid_stiffness_Nm_rad * self._V[g] + e.grid_damping_Nms_rad * self._V[n + g]
+        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g, fw, n + fw]], grid])
         self._Rr = np.empty((2 * R.shape[1], R.shape[0]))
         self._Rr[0::2], self._Rr[1::2] = R.real.T, -R.imag.T
         self._Rr_q = np.ascontiguousarray(self._Rr[:, :3 * nc])      # the sweep's unknowns
-        self._Rr_out = np.ascontiguousarray(self._Rr[:, 3 * nc:])    # xg, vg, xf, vf
+        self._Rr_out = np.ascontiguousarray(self._Rr[:, 3 * nc:3 * nc + 4])    # xg, vg, xf, vf
         self._r_mean = self._Rr[:, :nc].mean(axis=1)                  # mean crank deviation
         self._W = np.empty((nc, 2 * Wc.shape[0]))
         self._W[:, 0::2], self._W[:, 1::2] = Wc.real.T, Wc.imag.T
@@ -481,7 +482,8 @@ class Plant:
         lay.latch_k, lay.report_k = self._event_index(t0, dt, m)
         lay.latch_in = lay.latch_k <= m
         lay.event_k = sorted(set(lay.latch_k.tolist() + lay.report_k.tolist()) - {m + 1})
-        lay.masks = [(lay.latch_k <= k, lay.report_k <= k) for k in lay.event_k]
+        passed = np.array(lay.event_k, dtype=np.intp)[:, None]
+        lay.latched, lay.reported = lay.latch_k <= passed, lay.report_k <= passed
         # table position of the nominal crank angles plus phi_grid0; the sweep adds x_c
         th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
         lay.ubase = (th0 + self.w_s * (dt * np.arange(m + 1))[:, None]) * self._inv_dth + self._u_lo
@@ -517,13 +519,12 @@ class Plant:
         work_block = tab.work_motored_J + fuel * tab.work_comb_J_per_kg
         # fuel and work after each distinct event index of the block (index 0: before any)
         blk.fuel_seg, blk.work_seg = [fuel_start], [work_start]
-        for latched, reported in lay.masks:
-            blk.fuel_seg.append(np.where(latched, fuel, fuel_start))
-            blk.work_seg.append(np.where(reported, work_block, work_start))
+        if lay.event_k:
+            blk.fuel_seg += list(np.where(lay.latched, fuel, fuel_start))
+            blk.work_seg += list(np.where(lay.reported, work_block, work_start))
         Rr = self._Rr
-        y0 = z0.view(float) @ Rr
-        if not np.isfinite(y0).all():
-            self._fail(np.array([t0]), y0[None, :], "state at the start of the step")
+        if not np.isfinite(z0).all():
+            self._fail(np.array([t0]), (z0.view(float) @ Rr)[None, :], "state at the start of the step")
         ubase = lay.ubase
         inv = self._inv_dth
         # first guess: the modal trajectory one cycle earlier plus the free response of the
@@ -543,6 +544,7 @@ class Plant:
             z[1:] += past[1:]
             q = zf @ self._Rr_q
         else:
+            y0 = z0.view(float) @ Rr
             q = np.repeat(y0[None, :nc3], m + 1, axis=0)
             q[:, :nc] += tk[:, None] * y0[nc:2 * nc]
         hold = np.empty((m, z0.size), dtype=complex)
@@ -578,14 +580,14 @@ class Plant:
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
-        blk.y_out = y[:, nc3:]
+        blk.y_out = y[:, nc3:nc3 + 4]
         blk.mem_idx = mem_idx
         # energy into the grid (trapezoid over the block) and the cycle mean power
-        xg, vg = y[:, nc3], y[:, nc3 + 1]
-        p_grid = (self._grid_K * xg + self._grid_C * vg) * (self.w_s + vg)
+        p_grid = y[:, nc3 + 4] * (self.w_s + y[:, nc3 + 1])
         cum = np.empty(m + 1)
         cum[0] = 0.0
-        np.cumsum(0.5 * dt * (p_grid[1:] + p_grid[:-1]), out=cum[1:])
+        np.cumsum(p_grid[1:] + p_grid[:-1], out=cum[1:])
+        cum *= 0.5 * dt
         blk.cum = cum.tolist()
         cyc = e.cycle_s
         t1 = t0 + tk[-1]
