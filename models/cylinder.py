@@ -78,14 +78,13 @@ def wiebe(theta, e: EngineData):
     theta = np.asarray(theta, dtype=float)
     a = e.wiebe_a
     norm = 1.0 - math.exp(-a)
-    x = np.zeros_like(theta)
-    dx = np.zeros_like(theta)
+    x = dx = 0.0                 # ufuncs only (no np.clip, zeros_like): cheap on the scalars of solve_ivp
     for f, d, w, m in zip(e.wiebe_fraction, e.wiebe_delay_rad, e.wiebe_duration_rad, e.wiebe_shape):
-        tau = np.clip((theta - e.soc_rad - d) / w, 0.0, 1.0)
+        tau = np.minimum(np.maximum((theta - e.soc_rad - d) / w, 0.0), 1.0)
         ex = np.exp(-a * tau ** (m + 1.0))
-        x += f * (1.0 - ex) / norm
+        x = x + f * (1.0 - ex) / norm
         inside = (tau > 0.0) & (tau < 1.0)
-        dx += np.where(inside, f * a * (m + 1.0) * tau**m * ex / (norm * w), 0.0)
+        dx = dx + np.where(inside, f * a * (m + 1.0) * tau**m * ex / (norm * w), 0.0)
     return x, dx
 
 
