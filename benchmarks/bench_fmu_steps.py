@@ -1,14 +1,16 @@
 """Python time per communication step inside each FMU during the default co-simulation.
 
-    python benchmarks/bench_fmu_steps.py [--seconds 20] [--save out.npz] [--compare out.npz]
+    python benchmarks/bench_fmu_steps.py [--seconds 120] [--save out.npz] [--compare out.npz]
 
 Runs the default case (the three FMUs of fmus/build.py, Gauss-Seidel, 4 ms step, as in
-benchmarks/bench_master.py) for --seconds of simulated time with the adapters' do_step,
+benchmarks/bench_master.py) until the balancer is done (at most --seconds of simulated
+time) with the adapters' do_step,
 get_real, set_real, get_integer and set_integer wrapped in time.perf_counter
 accumulators per FMU class (the FMUs import fmus.adapter from this interpreter), and
 prints the mean time per step of each, initialisation excluded, less the wrapper's own
-cost (measured on an empty method). This is the FMUs' own
-work that every master pays, not the master's overhead.
+cost (measured on an empty method; printed, add it back per call to compare with
+figures taken without that correction). This is the FMUs' own work that every master
+pays, not the master's overhead; a shared machine's load adds to it (run it twice).
 
 --save writes every recorded output of the run (balancer E, u, state and all encoder
 slots) to an .npz; --compare checks a later run against such a file bit for bit.
