@@ -124,17 +124,19 @@ def fmi_entry(method):
         self._in_entry = True
         try:
             return method(self, *args)
-        except Exception:
-            _keep_alive(self)
+        except BaseException as exc:         # KeyboardInterrupt too (a second SIGINT/SIGTERM)
+            _keep_alive(self, exc)
             raise
         finally:
             self._in_entry = False
     return call
 
 
-def _keep_alive(adapter):
-    """The extra references of `fmi_entry` for an exception on its way to the C layer."""
-    if adapter._hosted:
+def _keep_alive(adapter, exc):
+    """The extra references of `fmi_entry` for the exception `exc` on its way to the C
+    layer: once per exception, however many guarded frames it leaves."""
+    if adapter._hosted and not getattr(exc, "_powerbalance_kept", False):
+        exc._powerbalance_kept = True
         for obj in (adapter, type(adapter), adapter.log_queue):
             ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
@@ -269,31 +271,48 @@ class Adapter(Fmi2Slave):
     # consecutive) into the value array, no type or causality check and no numpy array
     # built per call. Any other call takes the checked path, which fills the cache.
 
+    # (the `fmi_entry` guard written out: a try costs nothing until it catches)
     def get_real(self, vrs):
-        index = self._get_index["Real"].get(tuple(vrs)) if self._initialised else None
-        if index is None:
-            return self._get_checked(vrs, "Real")
-        return self._reals[index].tolist()
+        try:
+            index = self._get_index["Real"].get(tuple(vrs)) if self._initialised else None
+            if index is None:
+                return self._get_checked(vrs, "Real")
+            return self._reals[index].tolist()
+        except BaseException as exc:
+            _keep_alive(self, exc)
+            raise
 
     def set_real(self, vrs, values):
-        index = self._set_index["Real"].get(tuple(vrs)) if self._initialised else None
-        if index is None:
-            self._set_checked(vrs, values, "Real")
-        else:
-            self._reals[index] = values
+        try:
+            index = self._set_index["Real"].get(tuple(vrs)) if self._initialised else None
+            if index is None:
+                self._set_checked(vrs, values, "Real")
+            else:
+                self._reals[index] = values
+        except BaseException as exc:
+            _keep_alive(self, exc)
+            raise
 
     def get_integer(self, vrs):
-        index = self._get_index["Integer"].get(tuple(vrs)) if self._initialised else None
-        if index is None:
-            return self._get_checked(vrs, "Integer")
-        return self._ints[index].tolist()
+        try:
+            index = self._get_index["Integer"].get(tuple(vrs)) if self._initialised else None
+            if index is None:
+                return self._get_checked(vrs, "Integer")
+            return self._ints[index].tolist()
+        except BaseException as exc:
+            _keep_alive(self, exc)
+            raise
 
     def set_integer(self, vrs, values):
-        index = self._set_index["Integer"].get(tuple(vrs)) if self._initialised else None
-        if index is None:
-            self._set_checked(vrs, values, "Integer")
-        else:
-            self._ints[index] = values
+        try:
+            index = self._set_index["Integer"].get(tuple(vrs)) if self._initialised else None
+            if index is None:
+                self._set_checked(vrs, values, "Integer")
+            else:
+                self._ints[index] = values
+        except BaseException as exc:
+            _keep_alive(self, exc)
+            raise
 
     @fmi_entry
     def _get_checked(self, vrs, type_):
@@ -377,8 +396,8 @@ class Adapter(Fmi2Slave):
                                  f"expected current_time = {self._t!r} (the end of the previous step) "
                                  "and step_size > 0")
             self._step(current_time, step_size)
-        except Exception:
-            _keep_alive(self)
+        except BaseException as exc:
+            _keep_alive(self, exc)
             raise
         self._t = current_time + step_size
         return True

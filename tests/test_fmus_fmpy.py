@@ -207,6 +207,61 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
 
 
+
+def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
+    """A second SIGINT/SIGTERM raises KeyboardInterrupt wherever Python runs, also inside a
+    Python FMU's doStep or its getReal fast path (orchestrator.signals): pythonfmu turns it
+    into fmi2Fatal and releases the instance twice, as after any exception; the guard must
+    take its extra references for it too, or the host dies later."""
+    import subprocess
+    import sys
+    import textwrap
+    from fmus.build import FMUS_DIR
+    script = textwrap.dedent(f"""
+        import gc
+        from fmpy.fmi1 import FMICallException
+        import models.plant
+        from tests.conftest_fmus import Slave
+
+        class Interrupting:
+            def __getitem__(self, index):
+                raise KeyboardInterrupt("second signal")
+
+        def interrupted(self, h, u):
+            raise KeyboardInterrupt("second signal")
+
+        for k in range(3):
+            s = Slave({str(built_fmus["PowerBalancePlant"])!r}, f"get{{k}}")
+            s.initialise()
+            s.step(0.004)
+            instance = next(o for o in gc.get_objects()
+                            if type(o).__name__ == "PowerBalancePlant" and o.instance_name == f"get{{k}}")
+            instance._reals = Interrupting()          # the getReal fast path raises
+            try:
+                s.real(["flywheel_angle"])
+                raise SystemExit("getReal did not fail")
+            except FMICallException:
+                s.fmu.freeInstance()
+            del instance
+            gc.collect()
+            s = Slave({str(built_fmus["PowerBalancePlant"])!r}, f"step{{k}}")
+            s.initialise()
+            advance, models.plant.Plant.advance = models.plant.Plant.advance, interrupted
+            try:
+                s.step(0.004)
+                raise SystemExit("doStep did not fail")
+            except FMICallException:
+                s.fmu.freeInstance()
+            models.plant.Plant.advance = advance
+            gc.collect()
+        import hypothesis, scipy.optimize, email.mime.text  # imports after the failures
+        gc.collect()
+        print("survived")
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=FMUS_DIR.parent, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
+
 def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(built_fmus):
     """Plant, then encoders, then balancer, each fed its predecessor's outputs at t + h
     (``inputs_at_step_end`` on encoders and balancer): the same per-step calls as
