@@ -26,6 +26,7 @@ same way.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import logging
 import math
 import os
@@ -133,13 +134,26 @@ class Slave:
         self.initialized = False
         self.fatal = False  # returned fmi2Fatal: no further call may be made to it
         self.component = None
-        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=_extract_once(info.path),
+        folder = _extract_once(info.path)
+        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=folder,
                              modelIdentifier=info.model_identifier, instanceName=name)
+        # A Python FMU (pythonfmu) takes the GIL back at once in every call: calling it
+        # without releasing the GIL saves two hand-overs per call, and in a process with other
+        # Python threads (a dask worker) the wait for the GIL after each of them.
+        self._python_fmu = os.path.isfile(os.path.join(folder, "resources", "slavemodule.txt"))
+        self._dll = (ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
+                     if self._python_fmu else self.fmu.dll)
         self._do_step = self.raw("fmi2DoStep")
 
     def raw(self, function: str):
-        """The ctypes function ``function`` (argument types set by fmpy, status returned)."""
-        return getattr(self.fmu.dll, function)
+        """The ctypes function ``function`` (argument types as fmpy sets them, status returned);
+        for a Python FMU one that keeps the GIL during the call."""
+        function_ = getattr(self.fmu.dll, function)
+        if self._dll is self.fmu.dll:
+            return function_
+        own = getattr(self._dll, function)
+        own.argtypes, own.restype = function_.argtypes, function_.restype
+        return own
 
     def check(self, status: int, call: str, detail: str = "") -> None:
         """Log a Warning; raise :class:`FMUCallError` for anything worse."""

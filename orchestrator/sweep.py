@@ -498,6 +498,14 @@ def _without_fmu_resources_on_sys_path():
         sys.path[:] = saved
 
 
+#: dask settings for the workers of a local cluster: no statistical profiler (it takes the
+#: GIL every 10 ms to sample the stack, for a dashboard a sweep does not open) and a slower
+#: system monitor. A run of the fmpy master, which releases the GIL in every FMI call,
+#: ran 6 % longer on a worker with the defaults (benchmarks/bench_sweep.py).
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                       "distributed.admin.system-monitor.interval": "5s"}
+
+
 class DaskClient:
     """A dask Client on a new LocalCluster of processes, or on an existing scheduler.
 
@@ -522,11 +530,12 @@ class DaskClient:
         self.cluster = self.client = None
 
     def __enter__(self):
+        import dask
         from dask.distributed import Client, LocalCluster
 
         try:
             if self.scheduler is None:
-                with _without_fmu_resources_on_sys_path():
+                with _without_fmu_resources_on_sys_path(), dask.config.set(LOCAL_WORKER_CONFIG):
                     self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                                 processes=True, dashboard_address=None)
                 self.client = Client(self.cluster)

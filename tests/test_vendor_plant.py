@@ -115,3 +115,20 @@ def test_an_fmu_error_names_fmu_call_time_and_the_fmu_log(setup):
     text = str(info.value)
     assert info.value.status == "Error" and "plant: fmi2SetInteger('Substeps')" in text
     assert "t = 0 s" in text and "Substeps must be >= 1" in text
+
+
+def test_python_fmus_are_called_holding_the_gil_and_c_fmus_releasing_it(setup):
+    """pythonfmu takes the GIL back in every call, so the master keeps it (ctypes.PyDLL);
+    a compiled FMU may run long and is called as fmpy does, releasing it (ctypes.CDLL)."""
+    import ctypes
+
+    from orchestrator.execution import Slave
+    from orchestrator.system import read_fmu_info
+
+    fmus = setup[3]
+    for name, kind in (("plant", ctypes.CDLL), ("encoders", ctypes.PyDLL)):
+        info, problems = read_fmu_info(fmus[name])
+        assert not problems, problems
+        slave = Slave(name, info)
+        assert type(slave._dll) is kind, name
+        assert type(slave.raw("fmi2DoStep")) is type(getattr(slave._dll, "fmi2DoStep"))
