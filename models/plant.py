@@ -19,9 +19,12 @@ over the block: every mode obeys z_k = mu^k (z_0 + sum_{j<k} mu^{-j-1} w_j), one
 cumulative sum per sweep. The first guess of a block is the modal trajectory one cycle
 earlier (a cycle memory), shifted in time by the present crank lead over it (the gas
 torques follow the crank angle), plus the free response of the remaining difference, so
-a stationary run needs one sweep per block and the cycles after a change of injection
-four or five. The start is the periodic solution (harmonic balance, then two shooting
-corrections on the plant's own stepping).
+a stationary run needs one sweep per block. Away from the remembered orbit (the ~40
+cycles after a change of injection) the guess also carries the linearised response of the
+nonlinear forcing to that difference (a matrix per block position, from sweeps on the
+tangent equations, computed at the first such block): 1.2-1.5 sweeps per block instead
+of 2.3-3 (4-5 just after the change). The start is the periodic solution (harmonic balance,
+then two shooting corrections on the plant's own stepping).
 
 Injection: each cylinder's fuel is latched once per cycle at BDC before compression
 (nominal crank angle theta_n = -pi), where its combustion part is zero, so a change of u
@@ -237,6 +240,7 @@ class Plant:
         self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         self._mem_full = False
         self._layouts = {}
+        self._sens = None                 # block position -> `_sensitivity`; None: not used (the start)
         # ---- operating point
         self._t_ns = 0
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
@@ -252,6 +256,7 @@ class Plant:
                 z_init = self._z.copy()
                 self.advance(e.cycle_s, self.u_nominal_s)
                 self._restart(z_init + (self._z - z_init) / (1.0 - mu_t))
+        self._sens = {}
 
     def _restart(self, z):
         """Set the state at t = 0 with the nominal fuel latched in every cylinder."""
@@ -282,11 +287,12 @@ class Plant:
             raise ModelError(f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value")
         return a.copy()
 
-    def _forcing(self, u, v_c, kxc, fuel):
+    def _forcing(self, u, v_c, kxc, fuel, jacobian=False):
         """Right side f = rho (F - K x - C v) + K x + C v at the cranks, rho = J0 / J(theta).
 
         u : table position of each crank angle (segments of the padded tables), (..., n_cyl)
         fuel : fuel of the cycle of each cylinder (n_cyl,) [kg]
+        jacobian : return instead the derivatives (df/dx_c [N m/rad], df/dv_c [N m s/rad], df/dkxc)
         """
         i = u.astype(np.intp)
         s = (u - i)[..., None]
@@ -298,7 +304,12 @@ class Plant:
         v = ((c[..., 0] * s + c[..., 1]) * s + c[..., 2]) * s + c[..., 3]
         F = v[..., 0] + fuel * v[..., 1] - v[..., 2] * v_c * (self.w_s + 0.5 * v_c)
         rho = self._j0_c / (self._j_rot_c + v[..., 3])
-        return rho * (F - kxc) + kxc
+        if not jacobian:
+            return rho * (F - kxc) + kxc
+        dv = ((3.0 * c[..., 0] * s + 2.0 * c[..., 1]) * s + c[..., 2]) * self._inv_dth     # per rad
+        F_x = dv[..., 0] + fuel * dv[..., 1] - dv[..., 2] * v_c * (self.w_s + 0.5 * v_c)
+        rho_x = -rho * dv[..., 3] / (self._j_rot_c + v[..., 3])
+        return rho_x * (F - kxc) + rho * F_x, -rho * v[..., 2] * (self.w_s + v_c), 1.0 - rho
 
     def _table_position(self, theta):
         """Table position u of crank angles `theta` (..., n_cyl) [rad] for `_forcing`."""
@@ -535,46 +546,28 @@ class Plant:
         z[0] = z0
         zf = z.view(float)
         if mem_idx is not None and (self._mem_full or self._mem_ok[mem_idx].all()):
-            # the gas torques follow the crank angle: shift the past by the time the cranks
-            # are ahead of it now, tau = mean crank deviation / w_s (first order in tau)
-            past = self._mem[mem_idx]
-            tau = float((z0 - past[0]).view(float) @ self._r_mean) / self.w_s
-            _shift_in_time(past, tau, dt)
-            np.multiply(P1, z0 - past[0], out=z[1:])
-            z[1:] += past[1:]
+            self._memory_guess(z, mem_idx, dt, P1)
+            # away from the remembered orbit (after a change of injection), add the linearised
+            # response of the nonlinear forcing to the difference d: ~2 sweeps fewer per block
+            d = (z0 - self._mem[mem_idx[0]]).view(float)
+            if self._sens is not None and mem_idx[0] % self._block_steps == 0 and np.abs(d).max() > 1e-6:
+                key = (int(mem_idx[0]), m, self._phi0)
+                S = self._sens.get(key)
+                if S is None:
+                    if len(self._sens) > 64:
+                        self._sens.clear()
+                    S = self._sens[key] = self._sensitivity(mem_idx, dt, P1, groups, ubase, fuel, t0 + tk)
+                z[1:].view(float).reshape(-1)[:] += S @ d
             q = zf @ self._Rr_q
         else:
             y0 = z0.view(float) @ Rr
             q = np.repeat(y0[None, :nc3], m + 1, axis=0)
             q[:, :nc] += tk[:, None] * y0[nc:2 * nc]
-        hold = np.empty((m, z0.size), dtype=complex)
-        W = self._W
-        for sweep in range(1, self.max_sweeps + 1):
-            x_c, v_c, kxc = q[:, :nc], q[:, nc:2 * nc], q[:, 2 * nc:nc3]
-            f = self._forcing(ubase + x_c * inv, v_c, kxc, fuel)
-            g = (f @ W).view(complex)
-            for r0, r1, p0, b in groups:
-                n_rows = r1 - r0
-                if n_rows == 1:
-                    hold[r0] = (b[:, 0] * g[p0:p0 + b.shape[0]]).sum(axis=0)
-                    continue
-                term = b[0] * g[p0:p0 + n_rows]
-                for s in range(1, b.shape[0]):
-                    term += b[s] * g[p0 + s:p0 + s + n_rows]
-                hold[r0:r1] = term
-            hold[0] += z0
-            np.cumsum(hold, axis=0, out=hold)                     # z0 + sum_{j<k} hold_j
-            np.multiply(P1, hold, out=z[1:])
-            y = zf @ Rr
-            change = np.abs(y[:, nc:2 * nc] - v_c).max()
-            if change < self.tol_speed:
-                break
-            if not math.isfinite(change):
-                self._fail(t0 + tk, y, "crank state")
-            q = y
-        else:
-            raise SimulationError(f"t = {t0 + tk[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
-                                  f"(last change {change:.3e} rad/s > tol_speed {self.tol_speed:.1e}) in {self.max_sweeps} sweeps")
+
+        def forcing(q):
+            return self._forcing(ubase + q[..., :nc] * inv, q[..., nc:2 * nc], q[..., 2 * nc:], fuel)
+
+        y, sweep = self._converge(z, q, forcing, P1, groups, self.tol_speed, t0 + tk)
         v_c = y[:, nc:2 * nc]
         self.last_sweeps = sweep
         if np.abs(v_c).max() > 0.2 * self.w_s:
@@ -601,6 +594,83 @@ class Plant:
         else:
             blk.boundary_k, blk.power_new, blk.energy_at_boundary = m + 1, power_start, 0.0
         return blk
+
+    def _memory_guess(self, z, mem_idx, dt, P1):
+        """z[1:] <- the cycle memory at `mem_idx`, shifted in time by the present crank lead over
+        it, plus the free response of the present difference z[0] - memory."""
+        # the gas torques follow the crank angle: shift the past by the time the cranks
+        # are ahead of it now, tau = mean crank deviation / w_s (first order in tau)
+        z0 = z[0]
+        past = self._mem[mem_idx]
+        tau = float((z0 - past[0]).view(float) @ self._r_mean) / self.w_s
+        _shift_in_time(past, tau, dt)
+        np.multiply(P1, z0 - past[0], out=z[1:])
+        z[1:] += past[1:]
+
+    def _sensitivity(self, mem_idx, dt, P1, groups, ubase, fuel, t):
+        """Derivative S of (solution - `_memory_guess`) over a block with respect to the start's
+        difference d = z0 - memory (real view), linearised about the memory's trajectory: the
+        sweeps on the tangent equations, all 2 x modes columns at once. Returns (m * 2 modes, 2 modes)."""
+        nc = self.engine.n_cyl
+        past = self._mem[mem_idx]
+        m, nd = mem_idx.size - 1, 2 * past.shape[1]
+        q = past.view(float) @ self._Rr_q
+        f_x, f_v, f_k = self._forcing(ubase + q[:, :nc] * self._inv_dth, q[:, nc:2 * nc], q[:, 2 * nc:], fuel,
+                                      jacobian=True)
+        # the guess is affine in d: its derivative from unit steps of d
+        z = np.empty((nd + 1, m + 1, past.shape[1]), dtype=complex)
+        z[:, 0] = past[0]
+        z[1:, 0].view(float)[:, :] += np.eye(nd)
+        for zj in z:
+            self._memory_guess(zj, mem_idx, dt, P1)
+        dz = z[1:] - z[0]
+        guess = dz[:, 1:].copy()
+
+        def tangent(dq):
+            return f_x * dq[..., :nc] + f_v * dq[..., nc:2 * nc] + f_k * dq[..., 2 * nc:]
+
+        # to 3e-3 [rad/s per unit of d]: the correction only has to bring the guess near, the
+        # accuracy is that of the sweeps (tol_speed)
+        self._converge(dz, dz.view(float) @ self._Rr_q, tangent, P1, groups, 3e-3, t, self._Rr_q)
+        return (dz[:, 1:] - guess).view(float).reshape(nd, -1).T.copy()
+
+    def _converge(self, z, q, forcing, P1, groups, tol, t, rows=None):
+        """Fixed-point sweeps from z[..., 0, :] and the first guess q of the crank rows (time, row);
+        z[..., 1:, :] <- the solution; leading axes of z and q are solved at once. Returns (y, sweeps),
+        y the rows of `_Rr` (..., time, row)."""
+        nc = self.engine.n_cyl
+        nc3 = 3 * nc
+        z0 = z[..., 0, :]
+        zf = z.view(float)
+        Rr = self._Rr if rows is None else rows
+        hold = np.empty(z[..., 1:, :].shape, dtype=complex)
+        W = self._W
+        for sweep in range(1, self.max_sweeps + 1):
+            v_c = q[..., nc:2 * nc]
+            g = (forcing(q[..., :nc3]) @ W).view(complex)
+            for r0, r1, p0, b in groups:
+                n_rows = r1 - r0
+                if n_rows == 1:
+                    hold[..., r0, :] = (b[:, 0] * g[..., p0:p0 + b.shape[0], :]).sum(axis=-2)
+                    continue
+                term = b[0] * g[..., p0:p0 + n_rows, :]
+                for s in range(1, b.shape[0]):
+                    term += b[s] * g[..., p0 + s:p0 + s + n_rows, :]
+                hold[..., r0:r1, :] = term
+            hold[..., 0, :] += z0
+            np.cumsum(hold, axis=-2, out=hold)                    # z0 + sum_{j<k} hold_j
+            np.multiply(P1, hold, out=z[..., 1:, :])
+            y = zf @ Rr
+            change = np.abs(y[..., nc:2 * nc] - v_c).max()
+            if change < tol:
+                break
+            if not math.isfinite(change):
+                self._fail(t, np.abs(y).reshape(-1, *y.shape[-2:]).max(axis=0), "crank state")
+            q = y
+        else:
+            raise SimulationError(f"t = {t[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
+                                  f"(last change {change:.3e} rad/s > tol_speed {tol:.1e}) in {self.max_sweeps} sweeps")
+        return y, sweep
 
     def _fail(self, t, y, what):
         """Raise a SimulationError at the first time of `y` (time, row) that is not finite or too large."""
@@ -693,7 +763,8 @@ class Plant:
                 "indicated_work_J": self.indicated_work_J.copy(), "mean_power_W": self.mean_power_W,
                 "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0,
                 "block": self._blk, "block_index": self._k,
-                "memory": self._mem.copy(), "memory_ok": self._mem_ok.copy()}
+                "memory": self._mem.copy(), "memory_ok": self._mem_ok.copy(),
+                "sensitivity": None if self._sens is None else dict(self._sens)}
 
     def set_state(self, s: dict) -> None:
         """Restore a state from `get_state` of a plant with the same engine and options.
@@ -721,3 +792,5 @@ class Plant:
             self._mem[:] = s["memory"]
             self._mem_ok[:] = s["memory_ok"]
             self._mem_full = bool(self._mem_ok.all())
+        if "sensitivity" in s:          # never modified once computed, so shared
+            self._sens = None if s["sensitivity"] is None else dict(s["sensitivity"])

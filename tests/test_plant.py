@@ -261,3 +261,39 @@ def test_shaft_outputs_are_the_state_of_flywheel_and_generator(stationary):
     q = Plant(E, 0.5)
     q.set_state(s)
     assert [q.flywheel_angle, q.flywheel_speed, q.generator_angle, q.generator_speed] == pytest.approx(got, abs=1e-9)
+
+
+def test_few_sweeps_after_a_command_change_and_reference_accuracy(stationary):
+    """After a change of injection the first guess of a block carries the linearised response
+    to the difference from the remembered cycle: <= 2.5 sweeps per block over the next 20 cycles
+    (4.1 with the plain cycle memory), and the speeds still match a tight reference integration
+    (started once the new fuel is latched in every cylinder) to the discretisation error."""
+    p = Plant(E, 0.5)
+    p.set_state(stationary.get_state())
+    u = p.u_nominal_s.copy()
+    u[0] *= 1.03
+    u[3] *= 0.98
+    per = int(round(E.cycle_s / H))
+    sweeps = []
+
+    def step():
+        blk = p._blk
+        p.advance(H, u)
+        if p._blk is not blk:
+            sweeps.append(p.last_sweeps)
+
+    for _ in range(2 * per):
+        step()
+    n = 3 * per
+    ref = reference_speeds(p, p.t + H * np.arange(1, n + 1), rtol=1e-10)
+    out = np.empty((E.n_mass, n))
+    for k in range(n):
+        step()
+        out[:, k] = p.speeds
+    for _ in range(15 * per):
+        step()
+    assert len(sweeps) == 20 * 4 and np.mean(sweeps) <= 2.5
+    assert max(sweeps[-8:]) <= 2                       # the transient has not settled yet: 3-4 before
+    err = np.abs(out - ref) * RPM
+    assert err[E.flywheel_index].max() < 1.2e-5
+    assert err[E.generator_index].max() < 3e-6
