@@ -11,7 +11,8 @@ records its CPU time: on a machine shared with other work the wall times include
 for a core, so the script also prints the speed-up that the CPU times give with a free
 core per worker, and the load average. Last, the ceiling: the same runs on plain
 processes that have each done one run already (no dask, no start-up, no result writing),
-i.e. the best speed-up two processes get on this machine at all.
+i.e. the best speed-up two processes get on this machine at all, and the sweep on a
+cluster that is already running with warm workers (as with `--scheduler`).
 
     python benchmarks/bench_sweep.py [--master fmpy] [--runs 8] [--workers 2]
 """
@@ -128,6 +129,15 @@ def main(argv=None) -> None:
         with sw.DaskClient(workers=args.workers) as client:
             t_start = time.perf_counter() - t0
             t_task = dispatch_s(client)
+            # the same sweep on this cluster once every worker has done one run (a cluster
+            # kept running between sweeps, `powerbalance sweep --scheduler ADDRESS`)
+            client.gather([client.submit(sw.execute_run, runs[0].task(), pure=False, workers=[a])
+                           for a in client.scheduler_info()["workers"]])
+            t0 = time.perf_counter()
+            warm_outcome = sw.run_sweep(sweep, tmp / "out-warm", scheduler=client.scheduler.address,
+                                        progress=False)
+            t_warm = time.perf_counter() - t0
+            assert not warm_outcome.failed, [r["error"] for r in warm_outcome.failed]
     n, w = len(runs), args.workers
     per_run = t_seq / n
     overhead = (w * t_cluster - t_seq) / n
@@ -152,6 +162,8 @@ def main(argv=None) -> None:
     idle = t_start + sum(r["run_cpu_s"] for r in outcome.rows) / w
     print(f"  speed-up with a free core per worker (from the CPU times: cluster start + "
           f"worker CPU / {w}): {cpu_seq * n / idle:.2f} x")
+    print(f"  the same sweep on that cluster kept running, workers warm (--scheduler): "
+          f"{t_warm:.2f} s, {t_seq / t_warm:.2f} x")
     print(f"  ceiling: the same runs on {w} plain processes already warm (no dask, no start-up): "
           f"{t_pool:.2f} s, {t_seq / t_pool:.2f} x")
     print(f"  identical std_reduction per run: {same}")
