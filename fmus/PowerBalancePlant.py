@@ -81,6 +81,7 @@ class PowerBalancePlant(Adapter):
         faults = self._faults()
         self.plant = FaultyPlant(self.core, faults) if faults else self.core
         self._reals[self._vr_unom] = self.core.u_nominal_s
+        self._work = None                # the plant's indicated_work_J in the E_true ports
         self._publish()
 
     def _faults(self) -> tuple:
@@ -105,8 +106,10 @@ class PowerBalancePlant(Adapter):
 
     def _publish(self):
         pl, r = self.plant, self._reals
-        r[self._sl_shaft] = (pl.flywheel_angle, pl.flywheel_speed, pl.generator_angle, pl.generator_speed)
-        r[self._sl_E] = pl.indicated_work_J
+        r[self._sl_shaft] = pl.shaft_outputs
+        work = pl.indicated_work_J       # replaced, never changed in place, when a cycle's work is reported
+        if work is not self._work:
+            r[self._sl_E] = self._work = work
         r[self._vr_P] = pl.mean_power_W
 
     # Plant.get_state/set_state are bit-exact (tests/test_plant.py); FaultyPlant keeps no
@@ -116,6 +119,7 @@ class PowerBalancePlant(Adapter):
 
     def _restore_model(self, state):
         self.core.set_state(state)
+        self._work = None
 
 #: models.faults field -> plant FMU parameter
 _INJECTOR_FAULT = {"cylinder": "fault_cylinder", "start_s": "fault_start", "factor": "fault_factor",

@@ -162,6 +162,7 @@ class Plant:
             raise ModelError(f"tol_speed = {tol_speed!r}, max_sweeps = {max_sweeps!r}; expected > 0 and >= 2")
         self.step_s, self.block_s, self.tol_speed, self.max_sweeps = step_s, block_s, tol_speed, max_sweeps
         self._step_ns = int(round(step_s * _NS))
+        self._h_last, self._h_ns = None, 0        # the last step of `advance` and it in ns
         self._block_steps = max(1, int(block_s / step_s + 1e-9))
         self.tables = tab = cylinder_tables(e, load, n_grid)
         self.u_nominal_s = nominal_injection_and_gain(e, tab)[0]
@@ -301,7 +302,12 @@ class Plant:
         except IndexError:
             raise SimulationError(f"t = {self.t:.6f} s: a crank angle left the tabulated range "
                                   f"(crank deviation beyond {self._pad_lo} rad)") from None
-        v = ((c[..., 0] * s + c[..., 1]) * s + c[..., 2]) * s + c[..., 3]
+        v = c[..., 0] * s                                        # Horner, in place
+        v += c[..., 1]
+        v *= s
+        v += c[..., 2]
+        v *= s
+        v += c[..., 3]
         F = v[..., 0] + fuel * v[..., 1] - v[..., 2] * v_c * (self.w_s + 0.5 * v_c)
         rho = self._j0_c / (self._j_rot_c + v[..., 3])
         if not jacobian:
@@ -402,9 +408,13 @@ class Plant:
                 raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
             fuel_cmd = delivered_fuel_kg(u, e, self.gain, self.offset_kg)
             self._u_key, self._fuel_cmd = key, fuel_cmd
-        h_ns = int(round(h * _NS)) if math.isfinite(h) else 0
-        if h_ns <= 0:
-            raise ModelError(f"h = {h!r}; expected a positive step [s]")
+        if h == self._h_last:                    # the same step as the last call
+            h_ns = self._h_ns
+        else:
+            h_ns = int(round(h * _NS)) if math.isfinite(h) else 0
+            if h_ns <= 0:
+                raise ModelError(f"h = {h!r}; expected a positive step [s]")
+            self._h_last, self._h_ns = h, h_ns
         if h_ns % self._step_ns == 0:
             steps = h_ns // self._step_ns
             dt = self._step_ns / _NS
@@ -706,8 +716,9 @@ class Plant:
         return self.w_s + self._state[1]
 
     @property
-    def _outputs(self):
-        """(phi_f, w_f, phi_g, w_g) now, read every communication step: from the rows the block's
+    def shaft_outputs(self) -> tuple:
+        """(flywheel_angle [rad], flywheel_speed [rad/s], generator_angle [rad], generator_speed
+        [rad/s]) now, the outputs read every communication step: from the rows the block's
         sweeps already computed (`angles` / `speeds` at these masses up to rounding)."""
         if self._out is None:
             r = self._blk.y_out[self._k] if self._blk is not None else self._z.view(float) @ self._Rr_out
@@ -718,19 +729,19 @@ class Plant:
 
     @property
     def flywheel_angle(self) -> float:
-        return self._outputs[0]
+        return self.shaft_outputs[0]
 
     @property
     def flywheel_speed(self) -> float:
-        return self._outputs[1]
+        return self.shaft_outputs[1]
 
     @property
     def generator_angle(self) -> float:
-        return self._outputs[2]
+        return self.shaft_outputs[2]
 
     @property
     def generator_speed(self) -> float:
-        return self._outputs[3]
+        return self.shaft_outputs[3]
 
     @property
     def shaft_torque_Nm(self) -> np.ndarray:
