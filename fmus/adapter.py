@@ -38,6 +38,8 @@ from pythonfmu.default_experiment import DefaultExperiment
 from models.engine_data import DEFAULT_ENGINE, load_engine
 from models.errors import ModelError
 
+from fmus.exit_guard import guard_exit
+
 #: file in an FMU's resources/ written by fmus.build with the build-time choices
 BUILD_CONFIG_FILE = "powerbalance_build.json"
 
@@ -152,6 +154,8 @@ class Adapter(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._hosted = "logger" in kwargs    # constructed by pythonfmu's C layer, not by Python
+        if self._hosted and self.resources:
+            guard_exit(self.resources, type(self).__name__)
         self.build_config = read_build_config(self.resources)
         self.specs: list[PortSpec] = []
         self._values: list = []              # start values, by value reference

@@ -42,7 +42,7 @@ from models.plant import Plant, nominal_injection_and_gain
 ADAPTERS = ("PowerBalancePlant", "PowerBalanceEncoders", "PowerBalanceBalancer")
 FMUS_DIR = Path(__file__).resolve().parent
 MODELS_DIR = FMUS_DIR.parent / "models"
-BUNDLED_FMUS_FILES = ("__init__.py", "adapter.py", "ports.py")
+BUNDLED_FMUS_FILES = ("__init__.py", "adapter.py", "exit_guard.py", "ports.py")
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 DEFAULT_LOAD = 0.5          # section 5 of the paper
 

@@ -1,0 +1,56 @@
+"""A process that ran one of these FMUs exits without touching freed memory (fmus.exit_guard):
+pythonfmu 0.7.0's library destructor releases its interpreter state a second time after the
+C++ static destructors freed it, which now and then aborted finished runs in CI."""
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from tests.conftest_fmus import built_fmus  # noqa: F401 (fixture)
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
+def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):  # noqa: F811
+    script = textwrap.dedent(f"""
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        path = {str(built_fmus["PowerBalanceBalancer"])!r}
+        md = read_model_description(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="exit",
+                        modelIdentifier=md.coSimulation.modelIdentifier)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.terminate()
+        fmu.freeInstance()
+        print("ran")
+    """)
+    run = subprocess.run(["valgrind", "--num-callers=8", sys.executable, "-c", script],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=600,
+                         env={"PYTHONMALLOC": "malloc", "PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0 and run.stdout.strip() == "ran", run.stderr[-3000:]
+    freed = [block for block in run.stderr.split("\n==") if "finalizePythonInterpreter" in block]
+    assert not freed, "\n".join(freed)
+
+
+def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):  # noqa: F811
+    from fmus import exit_guard
+    from orchestrator.execution import Slave
+    from orchestrator.system import read_fmu_info
+
+    for name in ("PowerBalanceBalancer", "PowerBalanceEncoders"):
+        info, problems = read_fmu_info(built_fmus[name])
+        assert not problems
+        before = set(exit_guard._guarded)
+        slaves = [Slave(f"{name}-{k}", info) for k in range(2)]
+        for s in slaves:
+            s.instantiate(0.0, 1.0)
+        binary = str(Path(slaves[0].fmu.dll._name).resolve())
+        assert binary in exit_guard._guarded                 # the library the host loaded
+        assert len(exit_guard._guarded - before) <= 1        # two instances, one registration
+        for s in slaves:
+            s.release()
