@@ -54,3 +54,18 @@ def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):  # noqa: F811
         assert len(exit_guard._guarded - before) <= 1        # two instances, one registration
         for s in slaves:
             s.release()
+
+
+def test_the_master_guards_any_python_fmu_it_loads(tmp_path):
+    """Also a pythonfmu FMU that is not built on fmus.adapter (the tests' toy FMUs)."""
+    from fmus import exit_guard
+    from orchestrator.execution import Slave
+    from orchestrator.system import read_fmu_info
+    from tests.fmus_master import build_test_fmus
+
+    built = build_test_fmus(tmp_path)
+    info, problems = read_fmu_info(built["gain"])
+    assert not problems
+    slave = Slave("gain", info)
+    binary = str(Path(slave.fmu.dll._name).resolve())
+    assert binary in exit_guard._guarded

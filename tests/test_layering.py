@@ -37,11 +37,13 @@ def test_package_imports_only_what_its_layer_allows(package):
 
 
 def test_orchestrator_uses_fmus_only_for_the_build():
+    """The build, the port names and the exit guard of pythonfmu binaries (which the master
+    applies to every Python FMU it loads, ours or not)."""
     bad = []
     for path in sorted((ROOT / "orchestrator").rglob("*.py")):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("fmus"):
-                if node.module not in ("fmus.build", "fmus.ports"):
+                if node.module not in ("fmus.build", "fmus.ports", "fmus.exit_guard"):
                     bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {node.module}")
     assert not bad, "\n".join(bad)
