@@ -165,13 +165,23 @@ def test_too_many_events_in_a_step_names_the_channel(built_fmus):
     s.fmu.freeInstance()
 
 
+def _assert_host_survives(script: str) -> None:
+    """Run `script` in a fresh process, then import more and collect garbage (a corrupted
+    interpreter fails there); the process must exit cleanly."""
+    import subprocess
+    import sys
+    from fmus.build import FMUS_DIR
+    script += ("import hypothesis, scipy.optimize, email.mime.text  # imports after the failures\n"
+               "gc.collect()\nprint('survived')\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=FMUS_DIR.parent, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
+
+
 def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     """pythonfmu releases the instance twice after an exception (see fmus.adapter.fmi_entry);
     a process that frees several failed instances and goes on must exit cleanly."""
-    import subprocess
-    import sys
     import textwrap
-    from fmus.build import FMUS_DIR
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
@@ -198,14 +208,8 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
         ok.initialise()
         ok.step(0.002)
         ok.free()
-        import hypothesis, scipy.optimize, email.mime.text  # imports after the failures
-        gc.collect()
-        print("survived")
     """)
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         cwd=FMUS_DIR.parent, timeout=120)
-    assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
-
+    _assert_host_survives(script)
 
 
 def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
@@ -213,10 +217,7 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
     Python FMU's doStep or its getReal fast path (orchestrator.signals): pythonfmu turns it
     into fmi2Fatal and releases the instance twice, as after any exception; the guard must
     take its extra references for it too, or the host dies later."""
-    import subprocess
-    import sys
     import textwrap
-    from fmus.build import FMUS_DIR
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
@@ -254,13 +255,9 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
                 s.fmu.freeInstance()
             models.plant.Plant.advance = advance
             gc.collect()
-        import hypothesis, scipy.optimize, email.mime.text  # imports after the failures
-        gc.collect()
-        print("survived")
     """)
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         cwd=FMUS_DIR.parent, timeout=120)
-    assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
+    _assert_host_survives(script)
+
 
 def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(built_fmus):
     """Plant, then encoders, then balancer, each fed its predecessor's outputs at t + h
