@@ -82,7 +82,7 @@ def warm_pool_s(tasks: list[dict], workers: int) -> float:
         t0 = time.perf_counter()
         rows = list(pool.map(_run_row, tasks))
         wall = time.perf_counter() - t0
-    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    _assert_ok(rows)
     return wall
 
 
@@ -94,6 +94,10 @@ def _warm_once(task: dict) -> None:
 
 def _run_row(task: dict) -> dict:
     return sw.execute_run(task)["row"]
+
+
+def _assert_ok(rows: list[dict]) -> None:
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
 
 
 def main(argv=None) -> None:
@@ -113,9 +117,9 @@ def main(argv=None) -> None:
         assert warm["row"]["status"] == "ok", warm["row"]["error"]
 
         t0 = time.perf_counter()
-        seq = [sw.execute_run(r.task())["row"] for r in runs]
+        seq = [_run_row(r.task()) for r in runs]
         t_seq = time.perf_counter() - t0
-        assert all(r["status"] == "ok" for r in seq), [r["error"] for r in seq]
+        _assert_ok(seq)
 
         t0 = time.perf_counter()
         outcome = sw.run_sweep(sweep, tmp / "out", workers=args.workers, progress=False)

@@ -141,9 +141,10 @@ class Slave:
         # A Python FMU (pythonfmu) takes the GIL back at once in every call: calling it
         # without releasing the GIL saves two hand-overs per call, and in a process with other
         # Python threads (a dask worker) the wait for the GIL after each of them.
-        self._python_fmu = os.path.isfile(os.path.join(folder, "resources", "slavemodule.txt"))
+        resources = os.path.join(folder, "resources")
+        self._python_fmu = os.path.isfile(os.path.join(resources, "slavemodule.txt"))
         if self._python_fmu:     # pythonfmu 0.7.0's exit-time use-after-free, for any such FMU
-            guard_exit(os.path.join(folder, "resources"), info.model_identifier)
+            guard_exit(resources, info.model_identifier)
         self._dll = (ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
                      if self._python_fmu else self.fmu.dll)
         self._do_step = self.raw("fmi2DoStep")
