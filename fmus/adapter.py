@@ -275,7 +275,9 @@ class Adapter(Fmi2Slave):
     # consecutive) into the value array, no type or causality check and no numpy array
     # built per call. Any other call takes the checked path, which fills the cache.
 
-    # (the `fmi_entry` guard written out: a try costs nothing until it catches)
+    # (the `fmi_entry` guard written out: a try costs nothing until it catches; the four
+    # are written out per type because a shared factory's getattr for the value array
+    # cost ~0.1 us per call, ~1 us per communication step, benchmarks/bench_fmu_overhead.py)
     def get_real(self, vrs):
         try:
             index = self._get_index["Real"].get(tuple(vrs)) if self._initialised else None
