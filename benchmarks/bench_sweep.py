@@ -154,7 +154,8 @@ def main(argv=None) -> None:
     print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x  (target >= 1.7 x)")
     print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
           f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs")
-    print(f"    of which: cluster start {t_start:.2f} s once, a worker's first run "
+    print(f"    of which: cluster start {outcome.cluster_s:.2f} s once (forkserver imports "
+          f"included; {t_start:.2f} s for a further cluster), a worker's first run "
           f"{cold_start_s(outcome.rows):+.2f} CPU-s over its later ones, "
           f"dispatch {1e3 * t_task:.1f} ms per task")
     cpu_seq = sum(r["run_cpu_s"] for r in seq) / n

@@ -45,6 +45,7 @@ import re
 import socket
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -426,13 +427,15 @@ def execute_run(task: dict) -> dict:
 
 @dataclass
 class SweepOutcome:
-    """What a sweep did: every row (run order), which keys ran now, where the files are."""
+    """What a sweep did: every row (run order), which keys ran now, where the files are;
+    its wall time and the part of it spent starting or reaching the cluster [s]."""
 
     rows: list[dict]
     executed: list[str]
     skipped: list[str]
     files: list[Path]
     wall_s: float
+    cluster_s: float = 0.0
 
     @property
     def failed(self) -> list[dict]:
@@ -500,10 +503,51 @@ def _without_fmu_resources_on_sys_path():
 
 #: dask settings for the workers of a local cluster: no statistical profiler (it takes the
 #: GIL every 10 ms to sample the stack, for a dashboard a sweep does not open) and a slower
-#: system monitor. A run of the fmpy master, which releases the GIL in every FMI call,
-#: ran 6 % longer on a worker with the defaults (benchmarks/bench_sweep.py).
+#: system monitor (a run of the fmpy master, which releases the GIL in every FMI call, ran
+#: 6 % longer on a worker with the defaults); workers forked from a forkserver that has
+#: imported what a run needs (:data:`WORKER_IMPORTS`) once, instead of each worker
+#: spawning a fresh interpreter and importing it again (benchmarks/bench_sweep.py).
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
-                       "distributed.admin.system-monitor.interval": "5s"}
+                       "distributed.admin.system-monitor.interval": "5s",
+                       "distributed.worker.multiprocessing-method": "forkserver"}
+
+#: Modules the forkserver of local workers imports before forking them: dask's worker and
+#: everything a run imports (scipy's interpolate and linalg alone take ~0.4 s, about 0.9
+#: CPU-s in all per worker otherwise, paid in its first run).
+WORKER_IMPORTS = ("distributed", "numpy", "orchestrator.sweep", "orchestrator.run", "orchestrator.execution",
+                  "orchestrator.libcosim_master", "fmus.build", "fmus.adapter")
+
+
+#: Environment of the forkserver, hence of every local worker: one thread per numerical
+#: library, as dask's nanny sets it before it spawns a worker (its default
+#: ``distributed.nanny.pre-spawn-environ``), which a worker forked from a forkserver started
+#: earlier would not see. A variable already set in the environment is kept.
+WORKER_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                      "OPENBLAS_NUM_THREADS": "1", "MALLOC_TRIM_THRESHOLD_": "65536"}
+
+
+def start_worker_forkserver() -> None:
+    """Start the forkserver of local workers now, with :data:`WORKER_IMPORTS` loaded in it.
+
+    Called before dask is imported, so that the forkserver's imports run on the other
+    core while this process imports dask and starts the scheduler. The forkserver is one
+    per process and serves every later local cluster; it starts with
+    :data:`WORKER_ENVIRONMENT` and a sys.path without FMU resources folders
+    (:func:`_without_fmu_resources_on_sys_path`), and this process's environment is left
+    as it was.
+    """
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_IMPORTS))
+    added = {k: v for k, v in WORKER_ENVIRONMENT.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        with _without_fmu_resources_on_sys_path():
+            multiprocessing.forkserver.ensure_running()
+    finally:
+        for k in added:
+            del os.environ[k]
 
 
 class DaskClient:
@@ -530,6 +574,8 @@ class DaskClient:
         self.cluster = self.client = None
 
     def __enter__(self):
+        if self.scheduler is None:
+            start_worker_forkserver()
         import dask
         from dask.distributed import Client, LocalCluster
 
@@ -585,13 +631,18 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     todo = [r for r in unique if not is_complete(out, r.key)]
     skipped = [r.key for r in unique if is_complete(out, r.key)]
     out.mkdir(parents=True, exist_ok=True)
-    executed = []
+    executed, cluster_s = [], 0.0
     if todo:
         with DaskClient(workers, scheduler, connect_timeout_s) as client, \
                 tqdm(total=len(unique), initial=len(skipped), unit="run", desc=sweep.name,
                      disable=not progress, file=sys.stderr) as bar:
+            cluster_s = time.perf_counter() - started
             by_future = {client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}",
                                        pure=False): r for r in todo}
+            # once fewer runs are left than the cluster has threads, a core is idle: import
+            # what the table and figures need meanwhile
+            threads = sum(client.nthreads().values())
+            writers = threading.Thread(target=sweep_results.import_writers, daemon=True)
             failed = 0
             for future in as_completed(by_future):
                 run = by_future[future]
@@ -605,10 +656,14 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
                 failed += row["status"] != "ok"
                 bar.set_postfix(failed=failed)
                 bar.update(1)
+                if writers.ident is None and len(todo) - len(executed) < threads:
+                    writers.start()
+            if writers.ident is not None:
+                writers.join()
     rows = [_row_of(out, r) for r in runs]
     files = sweep_results.write_results(rows, sweep.varied, out)
     return SweepOutcome(rows=rows, executed=executed, skipped=skipped, files=files,
-                        wall_s=time.perf_counter() - started)
+                        wall_s=time.perf_counter() - started, cluster_s=cluster_s)
 
 
 # ----------------------------------------------------------------------------- command line

@@ -11,6 +11,7 @@ the worker, validation and FMU set-up included) [s].
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -85,6 +86,17 @@ def table(rows: list[dict], varied: list[str]):
         except (pa.ArrowInvalid, pa.ArrowTypeError):
             data[name] = pa.array([None if v is None else json.dumps(v) for v in values])
     return pa.table(data)
+
+
+def import_writers() -> None:
+    """Import what :func:`write_results` needs (pyarrow's writers, matplotlib: ~0.4 s), so
+    that a sweep can do it while its last runs finish; an import that fails here fails
+    again, with its message, in :func:`write_results`."""
+    with contextlib.suppress(Exception):
+        import pyarrow.csv  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+
+        import orchestrator.figures  # noqa: F401
 
 
 def write_results(rows: list[dict], varied: list[str], out: Path) -> list[Path]:

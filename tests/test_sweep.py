@@ -251,23 +251,34 @@ def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
     assert again.rows[0]["status"] == "ok"
 
 
-def _sys_path():
+def _worker_state():
+    import os
     import sys
-    return list(sys.path)
+    # the environment the forkserver (the worker's parent) started with, in which it
+    # imported numpy and so fixed OpenBLAS's thread count (Linux)
+    with open(f"/proc/{os.getppid()}/environ", "rb") as f:
+        start_env = dict(item.split(b"=", 1) for item in f.read().split(b"\0") if b"=" in item)
+    return {"path": list(sys.path), "blas_threads": start_env.get(b"OPENBLAS_NUM_THREADS"),
+            "preloaded": sorted(m for m in sw.WORKER_IMPORTS if m in sys.modules)}
 
 
-def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path):
+def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, monkeypatch):
     # A pythonfmu FMU run in this process leaves its resources/ folder (copies of models,
-    # fmus and pythonfmu without binaries) first on sys.path; spawned workers must not see it.
+    # fmus and pythonfmu without binaries) first on sys.path; local workers must not see it.
+    # They come from a forkserver that has imported what a run needs, with one BLAS thread
+    # (as dask sets for the workers it spawns).
     import sys
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     resources = tmp_path / "resources"
     resources.mkdir()
     (resources / "slavemodule.txt").write_text("PowerBalancePlant")
     sys.path.insert(0, str(resources))
     try:
         with sw.DaskClient(workers=1) as client:
-            paths = client.run(_sys_path)
-        assert paths and all(str(resources) not in p for p in paths.values())
+            state, = client.run(_worker_state).values()
+        assert state["path"] and all(str(resources) not in p for p in state["path"])
         assert sys.path[0] == str(resources)
     finally:
         sys.path.remove(str(resources))
+    assert state["preloaded"] == sorted(sw.WORKER_IMPORTS)
+    assert state["blas_threads"] == b"1"
