@@ -1,6 +1,6 @@
 """Real-time factor of the plant's stepping next to the solve_ivp reference, in one run.
 
-Run: python benchmarks/bench_plant.py [--engine w7l32] [--load 0.5] [--cycles 5] [--repeat 3] [--block-s B]
+Run: python benchmarks/bench_plant.py [--engine w7l32] [--load 0.5] [--cycles 5] [--repeat 3] [--block-s B] [--step-s S]
 
 From one stationary state, over `cycles` engine cycles, prints the real-time factor
 (simulated seconds per CPU second of this process on one core: BLAS threads are limited
@@ -42,10 +42,12 @@ def main(argv=None):
     ap.add_argument("--h", type=float, default=0.002, help="co-simulation step [s]")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--block-s", type=float, default=None, help="Plant block_s [s] (default: the Plant's)")
+    ap.add_argument("--step-s", type=float, default=None, help="Plant step_s [s] (default: the Plant's)")
     args = ap.parse_args(argv)
     e = load_engine(args.engine)
     t0 = time.process_time()
-    plant = Plant(e, args.load) if args.block_s is None else Plant(e, args.load, block_s=args.block_s)
+    options = {k: v for k, v in (("block_s", args.block_s), ("step_s", args.step_s)) if v is not None}
+    plant = Plant(e, args.load, **options)
     t_init = time.process_time() - t0
     u = plant.u_nominal_s
     plant.advance(e.cycle_s, u)                       # one cycle more on the stationary orbit

@@ -12,7 +12,7 @@ of the previous communication point (libcosim's fixed-step algorithm).
 """
 from __future__ import annotations
 
-from ctypes import POINTER, c_double, c_int, c_uint, memmove
+from ctypes import POINTER, c_double, c_int, c_size_t, c_uint, memmove
 
 import numpy as np
 
@@ -56,9 +56,9 @@ class _Ports:
         self.n = len(vrs)
         self.vr = (c_uint * self.n)(*vrs)
         self.buffer = buffer
-        self.args = (slave.component, self.vr, self.n, buffer.ctypes.data_as(POINTER(ctype)))
-        self.get = slave.raw(get_name)
-        self.set = slave.raw(set_name)
+        self.args = (slave.component_arg, self.vr, c_size_t(self.n), buffer.ctypes.data_as(POINTER(ctype)))
+        self.get = slave.bare(get_name)
+        self.set = slave.bare(set_name)
         self.get_name, self.set_name = get_name, set_name
 
     def push(self) -> None:

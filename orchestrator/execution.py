@@ -147,7 +147,8 @@ class Slave:
             guard_exit(resources, info.model_identifier)
         self._dll = (ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
                      if self._python_fmu else self.fmu.dll)
-        self._do_step = self.raw("fmi2DoStep")
+        self._do_step = self.bare("fmi2DoStep")
+        self.component_arg = None  # the component as a c_void_p, for `bare` functions
 
     def raw(self, function: str):
         """The ctypes function ``function`` (argument types as fmpy sets them, status returned);
@@ -158,6 +159,15 @@ class Slave:
         own = getattr(self._dll, function)
         own.argtypes, own.restype = function_.argtypes, function_.restype
         return own
+
+    def bare(self, function: str):
+        """The ctypes function ``function`` without argument conversion (status returned;
+        for a Python FMU one that keeps the GIL, as `raw`): the caller passes ctypes objects
+        of the exact C types, which saves ~0.4 us per call on the stepping path
+        (benchmarks/bench_fmu_overhead.py)."""
+        function_ = self._dll[function]          # a new function object: `raw`'s keep argtypes
+        function_.restype = ctypes.c_int
+        return function_
 
     def check(self, status: int, call: str, detail: str = "") -> None:
         """Log a Warning; raise :class:`FMUCallError` for anything worse."""
@@ -182,6 +192,7 @@ class Slave:
         except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
             raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
         self.component = self.fmu.component
+        self.component_arg = ctypes.c_void_p(self.component)
         status = self.raw("fmi2SetupExperiment")(self.component, 0, 0.0, start_time, 1, stop_time)
         if status:
             self.check(status, "fmi2SetupExperiment")
@@ -214,7 +225,7 @@ class Slave:
     def do_step(self, t: float, h: float) -> None:
         """fmi2DoStep from ``t`` over ``h`` [s]; on Discard names the last successful time."""
         self.time = t
-        status = self._do_step(self.component, t, h, 1)
+        status = self._do_step(self.component_arg, c_double(t), c_double(h), 1)
         if status:
             detail = ""
             if status == 2:
@@ -244,7 +255,7 @@ class Slave:
                 self.fmu.freeInstance()
             except Exception as exc:
                 log.error("%s: fmi2FreeInstance failed: %s", self.name, exc)
-            self.component = None
+            self.component = self.component_arg = None
             self.initialized = False
 
 

@@ -161,10 +161,10 @@ def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus
     one fmi2Get call, and the recorded values are those of separate reads."""
     from orchestrator import execution as ex_module
     calls = []
-    raw = ex_module.Slave.raw
+    bare = ex_module.Slave.bare
 
     def counting(self, function):
-        f = raw(self, function)
+        f = bare(self, function)
         if not function.startswith("fmi2Get"):
             return f
         return lambda *args: calls.append((self.name, function)) or f(*args)
@@ -176,7 +176,7 @@ def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus
                            Connection(("gain", "y"), ("integ", "u"))], H, 0.5)
     record = [("ramp", "y"), ("gain", "y"), ("gain", "n_out"), ("integ", "x")]
     reference = simulate(system, record=record)
-    monkeypatch.setattr(ex_module.Slave, "raw", counting)
+    monkeypatch.setattr(ex_module.Slave, "bare", counting)
     execution = Execution(system, recorder=Recorder(record))
     execution.initialize()
     calls.clear()
