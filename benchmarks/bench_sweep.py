@@ -1,6 +1,10 @@
 """Benchmark: an 8-run sweep on a 2-worker dask LocalCluster against the same runs in turn.
 
-Prints the wall time of the 8 runs one after another in this process (the same worker
+First, end to end as a user runs it: ``powerbalance sweep FILE --workers 2`` against
+``powerbalance sweep FILE --workers 0`` (the same runs one after another in one process,
+no dask), each a fresh process into a fresh folder, with the same table and figures at the
+end; interpreter start, imports and writing are in both wall times. Then, stricter, it
+prints the wall time of the 8 runs one after another in this process (the same worker
 function, so the same work), of the sweep on the cluster (cluster start and stop
 included), the speed-up, and the cluster's overhead per run in worker-seconds:
 (workers x cluster wall - sequential wall) / runs, i.e. what each run costs beyond its
@@ -22,6 +26,8 @@ import argparse
 import concurrent.futures
 import multiprocessing
 import os
+import subprocess
+import sys
 import tempfile
 import textwrap
 import time
@@ -46,6 +52,15 @@ def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
         injectors.seed = {{ distribution = "integers", low = 0, high = 100000 }}
         """))
     return path
+
+
+def command_s(sweep: Path, out: Path, workers: int) -> float:
+    """Wall time [s] of ``powerbalance sweep SWEEP --out OUT --workers N`` in a new process."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "orchestrator.cli", "sweep", str(sweep), "--out",
+                    str(out), "--workers", str(workers)], check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
 
 
 def _noop(i):
@@ -111,7 +126,10 @@ def main(argv=None) -> None:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sweep = sw.load_sweep(sweep_file(tmp, args.master, args.runs, args.iterations))
+        path = sweep_file(tmp, args.master, args.runs, args.iterations)
+        t_cli_seq = command_s(path, tmp / "cli-0", 0)
+        t_cli = command_s(path, tmp / "cli-w", args.workers)
+        sweep = sw.load_sweep(path)
         runs = sw.expand(sweep)
         warm = sw.execute_run(runs[0].task())
         assert warm["row"]["status"] == "ok", warm["row"]["error"]
@@ -148,10 +166,15 @@ def main(argv=None) -> None:
     print(f"sweep of {n} runs (master {args.master}, {args.iterations} balancing iterations "
           f"each) on {w} worker processes; load average {load_before:.1f} before, "
           f"{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores")
+    print(f"  end to end, `powerbalance sweep` (new process, imports, table and figures "
+          f"included): --workers 0 {t_cli_seq:.2f} s, --workers {w} {t_cli:.2f} s: "
+          f"{t_cli_seq / t_cli:.2f} x (target >= 1.7 x)")
+    print("  stricter: the runs one after another in this process, warm (imports done, no "
+          "table or figures), against the sweep on a fresh cluster:")
     print(f"  one after another, one process : {t_seq:8.2f} s  ({per_run:.2f} s per run)")
     print(f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  "
           f"({sum(r['run_wall_s'] for r in outcome.rows) / n:.2f} s per run on a worker)")
-    print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x  (target >= 1.7 x)")
+    print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x")
     print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
           f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs")
     print(f"    of which: cluster start {outcome.cluster_s:.2f} s once (forkserver imports "

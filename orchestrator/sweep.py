@@ -521,9 +521,11 @@ WORKER_IMPORTS = ("distributed", "numpy", "orchestrator.sweep", "orchestrator.ru
 #: Environment of the forkserver, hence of every local worker: one thread per numerical
 #: library, as dask's nanny sets it before it spawns a worker (its default
 #: ``distributed.nanny.pre-spawn-environ``), which a worker forked from a forkserver started
-#: earlier would not see. A variable already set in the environment is kept.
-WORKER_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                      "OPENBLAS_NUM_THREADS": "1", "MALLOC_TRIM_THRESHOLD_": "65536"}
+#: earlier would not see. A variable already set in the environment is kept. Not dask's
+#: ``MALLOC_TRIM_THRESHOLD_=65536``: setting it fixes glibc's mmap threshold at 128 kB, so
+#: the plant's larger temporaries are mapped and unmapped on every use (7x the page faults,
+#: runs ~5 % slower; benchmarks/bench_sweep.py).
+WORKER_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def start_worker_forkserver() -> None:
@@ -606,6 +608,30 @@ class DaskClient:
         return False
 
 
+def _on_dask(client, todo: list[Run]):
+    """(run, result) of every run in `todo` executed on the cluster, as they finish; a run
+    whose worker died is a failed result. Once fewer runs are left than the cluster has
+    threads, a core is idle: the table and figure writers are imported meanwhile."""
+    from dask.distributed import as_completed
+
+    by_future = {client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}",
+                               pure=False): r for r in todo}
+    threads = sum(client.nthreads().values())
+    writers = threading.Thread(target=sweep_results.import_writers, daemon=True)
+    for done, future in enumerate(as_completed(by_future), 1):
+        run = by_future[future]
+        try:
+            result = future.result()
+        except Exception as exc:  # the worker died (KilledWorker) or was lost
+            result = {"row": sweep_results.failed_row(
+                run.task(), f"{type(exc).__name__}: {exc}"), "summary": None}
+        if writers.ident is None and len(todo) - done < threads:
+            writers.start()
+        yield run, result
+    if writers.ident is not None:
+        writers.join()
+
+
 def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True,
               connect_timeout_s: float = CONNECT_TIMEOUT_S) -> SweepOutcome:
@@ -615,15 +641,22 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     ----------
     sweep : a loaded sweep (:func:`load_sweep`).
     out : results folder; DIR/runs/<key>/ holds each run's summary.json and row.json.
-    workers : worker processes of the local cluster (default: one per core).
+    workers : worker processes of the local cluster (default: one per core); 0: no
+        cluster, the runs one after another in this process (no dask).
     scheduler : address of an existing dask scheduler (``tcp://host:8786``) instead.
     progress : show a tqdm bar counting runs.
 
     Runs already complete in `out` are not run again. The cluster is closed on return.
     """
-    from dask.distributed import as_completed
     from tqdm import tqdm
 
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 0):
+        raise InputError(f"--workers: must be an integer >= 0 (0: the runs one after another "
+                         f"in this process), got {workers!r}")
+    if workers == 0 and scheduler is not None:
+        raise InputError("--workers 0: runs one after another in this process; it does not "
+                         "go with --scheduler")
     started = time.perf_counter()
     out = Path(out)
     runs = expand(sweep)
@@ -633,33 +666,22 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     executed, cluster_s = [], 0.0
     if todo:
-        with DaskClient(workers, scheduler, connect_timeout_s) as client, \
-                tqdm(total=len(unique), initial=len(skipped), unit="run", desc=sweep.name,
-                     disable=not progress, file=sys.stderr) as bar:
-            cluster_s = time.perf_counter() - started
-            by_future = {client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}",
-                                       pure=False): r for r in todo}
-            # once fewer runs are left than the cluster has threads, a core is idle: import
-            # what the table and figures need meanwhile
-            threads = sum(client.nthreads().values())
-            writers = threading.Thread(target=sweep_results.import_writers, daemon=True)
+        with contextlib.ExitStack() as stack:
+            if workers == 0:
+                results = ((r, execute_run(r.task())) for r in todo)
+            else:
+                client = stack.enter_context(DaskClient(workers, scheduler, connect_timeout_s))
+                cluster_s = time.perf_counter() - started
+                results = _on_dask(client, todo)
+            bar = stack.enter_context(tqdm(total=len(unique), initial=len(skipped), unit="run",
+                                           desc=sweep.name, disable=not progress, file=sys.stderr))
             failed = 0
-            for future in as_completed(by_future):
-                run = by_future[future]
-                try:
-                    result = future.result()
-                except Exception as exc:  # the worker died (KilledWorker) or was lost
-                    result = {"row": sweep_results.failed_row(
-                        run.task(), f"{type(exc).__name__}: {exc}"), "summary": None}
+            for run, result in results:
                 row = _store(out, result)
                 executed.append(run.key)
                 failed += row["status"] != "ok"
                 bar.set_postfix(failed=failed)
                 bar.update(1)
-                if writers.ident is None and len(todo) - len(executed) < threads:
-                    writers.start()
-            if writers.ident is not None:
-                writers.join()
     rows = [_row_of(out, r) for r in runs]
     files = sweep_results.write_results(rows, sweep.varied, out)
     return SweepOutcome(rows=rows, executed=executed, skipped=skipped, files=files,
@@ -683,7 +705,8 @@ def add_sweep_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="results folder (default: results/sweeps/NAME/)")
     p.add_argument("--workers", metavar="N", type=int, default=None,
-                   help="worker processes of the local cluster (default: one per core)")
+                   help="worker processes of the local cluster (default: one per core); 0: "
+                        "the runs one after another in this process, without dask")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="existing dask scheduler, e.g. tcp://host:8786 (instead of a local "
                         "cluster)")

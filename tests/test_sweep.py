@@ -144,8 +144,11 @@ def test_bad_cluster_arguments_are_input_errors(tmp_path, capsys):
     assert "unknown sweep 'nope'" in capsys.readouterr().err
     sweep = sw.load_sweep(_write(tmp_path, '[sweep]\nscenario = "paper"\n'
                                            '[grid]\ncontroller.mu = [0.5]\n'))
-    with pytest.raises(InputError, match="--workers: must be an integer >= 1, got 0"):
-        sw.run_sweep(sweep, tmp_path / "out", workers=0, progress=False)
+    with pytest.raises(InputError, match=r"--workers: must be an integer >= 0 \(0: the runs "
+                                         r"one after another in this process\), got -1"):
+        sw.run_sweep(sweep, tmp_path / "out", workers=-1, progress=False)
+    with pytest.raises(InputError, match="--workers 0: .* does not go with --scheduler"):
+        sw.run_sweep(sweep, tmp_path / "out", workers=0, scheduler="tcp://127.0.0.1:1")
     with pytest.raises(InputError, match="--scheduler: must be a dask scheduler address"):
         sw.run_sweep(sweep, tmp_path / "out", scheduler="no address", progress=False)
     with pytest.raises(InputError, match="--workers: applies to the local cluster only"):
@@ -249,6 +252,21 @@ def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
     again = sw.run_sweep(sw.load_sweep(path), out, workers=1, progress=False)
     assert again.executed == [] and len(again.skipped) == 1
     assert again.rows[0]["status"] == "ok"
+
+
+def test_workers_0_runs_the_same_sweep_in_this_process_without_dask(tmp_path):
+    # the same rows, results and figures as on the cluster (test above), one run after
+    # another in this process
+    import os
+    out = tmp_path / "out"
+    outcome = sw.run_sweep(sw.load_sweep(_write(tmp_path, TINY)), out, workers=0, progress=False)
+    assert [r["status"] for r in outcome.rows] == ["ok", "failed", "ok"]
+    assert "2.5" in outcome.rows[1]["error"]
+    assert {r["worker"] for r in outcome.rows} == {f"{os.uname().nodename}:{os.getpid()}"}
+    assert outcome.cluster_s == 0.0
+    assert [r["status"] for r in pyarrow.csv.read_csv(out / "results.csv").to_pylist()] == \
+        ["ok", "failed", "ok"]
+    assert (out / "figures" / "reduction_vs_controller.mu.png").stat().st_size > 1000
 
 
 def _worker_state():
