@@ -117,7 +117,8 @@ class _Layout:
     event indices (`Plant._event_index`), the latches and reports passed at each distinct event
     index (rows), the table positions of the nominal crank angles and the cycle-memory indices."""
 
-    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "latched", "reported", "ubase", "mem_idx")
+    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "latched", "reported", "ubase", "mem_idx",
+                 "gathered")
 
 
 class Plant:
@@ -208,8 +209,10 @@ class Plant:
         self._seg_k, self._seg_c = e.stiffness_Nm_rad, e.damping_Nms_rad
         # ---- tables in crank angle, shared by the cylinders: T_mot - friction - 1/2 J' w_s^2,
         #      T_comb per kg, J', J_osc; cubic coefficients on the unit interval of each segment,
-        #      layout (segment, table, power 3..0), padded periodically so that no modulo is
-        #      needed inside a block
+        #      layout (power 3..0, table, segment), padded periodically so that no modulo is
+        #      needed inside a block. Segments last: the gathered rows of each power and table
+        #      are contiguous over the block's points, so that every Horner operation is one
+        #      long loop (with the 4 x 4 innermost it was a thousand short ones)
         th = tab.theta
         dth = float(th[1] - th[0])
         self._inv_dth = 1.0 / dth
@@ -227,9 +230,9 @@ class Plant:
             c = CubicSpline(th, values, bc_type="periodic").c * (dth ** np.arange(3, -1, -1))[:, None]
             return c.T[wrap]                                     # (segments, 4)
 
-        self._coef = np.stack([coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2),
-                               coefs(tab.torque_comb_Nm_per_kg), coefs(tab.dj_osc_kg_m2),
-                               coefs(tab.j_osc_kg_m2)], axis=1)
+        self._coef = np.ascontiguousarray(np.stack(
+            [coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2),
+             coefs(tab.torque_comb_Nm_per_kg), coefs(tab.dj_osc_kg_m2), coefs(tab.j_osc_kg_m2)]).transpose(2, 0, 1))
         self._coef.setflags(write=False)
         # nominal crank angles of the fuel latch (-pi) and the work report (pi) in flywheel angle
         self._event_angle = np.vstack([self._tdc - math.pi, self._tdc + math.pi])
@@ -288,34 +291,46 @@ class Plant:
             raise ModelError(f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value")
         return a.copy()
 
-    def _forcing(self, u, v_c, kxc, fuel, jacobian=False):
+    def _forcing(self, u, v_c, kxc, fuel, jacobian=False, gathered=None):
         """Right side f = rho (F - K x - C v) + K x + C v at the cranks, rho = J0 / J(theta).
 
         u : table position of each crank angle (segments of the padded tables), (..., n_cyl)
         fuel : fuel of the cycle of each cylinder (n_cyl,) [kg]
         jacobian : return instead the derivatives (df/dx_c [N m/rad], df/dv_c [N m s/rad], df/dkxc)
+        gathered : a list [segments, coefficients] kept between calls (the same u shape) whose
+            table rows are reused where the segment is unchanged (a stationary cycle hits the
+            same segments as the one before: the gather is most of the cost); updated
         """
         i = u.astype(np.intp)
-        s = (u - i)[..., None]
+        s = u - i
         try:
-            c = np.take(self._coef, i, axis=0)
+            if gathered is not None and gathered[0] is not None:
+                c = gathered[1]                                  # (power, table) + u.shape
+                moved = i != gathered[0]
+                if moved.any():
+                    c[:, :, moved] = np.take(self._coef, i[moved], axis=2)
+                    gathered[0] = i
+            else:
+                c = np.take(self._coef, i, axis=2)
+                if gathered is not None:
+                    gathered[:] = i, c
         except IndexError:
             raise SimulationError(f"t = {self.t:.6f} s: a crank angle left the tabulated range "
                                   f"(crank deviation beyond {self._pad_lo} rad)") from None
-        v = c[..., 0] * s                                        # Horner, in place
-        v += c[..., 1]
+        v = c[0] * s                                             # Horner, in place: (table,) + u.shape
+        v += c[1]
         v *= s
-        v += c[..., 2]
+        v += c[2]
         v *= s
-        v += c[..., 3]
-        F = v[..., 0] + fuel * v[..., 1] - v[..., 2] * v_c * (self.w_s + 0.5 * v_c)
-        rho = self._j0_c / (self._j_rot_c + v[..., 3])
+        v += c[3]
+        F = v[0] + fuel * v[1] - v[2] * v_c * (self.w_s + 0.5 * v_c)
+        rho = self._j0_c / (self._j_rot_c + v[3])
         if not jacobian:
             return rho * (F - kxc) + kxc
-        dv = ((3.0 * c[..., 0] * s + 2.0 * c[..., 1]) * s + c[..., 2]) * self._inv_dth     # per rad
-        F_x = dv[..., 0] + fuel * dv[..., 1] - dv[..., 2] * v_c * (self.w_s + 0.5 * v_c)
-        rho_x = -rho * dv[..., 3] / (self._j_rot_c + v[..., 3])
-        return rho_x * (F - kxc) + rho * F_x, -rho * v[..., 2] * (self.w_s + v_c), 1.0 - rho
+        dv = ((3.0 * c[0] * s + 2.0 * c[1]) * s + c[2]) * self._inv_dth     # per rad
+        F_x = dv[0] + fuel * dv[1] - dv[2] * v_c * (self.w_s + 0.5 * v_c)
+        rho_x = -rho * dv[3] / (self._j_rot_c + v[3])
+        return rho_x * (F - kxc) + rho * F_x, -rho * v[2] * (self.w_s + v_c), 1.0 - rho
 
     def _table_position(self, theta):
         """Table position u of crank angles `theta` (..., n_cyl) [rad] for `_forcing`."""
@@ -509,6 +524,9 @@ class Plant:
         th0 = np.mod(self.w_s * t0 - self._tdc - THETA0, CYCLE) + self._phi0
         lay.ubase = (th0 + self.w_s * (dt * np.arange(m + 1))[:, None]) * self._inv_dth + self._u_lo
         lay.mem_idx = np.arange(pos, pos + m + 1) % self._n_mem if aligned else None
+        # the table rows of the last sweep at this position, for the regular blocks of the cycle
+        # only (a few per cycle; a block after a command change starts anywhere)
+        lay.gathered = [None, None] if aligned and pos % self._block_steps == 0 and m == self._block_steps else None
         if aligned:
             if len(self._layouts) > 256:
                 self._layouts.clear()
@@ -575,7 +593,8 @@ class Plant:
             q[:, :nc] += tk[:, None] * y0[nc:2 * nc]
 
         def forcing(q):
-            return self._forcing(ubase + q[..., :nc] * inv, q[..., nc:2 * nc], q[..., 2 * nc:], fuel)
+            return self._forcing(ubase + q[..., :nc] * inv, q[..., nc:2 * nc], q[..., 2 * nc:], fuel,
+                                 gathered=lay.gathered)
 
         y, sweep = self._converge(z, q, forcing, P1, groups, self.tol_speed, t0 + tk)
         v_c = y[:, nc:2 * nc]
