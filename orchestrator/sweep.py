@@ -501,14 +501,20 @@ def _without_fmu_resources_on_sys_path():
         sys.path[:] = saved
 
 
-#: dask settings for the workers of a local cluster: no statistical profiler (it takes the
-#: GIL every 10 ms to sample the stack, for a dashboard a sweep does not open) and a slower
-#: system monitor (a run of the fmpy master, which releases the GIL in every FMI call, ran
-#: 6 % longer on a worker with the defaults); workers forked from a forkserver that has
-#: imported what a run needs (:data:`WORKER_IMPORTS`) once, instead of each worker
-#: spawning a fresh interpreter and importing it again (benchmarks/bench_sweep.py).
+#: dask settings for a local cluster (benchmarks/bench_sweep.py): workers without the
+#: statistical profiler (it takes the GIL every 10 ms to sample the stack, for a dashboard a
+#: sweep does not open; a run took 6 % longer with it); slower periodic checks in the
+#: workers and in this process, which hosts the scheduler and the nannies and otherwise
+#: took ~7 % of a core from the two runs of a 2-core machine: system monitor, event-loop
+#: health tick (20 ms, for a warning about a blocked loop), the nannies' memory check and the
+#: cluster's widget repr; workers forked from a forkserver that has imported what a run
+#: needs (:data:`WORKER_IMPORTS`) once, instead of each worker spawning a fresh interpreter
+#: and importing it again.
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
                        "distributed.admin.system-monitor.interval": "5s",
+                       "distributed.admin.tick.interval": "1s",
+                       "distributed.worker.memory.monitor-interval": "1s",
+                       "distributed.deploy.cluster-repr-interval": "10s",
                        "distributed.worker.multiprocessing-method": "forkserver"}
 
 #: Modules the forkserver of local workers imports before forking them: dask's worker and
