@@ -3,7 +3,8 @@
 First, end to end as a user runs it: ``powerbalance sweep FILE --workers 2`` against
 ``powerbalance sweep FILE --workers 0`` (the same runs one after another in one process,
 no dask), each a fresh process into a fresh folder, with the same table and figures at the
-end; interpreter start, imports and writing are in both wall times. Then, stricter, it
+end; interpreter start, imports and writing are in both wall times (the FMUs are in the
+build cache by then, from a warm-up run). Then, stricter, it
 prints the wall time of the 8 runs one after another in this process (the same worker
 function, so the same work), of the sweep on the cluster (cluster start and stop
 included), the speed-up, and the cluster's overhead per run in worker-seconds:
@@ -127,12 +128,12 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         path = sweep_file(tmp, args.master, args.runs, args.iterations)
-        t_cli_seq = command_s(path, tmp / "cli-0", 0)
-        t_cli = command_s(path, tmp / "cli-w", args.workers)
         sweep = sw.load_sweep(path)
         runs = sw.expand(sweep)
-        warm = sw.execute_run(runs[0].task())
+        warm = sw.execute_run(runs[0].task())         # also fills the FMU build cache
         assert warm["row"]["status"] == "ok", warm["row"]["error"]
+        t_cli_seq = command_s(path, tmp / "cli-0", 0)
+        t_cli = command_s(path, tmp / "cli-w", args.workers)
 
         t0 = time.perf_counter()
         seq = [_run_row(r.task()) for r in runs]

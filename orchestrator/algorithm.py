@@ -56,7 +56,8 @@ class _Ports:
         self.n = len(vrs)
         self.vr = (c_uint * self.n)(*vrs)
         self.buffer = buffer
-        self.args = (slave.component_arg, self.vr, c_size_t(self.n), buffer.ctypes.data_as(POINTER(ctype)))
+        self.args = (slave.component_arg, self.vr, c_size_t(self.n),
+                     buffer.ctypes.data_as(POINTER(ctype)))
         self.get = slave.bare(get_name)
         self.set = slave.bare(set_name)
         self.get_name, self.set_name = get_name, set_name

@@ -165,7 +165,7 @@ class Slave:
         for a Python FMU one that keeps the GIL, as `raw`): the caller passes ctypes objects
         of the exact C types, which saves ~0.4 us per call on the stepping path
         (benchmarks/bench_fmu_overhead.py)."""
-        function_ = self._dll[function]          # a new function object: `raw`'s keep argtypes
+        function_ = self._dll[function]     # a new function object; the cached one keeps argtypes
         function_.restype = ctypes.c_int
         return function_
 

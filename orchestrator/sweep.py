@@ -520,8 +520,9 @@ LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
 #: Modules the forkserver of local workers imports before forking them: dask's worker and
 #: everything a run imports (scipy's interpolate and linalg alone take ~0.4 s, about 0.9
 #: CPU-s in all per worker otherwise, paid in its first run).
-WORKER_IMPORTS = ("distributed", "numpy", "orchestrator.sweep", "orchestrator.run", "orchestrator.execution",
-                  "orchestrator.libcosim_master", "fmus.build", "fmus.adapter")
+WORKER_IMPORTS = ("distributed", "numpy", "orchestrator.sweep", "orchestrator.run",
+                  "orchestrator.execution", "orchestrator.libcosim_master", "fmus.build",
+                  "fmus.adapter")
 
 
 #: Environment of the forkserver, hence of every local worker: one thread per numerical
@@ -641,7 +642,8 @@ def _on_dask(client, todo: list[Run]):
 def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True,
               connect_timeout_s: float = CONNECT_TIMEOUT_S) -> SweepOutcome:
-    """Run the sweep's missing and failed runs on dask; write the table and figures.
+    """Run the sweep's missing and failed runs on dask (or, `workers` = 0, one after another
+    in this process); write the table and figures.
 
     Parameters
     ----------
