@@ -26,6 +26,11 @@ from pathlib import Path
 _guarded: set[str] = set()
 
 
+def is_pythonfmu_resources(folder: str | os.PathLike) -> bool:
+    """Whether `folder` is the resources/ folder of a pythonfmu FMU (it holds slavemodule.txt)."""
+    return os.path.isfile(os.path.join(folder, "slavemodule.txt"))
+
+
 def guard_exit(resources: str | os.PathLike, model_identifier: str) -> None:
     """Register the exit call for the binary of the FMU whose resources folder is `resources`."""
     if not sys.platform.startswith("linux") or not getattr(sys, "orig_argv", None):

@@ -94,7 +94,6 @@ def _hold_weights(x, nodes):
     return basis @ kernel
 
 
-
 def _shift_in_time(f, tau, dt):
     """f <- f + tau df/dt in place, for samples f (time, ...) dt apart; df/dt as ``np.gradient``
     (central differences inside, one-sided at the ends)."""

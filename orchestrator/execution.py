@@ -41,7 +41,7 @@ from fmpy.logging import addLoggerProxy  # formats the variadic message in C
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime)
 
-from fmus.exit_guard import guard_exit
+from fmus.exit_guard import guard_exit, is_pythonfmu_resources
 from orchestrator.algorithm import ALGORITHMS, FMI_TYPES, Wiring, _Ports, dependency_order, initialize
 from orchestrator.errors import CosimError, InputError
 from orchestrator.recorder import Recorder
@@ -142,7 +142,7 @@ class Slave:
         # without releasing the GIL saves two hand-overs per call, and in a process with other
         # Python threads (a dask worker) the wait for the GIL after each of them.
         resources = os.path.join(folder, "resources")
-        self._python_fmu = os.path.isfile(os.path.join(resources, "slavemodule.txt"))
+        self._python_fmu = is_pythonfmu_resources(resources)
         if self._python_fmu:     # pythonfmu 0.7.0's exit-time use-after-free, for any such FMU
             guard_exit(resources, info.model_identifier)
         self._dll = (ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)

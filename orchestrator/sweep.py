@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fmus.exit_guard import is_pythonfmu_resources
 from orchestrator import scenario as scn
 from orchestrator import sweep_results
 from orchestrator.atomic import atomic_write
@@ -494,7 +495,7 @@ def _without_fmu_resources_on_sys_path():
     run an FMU would import those copies and build FMUs without binaries.
     """
     saved = list(sys.path)
-    sys.path[:] = [p for p in saved if not (Path(p or ".") / "slavemodule.txt").is_file()]
+    sys.path[:] = [p for p in saved if not is_pythonfmu_resources(p or ".")]
     try:
         yield
     finally:
