@@ -7,6 +7,7 @@ per cycle relative to the simulated cycle time (0.16 s at 750 rpm).
 
     python benchmarks/bench_estimator.py
 """
+
 from __future__ import annotations
 
 import time
@@ -45,20 +46,26 @@ def main():
 
     def stream():
         enc = Encoder(cfg, t[0], pf[0], wf[0], pg[0], wg[0])
-        return Events.concatenate(enc.update(*s) for s in zip(t[1:], pf[1:], wf[1:], pg[1:], wg[1:]))
+        return Events.concatenate(
+            enc.update(*s) for s in zip(t[1:], pf[1:], wf[1:], pg[1:], wg[1:])
+        )
 
     t_stream = best_of(stream, 2)
     t_batch = best_of(lambda: encode_trajectory(cfg, t, pf, wf, pg, wg), 3)
     print(f"Encoder.update, streaming: {t_stream / n_steps * 1e6:8.1f} us per {h * 1e3:g} ms step")
-    print(f"encode_trajectory, batch : {t_batch / n_steps * 1e6:8.1f} us per step "
-          f"(streaming / batch = {t_stream / t_batch:.1f})")
+    print(
+        f"encode_trajectory, batch : {t_batch / n_steps * 1e6:8.1f} us per step "
+        f"(streaming / batch = {t_stream / t_batch:.1f})"
+    )
     events = encode_trajectory(cfg, t, pf, wf, pg, wg)
     period = 4 * np.pi / engine.omega_rad_s
     for n in (1, 20, 100):
         window = events.between(events.cam_s[0], events.cam_s[0] + (n + 0.25) * period)
         dt = best_of(lambda: estimate_work(window, engine, EstimatorConfig(cycles=n)))
-        print(f"estimate_work, {n:3d} cycles: {dt * 1e3:8.2f} ms ({dt / n * 1e3:.3f} ms per cycle, "
-              f"{dt / (n * period) * 100:.2f} % of the simulated time)")
+        print(
+            f"estimate_work, {n:3d} cycles: {dt * 1e3:8.2f} ms ({dt / n * 1e3:.3f} ms per cycle, "
+            f"{dt / (n * period) * 100:.2f} % of the simulated time)"
+        )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ pays, not the master's overhead; a shared machine's load adds to it (run it twic
 --save writes every recorded output of the run (balancer E, u, state and all encoder
 slots) to an .npz; --compare checks a later run against such a file bit for bit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,14 +30,21 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fmus.adapter as adapter
+import orchestrator.pythonfmu_host  # noqa: F401  (the pythonfmu hook, as in a run)
 from fmus.build import build_fmus
 from fmus.ports import CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
-from models.closed_loop import DEFAULT_GAIN_STD, DEFAULT_SEED, DEFAULT_STEP_S, DEFAULT_TIMER_HZ, \
-    default_plant, injector_errors
+from models.closed_loop import (
+    DEFAULT_GAIN_STD,
+    DEFAULT_SEED,
+    DEFAULT_STEP_S,
+    DEFAULT_TIMER_HZ,
+    default_plant,
+    injector_errors,
+)
 from models.plant import nominal_injection_and_gain
+from orchestrator.cosim.execution import simulate
+from orchestrator.cosim.ssp import read_ssp
 from orchestrator.default_system import write_default_ssp
-from orchestrator.execution import simulate
-from orchestrator.ssp import read_ssp
 
 METHODS = ("do_step", "get_real", "set_real", "get_integer", "set_integer")
 
@@ -63,6 +71,7 @@ def instrument(totals, counts):
 
 def wrapper_cost(reps: int = 200000) -> float:
     """Time [s] the accumulator adds to one call: an empty method wrapped the same way."""
+
     class Empty:
         _initialised = True
 
@@ -92,8 +101,12 @@ def wrapper_cost(reps: int = 200000) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=120.0,
-                        help="simulated time [s] at most (the run stops when the balancer is done)")
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=120.0,
+        help="simulated time [s] at most (the run stops when the balancer is done)",
+    )
     parser.add_argument("--save", help=".npz to write the recorded outputs to")
     parser.add_argument("--compare", help=".npz of an earlier run to compare bit for bit")
     args = parser.parse_args(argv)
@@ -102,31 +115,42 @@ def main(argv=None) -> int:
     engine, n = plant.engine, plant.engine.n_cyl
     a = nominal_injection_and_gain(engine, plant.tables)[1]
     gains = injector_errors(n, DEFAULT_SEED, DEFAULT_GAIN_STD)
-    params = {"plant": {f"injector_gain[{i}]": float(g) for i, g in enumerate(gains, 1)},
-              "encoders": {"timer_hz": DEFAULT_TIMER_HZ},
-              "balancer": {"n_iterations": 4, "a": a}}
-    record = ([("balancer", f"E[{i}]") for i in range(1, n + 1)]
-              + [("balancer", f"u[{i}]") for i in range(1, n + 1)] + [("balancer", "state")]
-              + [("encoders", slot_count(ch)) for ch in CHANNELS]
-              + [("encoders", name) for ch in CHANNELS for name in slot_times(ch, DEFAULT_SLOTS)])
+    params = {
+        "plant": {f"injector_gain[{i}]": float(g) for i, g in enumerate(gains, 1)},
+        "encoders": {"timer_hz": DEFAULT_TIMER_HZ},
+        "balancer": {"n_iterations": 4, "a": a},
+    }
+    record = (
+        [("balancer", f"E[{i}]") for i in range(1, n + 1)]
+        + [("balancer", f"u[{i}]") for i in range(1, n + 1)]
+        + [("balancer", "state")]
+        + [("encoders", slot_count(ch)) for ch in CHANNELS]
+        + [("encoders", name) for ch in CHANNELS for name in slot_times(ch, DEFAULT_SLOTS)]
+    )
     totals, counts = defaultdict(float), defaultdict(int)
     with tempfile.TemporaryDirectory() as tmp:
         built = build_fmus(Path(tmp) / "fmus")
-        fmus = {"plant": built["PowerBalancePlant"], "encoders": built["PowerBalanceEncoders"],
-                "balancer": built["PowerBalanceBalancer"]}
+        fmus = {
+            "plant": built["PowerBalancePlant"],
+            "encoders": built["PowerBalanceEncoders"],
+            "balancer": built["PowerBalanceBalancer"],
+        }
         ssp = write_default_ssp(Path(tmp) / "gs.ssp", fmus, args.seconds, params, h)
         overhead = wrapper_cost()
         instrument(totals, counts)
         t0, c0 = time.perf_counter(), time.thread_time()
-        result = simulate(read_ssp(ssp), "gauss-seidel", record=record,
-                          stop_when=("balancer", "state", 3))
+        result = simulate(
+            read_ssp(ssp), "gauss-seidel", record=record, stop_when=("balancer", "state", 3)
+        )
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     steps = counts[("PowerBalancePlant", "do_step")]
     for key in totals:
         totals[key] -= counts[key] * overhead
-    print(f"default case, Gauss-Seidel, h = {h * 1e3:g} ms, {steps} steps, {wall:.1f} s wall, "
-          f"{cpu:.1f} s CPU; time inside the FMUs' Python methods (less {overhead * 1e6:.2f} us "
-          "of timing per call):")
+    print(
+        f"default case, Gauss-Seidel, h = {h * 1e3:g} ms, {steps} steps, {wall:.1f} s wall, "
+        f"{cpu:.1f} s CPU; time inside the FMUs' Python methods (less {overhead * 1e6:.2f} us "
+        "of timing per call):"
+    )
     print(f"{'FMU':<24}" + "".join(f"{m:>12}" for m in METHODS) + f"{'get/set':>10}  [us/step]")
     for fmu in ("PowerBalancePlant", "PowerBalanceEncoders", "PowerBalanceBalancer"):
         per = [totals[(fmu, m)] / steps * 1e6 for m in METHODS]

@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")             # one core, before numpy loads
+    os.environ.setdefault(_var, "1")  # one core, before numpy loads
 
 import argparse  # noqa: E402
 import math  # noqa: E402
@@ -41,16 +41,22 @@ def main(argv=None):
     ap.add_argument("--cycles", type=int, default=5)
     ap.add_argument("--h", type=float, default=0.002, help="co-simulation step [s]")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--block-s", type=float, default=None, help="Plant block_s [s] (default: the Plant's)")
-    ap.add_argument("--step-s", type=float, default=None, help="Plant step_s [s] (default: the Plant's)")
+    ap.add_argument(
+        "--block-s", type=float, default=None, help="Plant block_s [s] (default: the Plant's)"
+    )
+    ap.add_argument(
+        "--step-s", type=float, default=None, help="Plant step_s [s] (default: the Plant's)"
+    )
     args = ap.parse_args(argv)
     e = load_engine(args.engine)
     t0 = time.process_time()
-    options = {k: v for k, v in (("block_s", args.block_s), ("step_s", args.step_s)) if v is not None}
+    options = {
+        k: v for k, v in (("block_s", args.block_s), ("step_s", args.step_s)) if v is not None
+    }
     plant = Plant(e, args.load, **options)
     t_init = time.process_time() - t0
     u = plant.u_nominal_s
-    plant.advance(e.cycle_s, u)                       # one cycle more on the stationary orbit
+    plant.advance(e.cycle_s, u)  # one cycle more on the stationary orbit
     state = plant.get_state()
     span = args.cycles * e.cycle_s
     n = int(round(span / args.h))
@@ -63,7 +69,11 @@ def main(argv=None):
         t1 = time.process_time()
         for _ in range(args.cycles):
             plant.advance(e.cycle_s, u)
-        return time.process_time() - t1, np.array([plant.flywheel_speed, plant.generator_speed])[:, None], 0.0
+        return (
+            time.process_time() - t1,
+            np.array([plant.flywheel_speed, plant.generator_speed])[:, None],
+            0.0,
+        )
 
     def short_steps(command):
         plant.set_state(state)
@@ -97,18 +107,30 @@ def main(argv=None):
             blocks, sweeps = blocks + 1, sweeps + plant.last_sweeps
     err_long = np.abs(out_long[:, 0] - ref[:, -1]) * RPM
     err_step = np.abs(out_step - ref).max(axis=1) * RPM
-    print(f"engine {e.name}, load {args.load}, {args.cycles} stationary cycles = {span:.3f} s simulated; "
-          f"internal step {plant.step_s * 1e3:.3f} ms, block {plant.block_s * 1e3:.0f} ms; "
-          f"construction {t_init:.2f} s")
-    print(f"{'method':46s} {'RTF':>8s}   max |dn| flywheel, generator [rpm]   (RTF: simulated s per CPU s)")
-    print(f"{'plant, advance(one cycle) per call':46s} {span / wall_long:8.1f}   {err_long[0]:.2e}  {err_long[1]:.2e}"
-          "  (at the end)")
-    print(f"{f'plant, advance({args.h} s) per call':46s} {span / wall_step:8.1f}   {err_step[0]:.2e}  {err_step[1]:.2e}")
+    print(
+        f"engine {e.name}, load {args.load}, {args.cycles} stationary cycles = {span:.3f} s simulated; "
+        f"internal step {plant.step_s * 1e3:.3f} ms, block {plant.block_s * 1e3:.0f} ms; "
+        f"construction {t_init:.2f} s"
+    )
+    print(
+        f"{'method':46s} {'RTF':>8s}   max |dn| flywheel, generator [rpm]   (RTF: simulated s per CPU s)"
+    )
+    print(
+        f"{'plant, advance(one cycle) per call':46s} {span / wall_long:8.1f}   {err_long[0]:.2e}  {err_long[1]:.2e}"
+        "  (at the end)"
+    )
+    print(
+        f"{f'plant, advance({args.h} s) per call':46s} {span / wall_step:8.1f}   {err_step[0]:.2e}  {err_step[1]:.2e}"
+    )
     print(f"{f'plant, advance({args.h} s), after +5 % u[1] step':46s} {span / wall_trans:8.1f}")
     print(f"{'reference solve_ivp DOP853 rtol 1e-10':46s} {span / wall_ref:8.2f}")
-    print(f"cost per call of advance({args.h}): {1e6 * wall_step / n:.0f} us stationary, "
-          f"{1e6 * wall_trans / n:.0f} us after the step; mean sweeps per block {sweeps / max(blocks, 1):.2f}")
-    print(f"plant / reference speed: {wall_ref / wall_long:.0f}x (long spans), {wall_ref / wall_step:.0f}x ({args.h} s calls)")
+    print(
+        f"cost per call of advance({args.h}): {1e6 * wall_step / n:.0f} us stationary, "
+        f"{1e6 * wall_trans / n:.0f} us after the step; mean sweeps per block {sweeps / max(blocks, 1):.2f}"
+    )
+    print(
+        f"plant / reference speed: {wall_ref / wall_long:.0f}x (long spans), {wall_ref / wall_step:.0f}x ({args.h} s calls)"
+    )
 
 
 if __name__ == "__main__":

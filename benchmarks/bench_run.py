@@ -9,6 +9,7 @@ the largest reduction of a torque order below ignition, simulated and wall time,
 real-time factor, and the wall time relative to the monolithic run of the same scenario.
 The FMUs are built (or taken from the cache) before the clock starts.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,8 +28,10 @@ def main(argv=None) -> None:
     parser.add_argument("--masters", default=",".join(MASTERS))
     args = parser.parse_args(argv)
     masters = args.masters.split(",")
-    print(f"{'scenario':<17} {'master':<11} {'reduction':>9} {'orders':>14} {'sim [s]':>8} "
-          f"{'wall [s]':>8} {'RTF':>6} {'wall/mono':>9}")
+    print(
+        f"{'scenario':<17} {'master':<11} {'reduction':>9} {'orders':>14} {'sim [s]':>8} "
+        f"{'wall [s]':>8} {'RTF':>6} {'wall/mono':>9}"
+    )
     for name in args.scenarios:
         scenario = load_scenario(name)
         with tempfile.TemporaryDirectory() as tmp:
@@ -36,17 +39,23 @@ def main(argv=None) -> None:
         results = {}
         for master in masters:
             with tempfile.TemporaryDirectory() as tmp:
-                results[master] = run_scenario(scenario, Path(tmp), master=master,
-                                               progress=False, figures=False)
+                results[master] = run_scenario(
+                    scenario, Path(tmp), master=master, progress=False, figures=False
+                )
         mono = results.get("monolithic")
         for master, r in results.items():
             o = r.orders
-            ratio = "" if o is None else \
-                f"{np.min(o.after_Nm / o.before_Nm):.2f}..{np.max(o.after_Nm / o.before_Nm):.2f}"
+            ratio = (
+                ""
+                if o is None
+                else f"{np.min(o.after_Nm / o.before_Nm):.2f}..{np.max(o.after_Nm / o.before_Nm):.2f}"
+            )
             rel = f"{r.wall_time_s / mono.wall_time_s:9.2f}" if mono else ""
-            print(f"{name:<17} {master:<11} {r.std_reduction:>9.1%} {ratio:>14} "
-                  f"{r.simulated_time_s:>8.1f} {r.wall_time_s:>8.1f} {r.real_time_factor:>6.2f} "
-                  f"{rel}")
+            print(
+                f"{name:<17} {master:<11} {r.std_reduction:>9.1%} {ratio:>14} "
+                f"{r.simulated_time_s:>8.1f} {r.wall_time_s:>8.1f} {r.real_time_factor:>6.2f} "
+                f"{rel}"
+            )
 
 
 if __name__ == "__main__":

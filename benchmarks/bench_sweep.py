@@ -21,6 +21,7 @@ cluster that is already running with warm workers (as with `--scheduler`).
 
     python benchmarks/bench_sweep.py [--master fmpy] [--runs 8] [--workers 2]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,7 +41,8 @@ from orchestrator import sweep as sw
 def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
     """A Monte Carlo sweep of `runs` random injector spreads on the paper case."""
     path = folder / "bench.toml"
-    path.write_text(textwrap.dedent(f"""
+    path.write_text(
+        textwrap.dedent(f"""
         [sweep]
         scenario = "paper"
         master = "{master}"
@@ -51,16 +53,30 @@ def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
         [random]
         injectors.spread = {{ distribution = "uniform", low = 0.02, high = 0.06 }}
         injectors.seed = {{ distribution = "integers", low = 0, high = 100000 }}
-        """))
+        """)
+    )
     return path
 
 
 def command_s(sweep: Path, out: Path, workers: int) -> float:
     """Wall time [s] of ``powerbalance sweep SWEEP --out OUT --workers N`` in a new process."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "orchestrator.cli", "sweep", str(sweep), "--out",
-                    str(out), "--workers", str(workers)], check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "sweep",
+            str(sweep),
+            "--out",
+            str(out),
+            "--workers",
+            str(workers),
+        ],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t0
 
 
@@ -92,7 +108,8 @@ def warm_pool_s(tasks: list[dict], workers: int) -> float:
     already (multiprocessing, no dask, no start-up in the time): the speed-up that two
     processes on this machine allow at best, with every overhead of a cluster removed."""
     with concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        workers, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
         warm = [pool.submit(_warm_once, tasks[0]) for _ in range(workers)]
         concurrent.futures.wait(warm)
         t0 = time.perf_counter()
@@ -121,8 +138,12 @@ def main(argv=None) -> None:
     ap.add_argument("--master", default="fmpy", choices=sw.MASTERS)
     ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--iterations", type=int, default=4,
-                    help="balancing iterations per run (default 4, the paper's)")
+    ap.add_argument(
+        "--iterations",
+        type=int,
+        default=4,
+        help="balancing iterations per run (default 4, the paper's)",
+    )
     args = ap.parse_args(argv)
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,7 +151,7 @@ def main(argv=None) -> None:
         path = sweep_file(tmp, args.master, args.runs, args.iterations)
         sweep = sw.load_sweep(path)
         runs = sw.expand(sweep)
-        warm = sw.execute_run(runs[0].task())         # also fills the FMU build cache
+        warm = sw.execute_run(runs[0].task())  # also fills the FMU build cache
         assert warm["row"]["status"] == "ok", warm["row"]["error"]
         t_cli_seq = command_s(path, tmp / "cli-0", 0)
         t_cli = command_s(path, tmp / "cli-w", args.workers)
@@ -154,47 +175,72 @@ def main(argv=None) -> None:
             t_task = dispatch_s(client)
             # the same sweep on this cluster once every worker has done one run (a cluster
             # kept running between sweeps, `powerbalance sweep --scheduler ADDRESS`)
-            client.gather([client.submit(sw.execute_run, runs[0].task(), pure=False, workers=[a])
-                           for a in client.scheduler_info()["workers"]])
+            client.gather(
+                [
+                    client.submit(sw.execute_run, runs[0].task(), pure=False, workers=[a])
+                    for a in client.scheduler_info()["workers"]
+                ]
+            )
             t0 = time.perf_counter()
-            warm_outcome = sw.run_sweep(sweep, tmp / "out-warm", scheduler=client.scheduler.address,
-                                        progress=False)
+            warm_outcome = sw.run_sweep(
+                sweep, tmp / "out-warm", scheduler=client.scheduler.address, progress=False
+            )
             t_warm = time.perf_counter() - t0
             assert not warm_outcome.failed, [r["error"] for r in warm_outcome.failed]
     n, w = len(runs), args.workers
     per_run = t_seq / n
     overhead = (w * t_cluster - t_seq) / n
-    print(f"sweep of {n} runs (master {args.master}, {args.iterations} balancing iterations "
-          f"each) on {w} worker processes; load average {load_before:.1f} before, "
-          f"{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores")
-    print(f"  end to end, `powerbalance sweep` (new process, imports, table and figures "
-          f"included): --workers 0 {t_cli_seq:.2f} s, --workers {w} {t_cli:.2f} s: "
-          f"{t_cli_seq / t_cli:.2f} x (target >= 1.7 x)")
-    print("  stricter: the runs one after another in this process, warm (imports done, no "
-          "table or figures), against the sweep on a fresh cluster:")
+    print(
+        f"sweep of {n} runs (master {args.master}, {args.iterations} balancing iterations "
+        f"each) on {w} worker processes; load average {load_before:.1f} before, "
+        f"{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores"
+    )
+    print(
+        f"  end to end, `powerbalance sweep` (new process, imports, table and figures "
+        f"included): --workers 0 {t_cli_seq:.2f} s, --workers {w} {t_cli:.2f} s: "
+        f"{t_cli_seq / t_cli:.2f} x (target >= 1.7 x)"
+    )
+    print(
+        "  stricter: the runs one after another in this process, warm (imports done, no "
+        "table or figures), against the sweep on a fresh cluster:"
+    )
     print(f"  one after another, one process : {t_seq:8.2f} s  ({per_run:.2f} s per run)")
-    print(f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  "
-          f"({sum(r['run_wall_s'] for r in outcome.rows) / n:.2f} s per run on a worker)")
+    print(
+        f"  dask LocalCluster, {w} workers  : {t_cluster:8.2f} s  "
+        f"({sum(r['run_wall_s'] for r in outcome.rows) / n:.2f} s per run on a worker)"
+    )
     print(f"  speed-up                       : {t_seq / t_cluster:8.2f} x")
-    print(f"  cluster overhead per run       : {overhead:8.2f} worker-s "
-          f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs")
-    print(f"    of which: cluster start {outcome.cluster_s:.2f} s once (forkserver imports "
-          f"included; {t_start:.2f} s for a further cluster), a worker's first run "
-          f"{cold_start_s(outcome.rows):+.2f} CPU-s over its later ones, "
-          f"dispatch {1e3 * t_task:.1f} ms per task")
+    print(
+        f"  cluster overhead per run       : {overhead:8.2f} worker-s "
+        f"({100 * overhead / per_run:.0f} % of a run) = (workers x sweep - sequential) / runs"
+    )
+    print(
+        f"    of which: cluster start {outcome.cluster_s:.2f} s once (forkserver imports "
+        f"included; {t_start:.2f} s for a further cluster), a worker's first run "
+        f"{cold_start_s(outcome.rows):+.2f} CPU-s over its later ones, "
+        f"dispatch {1e3 * t_task:.1f} ms per task"
+    )
     cpu_seq = sum(r["run_cpu_s"] for r in seq) / n
     cpu_cluster = sum(r["run_cpu_s"] for r in outcome.rows) / n
-    print(f"  CPU time per run               : {cpu_seq:8.2f} s in one process, "
-          f"{cpu_cluster:.2f} s on a worker (wall above minus CPU = waiting for a core)")
+    print(
+        f"  CPU time per run               : {cpu_seq:8.2f} s in one process, "
+        f"{cpu_cluster:.2f} s on a worker (wall above minus CPU = waiting for a core)"
+    )
     # On a machine shared with other work the wall times include waiting for a core; the
     # CPU times do not. With a core per worker the sweep would take about this long:
     idle = t_start + sum(r["run_cpu_s"] for r in outcome.rows) / w
-    print(f"  speed-up with a free core per worker (from the CPU times: cluster start + "
-          f"worker CPU / {w}): {cpu_seq * n / idle:.2f} x")
-    print(f"  the same sweep on that cluster kept running, workers warm (--scheduler): "
-          f"{t_warm:.2f} s, {t_seq / t_warm:.2f} x")
-    print(f"  ceiling: the same runs on {w} plain processes already warm (no dask, no start-up): "
-          f"{t_pool:.2f} s, {t_seq / t_pool:.2f} x")
+    print(
+        f"  speed-up with a free core per worker (from the CPU times: cluster start + "
+        f"worker CPU / {w}): {cpu_seq * n / idle:.2f} x"
+    )
+    print(
+        f"  the same sweep on that cluster kept running, workers warm (--scheduler): "
+        f"{t_warm:.2f} s, {t_seq / t_warm:.2f} x"
+    )
+    print(
+        f"  ceiling: the same runs on {w} plain processes already warm (no dask, no start-up): "
+        f"{t_pool:.2f} s, {t_seq / t_pool:.2f} x"
+    )
     print(f"  identical std_reduction per run: {same}")
 
 

@@ -44,8 +44,10 @@ _STATE_CODE = {name: code for code, name in BALANCER_STATE_CODES.items()}
 
 
 class PowerBalanceBalancer(Adapter):
-    description = ("Cylinder power balancing (Saxen et al.): torque eq. (2) from encoder events, "
-                   "work integrals eq. (4), injection updates eq. (14)/(17) (powerbalance models)")
+    description = (
+        "Cylinder power balancing (Saxen et al.): torque eq. (2) from encoder events, "
+        "work integrals eq. (4), injection updates eq. (14)/(17) (powerbalance models)"
+    )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -53,90 +55,215 @@ class PowerBalanceBalancer(Adapter):
         self.n_cyl = int(cfg.get("n_cyl", 7))
         d, de = BalancerConfig(a_J_per_s=1.0), EncoderConfig()
         p = self.port
-        p("engine", "String", "parameter", start=cfg["engine"],
-          description="engine data: shipped name or TOML path (same cylinder count as the ports)")
-        p("method", "String", "parameter", start=d.law,
-          description="update law: diagonal (eq. 17), full (eq. 14, needs A), orders (frequency domain)")
+        p(
+            "engine",
+            "String",
+            "parameter",
+            start=cfg["engine"],
+            description="engine data: shipped name or TOML path (same cylinder count as the ports)",
+        )
+        p(
+            "method",
+            "String",
+            "parameter",
+            start=d.law,
+            description="update law: diagonal (eq. 17), full (eq. 14, needs A), orders (frequency domain)",
+        )
         p("mu", "Real", "parameter", start=d.mu, description="step length mu in (0, 2)")
-        p("n_iterations", "Integer", "parameter", start=d.n_iterations, description="number of updates")
-        p("settle_cycles", "Integer", "parameter", start=d.settle_cycles,
-          description="whole cycles to wait after each change of u")
-        p("average_cycles", "Integer", "parameter", start=d.average_cycles,
-          description="whole cycles averaged per measurement")
-        p("close_margin", "Real", "parameter", start=d.close_margin,
-          description="fraction of a cycle collected after the closing cam event")
-        p("cutoff_order", "Real", "parameter", start=EstimatorConfig().cutoff_order,
-          description="highest engine order kept by the stage-2 low-pass")
-        p("a", "Real", "parameter", start=float(cfg.get("a_J_per_s", 0.0)), unit="J/s",
-          description="diagonal sensitivity dE_n/du_n for method diagonal without a sensitivity file")
-        p("sensitivity_file", "String", "parameter", start="",
-          description=".npz with A_J_per_s (N, N) [J/s] and, for method orders, S_orders and orders")
+        p(
+            "n_iterations",
+            "Integer",
+            "parameter",
+            start=d.n_iterations,
+            description="number of updates",
+        )
+        p(
+            "settle_cycles",
+            "Integer",
+            "parameter",
+            start=d.settle_cycles,
+            description="whole cycles to wait after each change of u",
+        )
+        p(
+            "average_cycles",
+            "Integer",
+            "parameter",
+            start=d.average_cycles,
+            description="whole cycles averaged per measurement",
+        )
+        p(
+            "close_margin",
+            "Real",
+            "parameter",
+            start=d.close_margin,
+            description="fraction of a cycle collected after the closing cam event",
+        )
+        p(
+            "cutoff_order",
+            "Real",
+            "parameter",
+            start=EstimatorConfig().cutoff_order,
+            description="highest engine order kept by the stage-2 low-pass",
+        )
+        p(
+            "a",
+            "Real",
+            "parameter",
+            start=float(cfg.get("a_J_per_s", 0.0)),
+            unit="J/s",
+            description="diagonal sensitivity dE_n/du_n for method diagonal without a sensitivity file",
+        )
+        p(
+            "sensitivity_file",
+            "String",
+            "parameter",
+            start="",
+            description=".npz with A_J_per_s (N, N) [J/s] and, for method orders, S_orders and orders",
+        )
         for name in ("holes", "every", "generator_pulses", "downsample"):
-            p(name, "Integer", "parameter", start=getattr(de, name),
-              description=f"sensor tick geometry: {name} (as in the encoder)")
-        p("inputs_at_step_end", "Boolean", "parameter", start=False,
-          description="inputs set before doStep(t, h) are the events up to t + h (Gauss-Seidel master)")
-        p("quality", "Boolean", "parameter", start=False,
-          description="check each window: discard bad data or non-steady operation, hold saturated cylinders")
+            p(
+                name,
+                "Integer",
+                "parameter",
+                start=getattr(de, name),
+                description=f"sensor tick geometry: {name} (as in the encoder)",
+            )
+        p(
+            "inputs_at_step_end",
+            "Boolean",
+            "parameter",
+            start=False,
+            description="inputs set before doStep(t, h) are the events up to t + h (Gauss-Seidel master)",
+        )
+        p(
+            "quality",
+            "Boolean",
+            "parameter",
+            start=False,
+            description="check each window: discard bad data or non-steady operation, hold saturated cylinders",
+        )
         u0 = cfg.get("u_nominal_s", [0.0] * self.n_cyl)
-        self._vr_u0 = np.array([p(name, "Real", "parameter", start=float(u), unit="s",
-                                  description="initial injection duration")
-                                for name, u in zip(indexed("u0", self.n_cyl), u0)])
+        self._vr_u0 = np.array(
+            [
+                p(
+                    name,
+                    "Real",
+                    "parameter",
+                    start=float(u),
+                    unit="s",
+                    description="initial injection duration",
+                )
+                for name, u in zip(indexed("u0", self.n_cyl), u0)
+            ]
+        )
         self._vr_n, self._vr_t = {}, {}
         slots = int(cfg.get("slots", DEFAULT_SLOTS))
         for port in event_ports(slots, "input"):
             ch = port.name.split("_")[0]
-            vr = p(port.name, port.type, "input", variability="discrete", unit=port.unit,
-                   description=f"{CHANNELS[ch][1]} of the last step")
+            vr = p(
+                port.name,
+                port.type,
+                "input",
+                variability="discrete",
+                unit=port.unit,
+                description=f"{CHANNELS[ch][1]} of the last step",
+            )
             if port.type == "Integer":
                 self._vr_n[ch] = vr
                 self._vr_t[ch] = []
             else:
                 self._vr_t[ch].append(vr)
         self._vr_t = {ch: np.array(v) for ch, v in self._vr_t.items()}
-        self._vr_u = self.ports(indexed("u", self.n_cyl), "Real", "output", variability="discrete",
-                                unit="s", description="injection duration")
-        self._vr_E = self.ports(indexed("E", self.n_cyl), "Real", "output", variability="discrete",
-                                unit="J", description="latest work estimate, eq. (4)")
-        self._vr_discarded = p("discarded", "Integer", "output",
-                               description="measurement windows discarded so far (quality)")
-        self._vr_saturated = self.ports(indexed("saturated", self.n_cyl), "Integer", "output",
-                                        description="1: cylinder held as saturated (quality)")
-        self._vr_windows = p("discarded_windows", "String", "output", start="[]",
-                             description="JSON list of [k, start [s], end [s], reason] per discarded window")
+        self._vr_u = self.ports(
+            indexed("u", self.n_cyl),
+            "Real",
+            "output",
+            variability="discrete",
+            unit="s",
+            description="injection duration",
+        )
+        self._vr_E = self.ports(
+            indexed("E", self.n_cyl),
+            "Real",
+            "output",
+            variability="discrete",
+            unit="J",
+            description="latest work estimate, eq. (4)",
+        )
+        self._vr_discarded = p(
+            "discarded",
+            "Integer",
+            "output",
+            description="measurement windows discarded so far (quality)",
+        )
+        self._vr_saturated = self.ports(
+            indexed("saturated", self.n_cyl),
+            "Integer",
+            "output",
+            description="1: cylinder held as saturated (quality)",
+        )
+        self._vr_windows = p(
+            "discarded_windows",
+            "String",
+            "output",
+            start="[]",
+            description="JSON list of [k, start [s], end [s], reason] per discarded window",
+        )
         self._vr_iter = p("iteration", "Integer", "output", description="updates applied so far")
-        self._vr_state = p("state", "Integer", "output",
-                           description="0 settling, 1 measuring, 2 updating, 3 done")
+        self._vr_state = p(
+            "state", "Integer", "output", description="0 settling, 1 measuring, 2 updating, 3 done"
+        )
         self.finish_ports()
         # <ch>_n, <ch>_t[1..S] channel after channel: one block of value references
         self._block = self.span([vr for ch in CHANNELS for vr in (self._vr_n[ch], *self._vr_t[ch])])
         self._slots = slots
         self._counts = slice(self._block.start, self._block.stop, slots + 1)
-        self._starts = [1 + k * (slots + 1) for k in range(len(CHANNELS))]   # first time in the block
+        self._starts = [
+            1 + k * (slots + 1) for k in range(len(CHANNELS))
+        ]  # first time in the block
         self.balancer = self._published = None
 
     def _build(self):
         v = self.value
         engine = self.engine_parameter(self.n_cyl)
         if v("method") not in LAWS:
-            raise ModelError(f"method: must be one of {LAWS} (diagonal: eq. (17); full: eq. (14) with "
-                             f"the full A; orders: frequency domain), got {v('method')!r}")
+            raise ModelError(
+                f"method: must be one of {LAWS} (diagonal: eq. (17); full: eq. (14) with "
+                f"the full A; orders: frequency domain), got {v('method')!r}"
+            )
         sens = {}
         if v("sensitivity_file"):
             sens = _read_sensitivity(v("sensitivity_file"), self.n_cyl)
         elif v("method") == "diagonal" and not v("a") > 0:
-            raise ModelError(f"a: the diagonal sensitivity must be > 0 [J/s] for method 'diagonal' "
-                             f"without a sensitivity_file, got {v('a')!r}")
-        encoder = EncoderConfig(holes=v("holes"), every=v("every"),
-                                generator_pulses=v("generator_pulses"), downsample=v("downsample"))
+            raise ModelError(
+                f"a: the diagonal sensitivity must be > 0 [J/s] for method 'diagonal' "
+                f"without a sensitivity_file, got {v('a')!r}"
+            )
+        encoder = EncoderConfig(
+            holes=v("holes"),
+            every=v("every"),
+            generator_pulses=v("generator_pulses"),
+            downsample=v("downsample"),
+        )
         config = BalancerConfig(
-            law=v("method"), mu=v("mu"), n_iterations=v("n_iterations"),
-            settle_cycles=v("settle_cycles"), average_cycles=v("average_cycles"),
-            close_margin=v("close_margin"), a_J_per_s=v("a") if v("a") > 0 else None,
-            u_min_s=engine.u_min_s, u_max_s=engine.u_max_s,
-            estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder), **sens)
-        self.balancer = Balancer(engine, config, self.values(self._vr_u0),
-                                 quality=QualityConfig() if v("quality") else None)
+            law=v("method"),
+            mu=v("mu"),
+            n_iterations=v("n_iterations"),
+            settle_cycles=v("settle_cycles"),
+            average_cycles=v("average_cycles"),
+            close_margin=v("close_margin"),
+            a_J_per_s=v("a") if v("a") > 0 else None,
+            u_min_s=engine.u_min_s,
+            u_max_s=engine.u_max_s,
+            estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder),
+            **sens,
+        )
+        self.balancer = Balancer(
+            engine,
+            config,
+            self.values(self._vr_u0),
+            quality=QualityConfig() if v("quality") else None,
+        )
         self._published = None
         self.at_end = bool(v("inputs_at_step_end"))
         self._publish()
@@ -155,9 +282,11 @@ class PowerBalanceBalancer(Adapter):
         for start, n in zip(self._starts, counts):
             if not 0 <= n <= size:
                 ch = list(CHANNELS)[len(times)]
-                raise ModelError(f"{ch}_n: {n} events but {size} slots {ch}_t[1..{size}]; "
-                                 "expected 0 <= count <= slots")
-            times.append(block[start:start + n])
+                raise ModelError(
+                    f"{ch}_n: {n} events but {size} slots {ch}_t[1..{size}]; "
+                    "expected 0 <= count <= slots"
+                )
+            times.append(block[start : start + n])
         return times
 
     def _publish(self):
@@ -196,7 +325,9 @@ def _read_sensitivity(path, n):
         raise ModelError(f"sensitivity_file: cannot read {path!r} as .npz: {exc}") from None
     if "A_J_per_s" not in data or data["A_J_per_s"].shape != (n, n):
         shape = data["A_J_per_s"].shape if "A_J_per_s" in data else "missing"
-        raise ModelError(f"sensitivity_file: {path!r} needs A_J_per_s of shape ({n}, {n}), got {shape}")
+        raise ModelError(
+            f"sensitivity_file: {path!r} needs A_J_per_s of shape ({n}, {n}), got {shape}"
+        )
     out = {"A": data["A_J_per_s"].astype(float)}
     if "S_orders" in data:
         out["S_orders"] = data["S_orders"]

@@ -28,86 +28,215 @@ from models.errors import SimulationError
 from models.faults import SENSOR_FAULTS, FaultyEncoder, SensorFault
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
 
-
 #: models.faults.SensorFault field -> encoder FMU parameter
-_FAULT_PARAMETERS = {"kind": "sensor_fault", "start_s": "sensor_fault_start",
-                     "end_s": "sensor_fault_end", "every": "sensor_fault_every",
-                     "amount": "sensor_fault_noise"}
+_FAULT_PARAMETERS = {
+    "kind": "sensor_fault",
+    "start_s": "sensor_fault_start",
+    "end_s": "sensor_fault_end",
+    "every": "sensor_fault_every",
+    "amount": "sensor_fault_noise",
+}
 
 
 class PowerBalanceEncoders(Adapter):
-    description = ("Flywheel timer ticks, generator pulses, cam and generator index events from "
-                   "continuous shaft angles and speeds (powerbalance models.sensors)")
+    description = (
+        "Flywheel timer ticks, generator pulses, cam and generator index events from "
+        "continuous shaft angles and speeds (powerbalance models.sensors)"
+    )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.slots = int(self.build_config.get("slots", DEFAULT_SLOTS))
         d = EncoderConfig()
         p = self.port
-        p("holes", "Integer", "parameter", start=d.holes, description="flywheel holes per revolution")
-        p("every", "Integer", "parameter", start=d.every, description="a timer tick every `every`-th hole")
-        p("timer_hz", "Real", "parameter", start=d.timer_hz, unit="Hz",
-          description="nominal capture timer frequency that quantises the event times")
-        p("timer_error_ppm", "Real", "parameter", start=d.timer_error_ppm,
-          description="actual frequency error of the timer [ppm]")
-        p("generator_pulses", "Integer", "parameter", start=d.generator_pulses,
-          description="generator encoder pulses per revolution")
-        p("downsample", "Integer", "parameter", start=d.downsample,
-          description="generator pulses are down-sampled by this factor")
-        p("jitter", "Real", "parameter", start=d.jitter_s, unit="s", description="RMS timing jitter")
-        p("ideal", "Boolean", "parameter", start=d.ideal,
-          description="exact event times: no quantisation, no jitter")
+        p(
+            "holes",
+            "Integer",
+            "parameter",
+            start=d.holes,
+            description="flywheel holes per revolution",
+        )
+        p(
+            "every",
+            "Integer",
+            "parameter",
+            start=d.every,
+            description="a timer tick every `every`-th hole",
+        )
+        p(
+            "timer_hz",
+            "Real",
+            "parameter",
+            start=d.timer_hz,
+            unit="Hz",
+            description="nominal capture timer frequency that quantises the event times",
+        )
+        p(
+            "timer_error_ppm",
+            "Real",
+            "parameter",
+            start=d.timer_error_ppm,
+            description="actual frequency error of the timer [ppm]",
+        )
+        p(
+            "generator_pulses",
+            "Integer",
+            "parameter",
+            start=d.generator_pulses,
+            description="generator encoder pulses per revolution",
+        )
+        p(
+            "downsample",
+            "Integer",
+            "parameter",
+            start=d.downsample,
+            description="generator pulses are down-sampled by this factor",
+        )
+        p(
+            "jitter",
+            "Real",
+            "parameter",
+            start=d.jitter_s,
+            unit="s",
+            description="RMS timing jitter",
+        )
+        p(
+            "ideal",
+            "Boolean",
+            "parameter",
+            start=d.ideal,
+            description="exact event times: no quantisation, no jitter",
+        )
         p("seed", "Integer", "parameter", start=d.seed, description="seed of the jitter noise")
-        p("flywheel_mark_error_rms", "Real", "parameter", start=0.0, unit="rad",
-          description="RMS of random flywheel tick mark errors (repeat every revolution)")
-        p("generator_mark_error_rms", "Real", "parameter", start=0.0, unit="rad",
-          description="RMS of random generator mark errors (repeat every revolution)")
+        p(
+            "flywheel_mark_error_rms",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="rad",
+            description="RMS of random flywheel tick mark errors (repeat every revolution)",
+        )
+        p(
+            "generator_mark_error_rms",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="rad",
+            description="RMS of random generator mark errors (repeat every revolution)",
+        )
         p("mark_seed", "Integer", "parameter", start=0, description="seed of the mark errors")
-        p("inputs_at_step_end", "Boolean", "parameter", start=False,
-          description="inputs set before doStep(t, h) are values at t + h (Gauss-Seidel master)")
+        p(
+            "inputs_at_step_end",
+            "Boolean",
+            "parameter",
+            start=False,
+            description="inputs set before doStep(t, h) are values at t + h (Gauss-Seidel master)",
+        )
         f = SensorFault("noise", amount=1.0)
-        p("sensor_fault", "String", "parameter", start="none",
-          description="flywheel sensor fault: none, " + ", ".join(SENSOR_FAULTS))
-        p("sensor_fault_start", "Real", "parameter", start=f.start_s, unit="s",
-          description="sensor fault from")
-        p("sensor_fault_end", "Real", "parameter", start=0.0, unit="s",
-          description="sensor fault until (0: never)")
-        p("sensor_fault_every", "Integer", "parameter", start=f.every,
-          description="missing_ticks: every so many-th flywheel tick is lost")
-        p("sensor_fault_noise", "Real", "parameter", start=0.0, unit="s",
-          description="noise: RMS timing noise on the flywheel ticks")
-        p("sensor_fault_seed", "Integer", "parameter", start=f.seed, description="seed of that noise")
-        self._vr_in = np.array([p(name, "Real", "input", unit=unit, description=desc)
-                                for name, unit, desc in ANGLE_SPEED_PORTS])
+        p(
+            "sensor_fault",
+            "String",
+            "parameter",
+            start="none",
+            description="flywheel sensor fault: none, " + ", ".join(SENSOR_FAULTS),
+        )
+        p(
+            "sensor_fault_start",
+            "Real",
+            "parameter",
+            start=f.start_s,
+            unit="s",
+            description="sensor fault from",
+        )
+        p(
+            "sensor_fault_end",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="s",
+            description="sensor fault until (0: never)",
+        )
+        p(
+            "sensor_fault_every",
+            "Integer",
+            "parameter",
+            start=f.every,
+            description="missing_ticks: every so many-th flywheel tick is lost",
+        )
+        p(
+            "sensor_fault_noise",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="s",
+            description="noise: RMS timing noise on the flywheel ticks",
+        )
+        p(
+            "sensor_fault_seed",
+            "Integer",
+            "parameter",
+            start=f.seed,
+            description="seed of that noise",
+        )
+        self._vr_in = np.array(
+            [
+                p(name, "Real", "input", unit=unit, description=desc)
+                for name, unit, desc in ANGLE_SPEED_PORTS
+            ]
+        )
         self._vr_n, self._vr_t = {}, {}
         for ch, (_, what) in CHANNELS.items():
-            self._vr_n[ch] = p(slot_count(ch), "Integer", "output",
-                               description=f"number of {what} in the last step")
-            self._vr_t[ch] = self.ports(slot_times(ch, self.slots), "Real", "output",
-                                        variability="discrete", unit="s",
-                                        description=f"times of the {what} in the last step")
+            self._vr_n[ch] = p(
+                slot_count(ch),
+                "Integer",
+                "output",
+                description=f"number of {what} in the last step",
+            )
+            self._vr_t[ch] = self.ports(
+                slot_times(ch, self.slots),
+                "Real",
+                "output",
+                variability="discrete",
+                unit="s",
+                description=f"times of the {what} in the last step",
+            )
         self.finish_ports()
         self._in = self.span(self._vr_in)
         # <ch>_n, <ch>_t[1..S] channel after channel: one block of value references
         self._block = self.span([vr for ch in CHANNELS for vr in (self._vr_n[ch], *self._vr_t[ch])])
         self._counts = slice(self._block.start, self._block.stop, self.slots + 1)
-        self._starts = [1 + k * (self.slots + 1) for k in range(len(CHANNELS))]   # first time in the block
+        self._starts = [
+            1 + k * (self.slots + 1) for k in range(len(CHANNELS))
+        ]  # first time in the block
         self._empty_block = [0.0] * (self._block.stop - self._block.start)
         self.encoder = None
 
     def _build(self):
         v = self.value
-        cfg = dict(holes=v("holes"), every=v("every"), generator_pulses=v("generator_pulses"),
-                   downsample=v("downsample"))
+        cfg = dict(
+            holes=v("holes"),
+            every=v("every"),
+            generator_pulses=v("generator_pulses"),
+            downsample=v("downsample"),
+        )
         marks = {}
-        for shaft, per_rev in (("flywheel", cfg["holes"] // max(cfg["every"], 1)),
-                               ("generator", cfg["generator_pulses"] // max(cfg["downsample"], 1))):
+        for shaft, per_rev in (
+            ("flywheel", cfg["holes"] // max(cfg["every"], 1)),
+            ("generator", cfg["generator_pulses"] // max(cfg["downsample"], 1)),
+        ):
             rms = v(f"{shaft}_mark_error_rms")
             if rms != 0.0:
                 marks[f"{shaft}_mark_error_rad"] = random_mark_errors(per_rev, rms, v("mark_seed"))
-        self.config = EncoderConfig(**cfg, **marks, timer_hz=v("timer_hz"),
-                                    timer_error_ppm=v("timer_error_ppm"), jitter_s=v("jitter"),
-                                    ideal=v("ideal"), seed=v("seed"), slots=self.slots)
+        self.config = EncoderConfig(
+            **cfg,
+            **marks,
+            timer_hz=v("timer_hz"),
+            timer_error_ppm=v("timer_error_ppm"),
+            jitter_s=v("jitter"),
+            ideal=v("ideal"),
+            seed=v("seed"),
+            slots=self.slots,
+        )
         self.at_end = bool(v("inputs_at_step_end"))
         self.faults = self._faults()
         self.encoder = None
@@ -119,10 +248,19 @@ class PowerBalanceEncoders(Adapter):
         if v("sensor_fault") == "none":
             return ()
         end = v("sensor_fault_end")
-        return (with_parameter_names(SensorFault, _FAULT_PARAMETERS, v("sensor_fault"),
-                                     v("sensor_fault_start"), end if end != 0.0 else np.inf,
-                                     v("sensor_fault_every"), v("sensor_fault_noise"),
-                                     v("sensor_fault_seed"), unknown="sensor_fault"),)
+        return (
+            with_parameter_names(
+                SensorFault,
+                _FAULT_PARAMETERS,
+                v("sensor_fault"),
+                v("sensor_fault_start"),
+                end if end != 0.0 else np.inf,
+                v("sensor_fault_every"),
+                v("sensor_fault_noise"),
+                v("sensor_fault_seed"),
+                unknown="sensor_fault",
+            ),
+        )
 
     def _new_encoder(self, t, x):
         encoder = Encoder(self.config, t, *x)
@@ -148,8 +286,9 @@ class PowerBalanceEncoders(Adapter):
             else:
                 times = self.encoder.update_times(ts, *x)
         except SimulationError as exc:
-            raise SimulationError(f"{type(self).__name__} '{self.instance_name}': "
-                                  f"{_fmu_channel_names(str(exc))}") from None
+            raise SimulationError(
+                f"{type(self).__name__} '{self.instance_name}': {_fmu_channel_names(str(exc))}"
+            ) from None
         self._publish(times)
 
     def _publish(self, times):
@@ -160,7 +299,7 @@ class PowerBalanceEncoders(Adapter):
         if times is not None:
             for start, x in zip(self._starts, times):
                 if len(x):
-                    row[start:start + len(x)] = x
+                    row[start : start + len(x)] = x
         self._reals[self._block] = row
         self._ints[self._counts] = [0] * len(CHANNELS) if times is None else [len(x) for x in times]
 
@@ -181,5 +320,5 @@ def _fmu_channel_names(message: str) -> str:
     """Prefix a models.sensors message about a channel with the FMU's port names."""
     for ch, (field, _) in CHANNELS.items():
         if message.startswith(f"{field}:"):
-            return f"{slot_count(ch)}/{ch}_t ({field}){message[len(field):]}"
+            return f"{slot_count(ch)}/{ch}_t ({field}){message[len(field) :]}"
     return message

@@ -29,8 +29,10 @@ from models.plant import Plant
 
 
 class PowerBalancePlant(Adapter):
-    description = ("Medium-speed diesel generating set: cylinders, lumped-mass crankshaft eq. (1), "
-                   "flexible coupling and generator on the grid (powerbalance models.plant)")
+    description = (
+        "Medium-speed diesel generating set: cylinders, lumped-mass crankshaft eq. (1), "
+        "flexible coupling and generator on the grid (powerbalance models.plant)"
+    )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -38,50 +40,137 @@ class PowerBalancePlant(Adapter):
         self.n_cyl = int(cfg.get("n_cyl", 7))
         n = self.n_cyl
         p = self.port
-        p("engine", "String", "parameter", start=cfg["engine"],
-          description="engine data: shipped name or TOML path (same cylinder count as the ports)")
-        p("load", "Real", "parameter", start=float(cfg.get("load", 0.5)),
-          description="load as a fraction of rated power")
-        self._vr_gain = self.ports(indexed("injector_gain", n), "Real", "parameter", start=1.0,
-                                   description="injector gain error (delivered / nominal fuel)")
-        self._vr_offset = self.ports(indexed("injector_offset", n), "Real", "parameter", start=0.0,
-                                     unit="kg", description="injector fuel offset per injection")
-        p("fault_cylinder", "Integer", "parameter", start=0,
-          description="cylinder 1..N with an injector fault (0: none)")
-        p("fault_factor", "Real", "parameter", start=1.0,
-          description="fuel the faulty injector delivers from fault_start, x nominal (0: fuel cut)")
-        p("fault_drift", "Real", "parameter", start=0.0,
-          description="drift of fault_factor after fault_start [1/s]")
-        p("fault_start", "Real", "parameter", start=0.0, unit="s", description="injector fault from")
-        p("fault_end", "Real", "parameter", start=0.0, unit="s",
-          description="the drift stops at this time (0: never)")
-        p("load_step_time", "Real", "parameter", start=0.0, unit="s", description="time of the load step")
-        p("load_step", "Real", "parameter", start=0.0,
-          description="fuel change of every cylinder at load_step_time (fraction, 0: no step)")
+        p(
+            "engine",
+            "String",
+            "parameter",
+            start=cfg["engine"],
+            description="engine data: shipped name or TOML path (same cylinder count as the ports)",
+        )
+        p(
+            "load",
+            "Real",
+            "parameter",
+            start=float(cfg.get("load", 0.5)),
+            description="load as a fraction of rated power",
+        )
+        self._vr_gain = self.ports(
+            indexed("injector_gain", n),
+            "Real",
+            "parameter",
+            start=1.0,
+            description="injector gain error (delivered / nominal fuel)",
+        )
+        self._vr_offset = self.ports(
+            indexed("injector_offset", n),
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="kg",
+            description="injector fuel offset per injection",
+        )
+        p(
+            "fault_cylinder",
+            "Integer",
+            "parameter",
+            start=0,
+            description="cylinder 1..N with an injector fault (0: none)",
+        )
+        p(
+            "fault_factor",
+            "Real",
+            "parameter",
+            start=1.0,
+            description="fuel the faulty injector delivers from fault_start, x nominal (0: fuel cut)",
+        )
+        p(
+            "fault_drift",
+            "Real",
+            "parameter",
+            start=0.0,
+            description="drift of fault_factor after fault_start [1/s]",
+        )
+        p(
+            "fault_start",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="s",
+            description="injector fault from",
+        )
+        p(
+            "fault_end",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="s",
+            description="the drift stops at this time (0: never)",
+        )
+        p(
+            "load_step_time",
+            "Real",
+            "parameter",
+            start=0.0,
+            unit="s",
+            description="time of the load step",
+        )
+        p(
+            "load_step",
+            "Real",
+            "parameter",
+            start=0.0,
+            description="fuel change of every cylinder at load_step_time (fraction, 0: no step)",
+        )
         u0 = cfg.get("u_nominal_s", [0.0] * n)
-        self._vr_u = np.array([p(name, "Real", "input", start=float(u), unit="s",
-                                 description="injection duration")
-                               for name, u in zip(indexed("u", n), u0)])
-        self._vr_unom = self.ports(indexed("u_nominal", n), "Real", "calculatedParameter", unit="s",
-                                   description="injection duration giving `load` with ideal injectors")
-        self._vr_shaft = np.array([p(name, "Real", "output", unit=unit, description=desc)
-                                   for name, unit, desc in ANGLE_SPEED_PORTS])
-        self._vr_E = self.ports(indexed("E_true", n), "Real", "output", variability="discrete", unit="J",
-                                description="true indicated work of the latest completed cycle")
+        self._vr_u = np.array(
+            [
+                p(name, "Real", "input", start=float(u), unit="s", description="injection duration")
+                for name, u in zip(indexed("u", n), u0)
+            ]
+        )
+        self._vr_unom = self.ports(
+            indexed("u_nominal", n),
+            "Real",
+            "calculatedParameter",
+            unit="s",
+            description="injection duration giving `load` with ideal injectors",
+        )
+        self._vr_shaft = np.array(
+            [
+                p(name, "Real", "output", unit=unit, description=desc)
+                for name, unit, desc in ANGLE_SPEED_PORTS
+            ]
+        )
+        self._vr_E = self.ports(
+            indexed("E_true", n),
+            "Real",
+            "output",
+            variability="discrete",
+            unit="J",
+            description="true indicated work of the latest completed cycle",
+        )
         self._vr_P = p("mean_power", "Real", "output", unit="W", description="mean engine power")
         self.finish_ports()
         # the per-step copies in and out as slices (basic indexing, no index arrays)
-        self._sl_u, self._sl_shaft, self._sl_E = self.span(self._vr_u), self.span(self._vr_shaft), self.span(self._vr_E)
+        self._sl_u, self._sl_shaft, self._sl_E = (
+            self.span(self._vr_u),
+            self.span(self._vr_shaft),
+            self.span(self._vr_E),
+        )
         self.plant = None
 
     def _build(self):
         engine = self.engine_parameter(self.n_cyl)
-        self.core = Plant(engine, self.value("load"), injector_gain=self.values(self._vr_gain),
-                          injector_offset_kg=self.values(self._vr_offset))
+        self.core = Plant(
+            engine,
+            self.value("load"),
+            injector_gain=self.values(self._vr_gain),
+            injector_offset_kg=self.values(self._vr_offset),
+        )
         faults = self._faults()
         self.plant = FaultyPlant(self.core, faults) if faults else self.core
         self._reals[self._vr_unom] = self.core.u_nominal_s
-        self._work = None                # the plant's indicated_work_J in the E_true ports
+        self._work = None  # the plant's indicated_work_J in the E_true ports
         self._publish()
 
     def _faults(self) -> tuple:
@@ -90,24 +179,38 @@ class PowerBalancePlant(Adapter):
         faults = []
         if v("fault_cylinder") != 0:
             end = v("fault_end")
-            faults.append(with_parameter_names(InjectorFault, _INJECTOR_FAULT, v("fault_cylinder"),
-                                               v("fault_start"), v("fault_factor"), v("fault_drift"),
-                                               end if end != 0.0 else np.inf))
+            faults.append(
+                with_parameter_names(
+                    InjectorFault,
+                    _INJECTOR_FAULT,
+                    v("fault_cylinder"),
+                    v("fault_start"),
+                    v("fault_factor"),
+                    v("fault_drift"),
+                    end if end != 0.0 else np.inf,
+                )
+            )
             if v("fault_cylinder") > self.n_cyl:
-                raise ModelError(f"fault_cylinder: must be 0 (none) or a cylinder 1..{self.n_cyl}, "
-                                 f"got {v('fault_cylinder')}")
+                raise ModelError(
+                    f"fault_cylinder: must be 0 (none) or a cylinder 1..{self.n_cyl}, "
+                    f"got {v('fault_cylinder')}"
+                )
         if v("load_step") != 0.0:
-            faults.append(with_parameter_names(LoadStep, _LOAD_STEP, v("load_step_time"), v("load_step")))
+            faults.append(
+                with_parameter_names(LoadStep, _LOAD_STEP, v("load_step_time"), v("load_step"))
+            )
         return tuple(faults)
 
     def _step(self, t, h):
-        self.plant.advance(h, self._reals[self._sl_u])      # a view: the plant keeps no reference to it
+        self.plant.advance(h, self._reals[self._sl_u])  # a view: the plant keeps no reference to it
         self._publish()
 
     def _publish(self):
         pl, r = self.plant, self._reals
         r[self._sl_shaft] = pl.shaft_outputs
-        work = pl.indicated_work_J       # replaced, never changed in place, when a cycle's work is reported
+        work = (
+            pl.indicated_work_J
+        )  # replaced, never changed in place, when a cycle's work is reported
         if work is not self._work:
             r[self._sl_E] = self._work = work
         r[self._vr_P] = pl.mean_power_W
@@ -121,7 +224,13 @@ class PowerBalancePlant(Adapter):
         self.core.set_state(state)
         self._work = None
 
+
 #: models.faults field -> plant FMU parameter
-_INJECTOR_FAULT = {"cylinder": "fault_cylinder", "start_s": "fault_start", "factor": "fault_factor",
-                   "drift_per_s": "fault_drift", "end_s": "fault_end"}
+_INJECTOR_FAULT = {
+    "cylinder": "fault_cylinder",
+    "start_s": "fault_start",
+    "factor": "fault_factor",
+    "drift_per_s": "fault_drift",
+    "end_s": "fault_end",
+}
 _LOAD_STEP = {"start_s": "load_step_time", "fraction": "load_step"}

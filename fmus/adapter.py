@@ -32,13 +32,21 @@ from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import (
+    Boolean,
+    Fmi2Causality,
+    Fmi2Initial,
+    Fmi2Slave,
+    Fmi2Variability,
+    Integer,
+    Real,
+    String,
+)
 from pythonfmu.default_experiment import DefaultExperiment
 
+from fmus.exit_guard import guard_exit
 from models.engine_data import DEFAULT_ENGINE, load_engine
 from models.errors import ModelError
-
-from fmus.exit_guard import guard_exit
 
 #: file in an FMU's resources/ written by fmus.build with the build-time choices
 BUILD_CONFIG_FILE = "powerbalance_build.json"
@@ -119,18 +127,20 @@ def fmi_entry(method):
     when the instance is freed; that double release crashes the host later. One extra
     reference to each, taken per exception, makes the second release harmless.
     """
+
     @functools.wraps(method)
     def call(self, *args):
-        if self._in_entry:                   # an entry point called by another one
+        if self._in_entry:  # an entry point called by another one
             return method(self, *args)
         self._in_entry = True
         try:
             return method(self, *args)
-        except BaseException as exc:         # KeyboardInterrupt too (a second SIGINT/SIGTERM)
+        except BaseException as exc:  # KeyboardInterrupt too (a second SIGINT/SIGTERM)
             _keep_alive(self, exc)
             raise
         finally:
             self._in_entry = False
+
     return call
 
 
@@ -153,31 +163,42 @@ class Adapter(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._hosted = "logger" in kwargs    # constructed by pythonfmu's C layer, not by Python
+        self._hosted = "logger" in kwargs  # constructed by pythonfmu's C layer, not by Python
         if self._hosted and self.resources:
             guard_exit(self.resources, type(self).__name__)
         self.build_config = read_build_config(self.resources)
         self.specs: list[PortSpec] = []
-        self._values: list = []              # start values, by value reference
+        self._values: list = []  # start values, by value reference
         self._t = 0.0
         self._initialised = False
-        self._dirty = True                   # parameters changed since the model was built
+        self._dirty = True  # parameters changed since the model was built
 
     # ------------------------------------------------------------------ ports
     def port(self, name, type_, causality, variability=None, start=None, unit="", description=""):
         """Register a port; returns its value reference. Values live in flat arrays."""
         if variability is None:
-            variability = {"parameter": "fixed", "calculatedParameter": "fixed", "output": "discrete",
-                           "input": "continuous"}[causality]
+            variability = {
+                "parameter": "fixed",
+                "calculatedParameter": "fixed",
+                "output": "discrete",
+                "input": "continuous",
+            }[causality]
             if type_ == "Real" and causality == "output":
                 variability = "continuous"
         vr = len(self.specs)
         self.specs.append(PortSpec(name, type_, causality, variability, unit, description))
-        self._values.append(start if start is not None else {"Real": 0.0, "Integer": 0,
-                                                            "String": "", "Boolean": False}[type_])
-        kw = dict(causality=_CAUSALITY[causality], variability=_VARIABILITY[variability],
-                  description=description or None,
-                  getter=lambda vr=vr: self._get_one(vr), setter=lambda v, vr=vr: self._set_one(vr, v))
+        self._values.append(
+            start
+            if start is not None
+            else {"Real": 0.0, "Integer": 0, "String": "", "Boolean": False}[type_]
+        )
+        kw = dict(
+            causality=_CAUSALITY[causality],
+            variability=_VARIABILITY[variability],
+            description=description or None,
+            getter=lambda vr=vr: self._get_one(vr),
+            setter=lambda v, vr=vr: self._set_one(vr, v),
+        )
         if causality in ("parameter", "input"):
             kw["start"] = self._values[vr]
         elif causality == "calculatedParameter":
@@ -203,7 +224,7 @@ class Adapter(Fmi2Slave):
         types = np.array([s.type for s in self.specs])
         self._reals = np.zeros(n)
         self._ints = np.zeros(n, dtype=np.int64)
-        self._other = {}                     # String and Boolean values by value reference
+        self._other = {}  # String and Boolean values by value reference
         for vr, (s, v) in enumerate(zip(self.specs, self._values)):
             if s.type == "Real":
                 self._reals[vr] = v
@@ -212,7 +233,7 @@ class Adapter(Fmi2Slave):
             else:
                 self._other[vr] = v
         self._types = types
-        self._get_index = {"Real": {}, "Integer": {}}   # checked value references -> index
+        self._get_index = {"Real": {}, "Integer": {}}  # checked value references -> index
         self._set_index = {"Real": {}, "Integer": {}}
         self._is_param = np.array([s.causality == "parameter" for s in self.specs])
         self._settable = np.array([s.causality in ("parameter", "input") for s in self.specs])
@@ -239,14 +260,17 @@ class Adapter(Fmi2Slave):
     def _check_settable(self, vrs):
         if not self._settable[vrs].all():
             name = self.specs[int(np.asarray(vrs)[~self._settable[vrs]][0])].name
-            raise ModelError(f"{name}: is not an input or parameter of {type(self).__name__}; "
-                             "it cannot be set")
+            raise ModelError(
+                f"{name}: is not an input or parameter of {type(self).__name__}; it cannot be set"
+            )
         params = self._is_param[vrs]
         if params.any():
             if self._initialised:
                 name = self.specs[int(np.asarray(vrs)[params][0])].name
-                raise ModelError(f"{name}: is a fixed parameter of {type(self).__name__}; "
-                                 "it can only be set before exitInitializationMode")
+                raise ModelError(
+                    f"{name}: is a fixed parameter of {type(self).__name__}; "
+                    "it can only be set before exitInitializationMode"
+                )
             self._dirty = True
 
     def value(self, name):
@@ -265,8 +289,10 @@ class Adapter(Fmi2Slave):
         except ModelError as exc:
             raise ModelError(f"engine: {value!r}: {exc}") from None
         if engine.n_cyl != n_cyl:
-            raise ModelError(f"engine: {value!r} has {engine.n_cyl} cylinders but this FMU was built "
-                             f"with {n_cyl} (ports u[1]..u[{n_cyl}]); build the FMUs for that engine")
+            raise ModelError(
+                f"engine: {value!r} has {engine.n_cyl} cylinders but this FMU was built "
+                f"with {n_cyl} (ports u[1]..u[{n_cyl}]); build the FMUs for that engine"
+            )
         return engine
 
     # ------------------------------------------------------------------ fast get/set
@@ -333,17 +359,21 @@ class Adapter(Fmi2Slave):
         index = self._checked_index(vrs, type_, "set")
         self._check_settable(index)
         (self._reals if type_ == "Real" else self._ints)[index] = values
-        if not self._is_param[index].any():          # inputs only: no parameter bookkeeping
+        if not self._is_param[index].any():  # inputs only: no parameter bookkeeping
             self._cache(self._set_index[type_], vrs, index)
 
     def _checked_index(self, vrs, type_, verb):
         index = np.asarray(vrs, dtype=np.intp)
         if index.size and not (0 <= index.min() and index.max() < len(self.specs)):
-            raise ValueError(f"{verb}_{type_.lower()}: value references {index.tolist()} outside "
-                             f"0..{len(self.specs) - 1}")
+            raise ValueError(
+                f"{verb}_{type_.lower()}: value references {index.tolist()} outside "
+                f"0..{len(self.specs) - 1}"
+            )
         wrong = index[self._types[index] != type_]
         if wrong.size:
-            raise TypeError(f"{verb}_{type_.lower()}: value references {wrong.tolist()} are not {type_}")
+            raise TypeError(
+                f"{verb}_{type_.lower()}: value references {wrong.tolist()} are not {type_}"
+            )
         return index
 
     _CACHE_SIZE = 64
@@ -351,8 +381,12 @@ class Adapter(Fmi2Slave):
     def _cache(self, cache, vrs, index):
         """Remember a checked value-reference list (a bounded number of them)."""
         if len(cache) < self._CACHE_SIZE:
-            consecutive = index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size))
-            cache[tuple(vrs)] = slice(int(index[0]), int(index[0]) + index.size) if consecutive else index
+            consecutive = index.size and np.array_equal(
+                index, np.arange(index[0], index[0] + index.size)
+            )
+            cache[tuple(vrs)] = (
+                slice(int(index[0]), int(index[0]) + index.size) if consecutive else index
+            )
 
     @fmi_entry
     def set_boolean(self, vrs, values):
@@ -398,9 +432,11 @@ class Adapter(Fmi2Slave):
             if not self._initialised:
                 raise ModelError(f"{type(self).__name__}: doStep before exitInitializationMode")
             if not (step_size > 0 and abs(current_time - self._t) <= 1e-6 * step_size):
-                raise ModelError(f"doStep: current_time = {current_time!r}, step_size = {step_size!r}; "
-                                 f"expected current_time = {self._t!r} (the end of the previous step) "
-                                 "and step_size > 0")
+                raise ModelError(
+                    f"doStep: current_time = {current_time!r}, step_size = {step_size!r}; "
+                    f"expected current_time = {self._t!r} (the end of the previous step) "
+                    "and step_size > 0"
+                )
             self._step(current_time, step_size)
         except BaseException as exc:
             _keep_alive(self, exc)
@@ -427,9 +463,14 @@ class Adapter(Fmi2Slave):
 
     # ------------------------------------------------------------------ FMU state
     def _get_fmu_state(self):
-        return {"reals": self._reals.copy(), "ints": self._ints.copy(), "other": dict(self._other),
-                "t": self._t, "flags": (self._initialised, self._dirty, self._in_init),
-                "model": self._save_model() if not self._dirty else None}
+        return {
+            "reals": self._reals.copy(),
+            "ints": self._ints.copy(),
+            "other": dict(self._other),
+            "t": self._t,
+            "flags": (self._initialised, self._dirty, self._in_init),
+            "model": self._save_model() if not self._dirty else None,
+        }
 
     @fmi_entry
     def _set_fmu_state(self, state):
@@ -442,11 +483,11 @@ class Adapter(Fmi2Slave):
             self._restore_model(state["model"])
 
     # ------------------------------------------------------------------ model description
-    def to_xml(self, model_options=dict()) -> Element:
+    def to_xml(self, model_options=None) -> Element:
         """pythonfmu's model description plus units, descriptions and a complete
         ModelStructure (outputs without direct feedthrough, InitialUnknowns)."""
-        root = super().to_xml(model_options)
-        root.attrib.pop("generationDateAndTime", None)   # reproducible builds
+        root = super().to_xml(model_options or {})
+        root.attrib.pop("generationDateAndTime", None)  # reproducible builds
         used = []
         for sv, spec in zip(root.find("ModelVariables"), self.specs):
             if spec.unit:
@@ -456,8 +497,11 @@ class Adapter(Fmi2Slave):
         if used:
             units = Element("UnitDefinitions")
             for u in sorted(used):
-                SubElement(SubElement(units, "Unit", name=u), "BaseUnit",
-                           {k: str(v) for k, v in UNITS[u].items()})
+                SubElement(
+                    SubElement(units, "Unit", name=u),
+                    "BaseUnit",
+                    {k: str(v) for k, v in UNITS[u].items()},
+                )
             root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
         structure = root.find("ModelStructure")
         for child in list(structure):

@@ -44,7 +44,7 @@ FMUS_DIR = Path(__file__).resolve().parent
 MODELS_DIR = FMUS_DIR.parent / "models"
 BUNDLED_FMUS_FILES = ("__init__.py", "adapter.py", "exit_guard.py", "ports.py")
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-DEFAULT_LOAD = 0.5          # section 5 of the paper
+DEFAULT_LOAD = 0.5  # section 5 of the paper
 
 
 def default_cache_dir() -> Path:
@@ -55,23 +55,26 @@ def default_cache_dir() -> Path:
 
 def _source_files() -> list[tuple[str, Path]]:
     """(archive-relative name, path) of every file bundled into or shaping the FMUs."""
-    files = [(f"models/{p.relative_to(MODELS_DIR).as_posix()}", p)
-             for p in sorted(MODELS_DIR.rglob("*"))
-             if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc"]
+    files = [
+        (f"models/{p.relative_to(MODELS_DIR).as_posix()}", p)
+        for p in sorted(MODELS_DIR.rglob("*"))
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc"
+    ]
     files += [(f"fmus/{n}", FMUS_DIR / n) for n in BUNDLED_FMUS_FILES]
     files += [(f"{n}.py", FMUS_DIR / f"{n}.py") for n in ADAPTERS]
     files.append(("build.py", Path(__file__).resolve()))
     return files
 
 
-def build_choices(engine: str | Path = DEFAULT_ENGINE, slots: int = DEFAULT_SLOTS,
-                  load: float = DEFAULT_LOAD):
+def build_choices(
+    engine: str | Path = DEFAULT_ENGINE, slots: int = DEFAULT_SLOTS, load: float = DEFAULT_LOAD
+):
     """The validated build choices and the engine file to bundle (None for a shipped engine)."""
     if not (isinstance(slots, int) and not isinstance(slots, bool) and 1 <= slots <= 1000):
         raise ModelError(f"slots: must be an integer in [1, 1000], got {slots!r}")
     if not (isinstance(load, (int, float)) and 0.0 < load <= 1.1):
         raise ModelError(f"load: must be a fraction of rated power in (0, 1.1], got {load!r}")
-    data = load_engine(engine)              # validates the engine before anything is built
+    data = load_engine(engine)  # validates the engine before anything is built
     choices = {"engine": str(engine), "n_cyl": data.n_cyl, "slots": slots, "load": float(load)}
     if str(engine) in list_engines():
         return choices, None
@@ -139,7 +142,9 @@ def _normalise(raw: Path, dest: Path, guid: str) -> None:
 
 def _build_one(name: str, config: dict, engine_file: Path | None, key: str, work: Path, dest: Path):
     stage = work / name
-    shutil.copytree(MODELS_DIR, stage / "models", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(
+        MODELS_DIR, stage / "models", ignore=shutil.ignore_patterns("__pycache__", "*.pyc")
+    )
     (stage / "fmus").mkdir()
     for n in BUNDLED_FMUS_FILES:
         shutil.copyfile(FMUS_DIR / n, stage / "fmus" / n)
@@ -151,15 +156,24 @@ def _build_one(name: str, config: dict, engine_file: Path | None, key: str, work
         project.append(stage / config["engine"])
     raw_dir = work / f"{name}.raw"
     with _import_state_kept():
-        raw = FmuBuilder.build_FMU(stage / f"{name}.py", dest=raw_dir, project_files=project,
-                                   canGetAndSetFMUstate=True, canHandleVariableCommunicationStepSize=True)
+        raw = FmuBuilder.build_FMU(
+            stage / f"{name}.py",
+            dest=raw_dir,
+            project_files=project,
+            canGetAndSetFMUstate=True,
+            canHandleVariableCommunicationStepSize=True,
+        )
     guid = str(uuid.UUID(hashlib.sha256(f"{key}/{name}".encode()).hexdigest()[:32]))
     _normalise(Path(raw), dest / f"{name}.fmu", guid)
 
 
-def build_fmus(out_dir: str | Path | None = None, engine: str | Path = DEFAULT_ENGINE,
-               slots: int = DEFAULT_SLOTS, cache_dir: str | Path | None = None,
-               load: float = DEFAULT_LOAD) -> dict[str, Path]:
+def build_fmus(
+    out_dir: str | Path | None = None,
+    engine: str | Path = DEFAULT_ENGINE,
+    slots: int = DEFAULT_SLOTS,
+    cache_dir: str | Path | None = None,
+    load: float = DEFAULT_LOAD,
+) -> dict[str, Path]:
     """Build (or take from the cache) the three FMUs for `engine`; returns name -> .fmu path.
 
     Parameters
@@ -186,26 +200,35 @@ def build_fmus(out_dir: str | Path | None = None, engine: str | Path = DEFAULT_E
             try:
                 os.replace(done, folder)
             except OSError:
-                if not folder.is_dir():      # a concurrent build that won the race is fine
+                if not folder.is_dir():  # a concurrent build that won the race is fine
                     raise
     paths = {n: folder / f"{n}.fmu" for n in ADAPTERS}
     if out_dir is None:
         return paths
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for n, p in paths.items():
+    for p in paths.values():
         shutil.copyfile(p, out / p.name)
     return {n: out / p.name for n, p in paths.items()}
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fmus.build", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m fmus.build", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--out", required=True, help="folder for the .fmu files")
-    parser.add_argument("--engine", default=DEFAULT_ENGINE,
-                        help=f"shipped engine ({', '.join(list_engines())}) or engine TOML path")
-    parser.add_argument("--slots", type=int, default=DEFAULT_SLOTS, help="event slots per channel and step")
+    parser.add_argument(
+        "--engine",
+        default=DEFAULT_ENGINE,
+        help=f"shipped engine ({', '.join(list_engines())}) or engine TOML path",
+    )
+    parser.add_argument(
+        "--slots", type=int, default=DEFAULT_SLOTS, help="event slots per channel and step"
+    )
     parser.add_argument("--load", type=float, default=DEFAULT_LOAD, help="load of the start values")
-    parser.add_argument("--cache-dir", default=None, help=f"cache folder (default {default_cache_dir()})")
+    parser.add_argument(
+        "--cache-dir", default=None, help=f"cache folder (default {default_cache_dir()})"
+    )
     args = parser.parse_args(argv)
     try:
         paths = build_fmus(args.out, args.engine, args.slots, args.cache_dir, args.load)

@@ -35,7 +35,9 @@ def guard_exit(resources: str | os.PathLike, model_identifier: str) -> None:
     """Register the exit call for the binary of the FMU whose resources folder is `resources`."""
     if not sys.platform.startswith("linux") or not getattr(sys, "orig_argv", None):
         return
-    binary = str(Path(resources).resolve().parent / "binaries" / "linux64" / f"{model_identifier}.so")
+    binary = str(
+        Path(resources).resolve().parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    )
     if binary in _guarded:
         return
     _guarded.add(binary)
@@ -46,7 +48,7 @@ def _finalize(binary: str) -> None:
     """Reset pythonfmu's interpreter state of `binary` if that library is still loaded."""
     try:
         library = ctypes.CDLL(binary, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
-    except OSError:                      # not loaded (unloaded or never): nothing to reset
+    except OSError:  # not loaded (unloaded or never): nothing to reset
         return
     finalize = getattr(library, "finalizePythonInterpreter", None)
     if finalize is not None:

@@ -15,7 +15,11 @@ from dataclasses import dataclass
 
 #: plant outputs that any engine maker's plant FMU offers (and the encoder reads), with units
 ANGLE_SPEED_PORTS = (
-    ("flywheel_angle", "rad", "absolute flywheel angle phi_f; 0 (mod 4 pi) = cylinder 1 firing TDC"),
+    (
+        "flywheel_angle",
+        "rad",
+        "absolute flywheel angle phi_f; 0 (mod 4 pi) = cylinder 1 firing TDC",
+    ),
     ("flywheel_speed", "rad/s", "flywheel speed d(phi_f)/dt"),
     ("generator_angle", "rad", "absolute generator rotor angle phi_g (same zero as phi_f)"),
     ("generator_speed", "rad/s", "generator rotor speed d(phi_g)/dt"),
@@ -105,7 +109,9 @@ def check_ports(contract, variables, port_map=None) -> list[str]:
             problems.append(f"{label}: missing; expected a {p.type} {p.causality} [{p.unit}]")
             continue
         if v.type != p.type or v.causality != p.causality:
-            problems.append(f"{label}: is a {v.type} {v.causality}; expected a {p.type} {p.causality}")
+            problems.append(
+                f"{label}: is a {v.type} {v.causality}; expected a {p.type} {p.causality}"
+            )
         unit = getattr(v, "unit", None) or ""
         if unit and p.unit and unit != p.unit:
             problems.append(f"{label}: unit {unit!r}; expected {p.unit!r}")

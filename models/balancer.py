@@ -30,16 +30,22 @@ from __future__ import annotations
 
 import math
 from array import array
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from models.balancing import (
-    check_mu, gain_diagonal, gain_full, limit_step, order_step, update_step,
+    check_mu,
+    gain_diagonal,
+    gain_full,
+    limit_step,
+    order_step,
+    update_step,
 )
 from models.errors import ModelError
-from models.sensors import CHANNELS as _CHANNELS, Events
+from models.sensors import CHANNELS as _CHANNELS
+from models.sensors import Events
 
 STATES = ("settling", "measuring", "updating", "done")
 _CAM = _CHANNELS.index("cam_s")
@@ -78,8 +84,8 @@ class BalancerConfig:
     S_orders: np.ndarray | None = None
     orders: tuple[float, ...] = ()
     n_iterations: int = 4
-    settle_cycles: int = 3          # defaults chosen from measurements: studies/balancer_defaults.py
-    average_cycles: int = 120       # and studies/noise_floor.py
+    settle_cycles: int = 3  # defaults chosen from measurements: studies/balancer_defaults.py
+    average_cycles: int = 120  # and studies/noise_floor.py
     close_margin: float = 0.25
     u_min_s: float | np.ndarray = 0.0
     u_max_s: float | np.ndarray = np.inf
@@ -101,11 +107,15 @@ class BalancerConfig:
             raise ModelError("a_J_per_s: law 'diagonal' needs a_J_per_s or A")
         if self.law == "orders":
             if self.S_orders is None or not self.orders:
-                raise ModelError("S_orders, orders: law 'orders' needs the order sensitivity "
-                                 "and the list of orders")
+                raise ModelError(
+                    "S_orders, orders: law 'orders' needs the order sensitivity "
+                    "and the list of orders"
+                )
             if np.shape(self.S_orders)[0] != len(self.orders):
-                raise ModelError(f"S_orders: has {np.shape(self.S_orders)[0]} rows; expected "
-                                 f"{len(self.orders)} (one per order in `orders`)")
+                raise ModelError(
+                    f"S_orders: has {np.shape(self.S_orders)[0]} rows; expected "
+                    f"{len(self.orders)} (one per order in `orders`)"
+                )
             harmonic_index(self.orders, np.iinfo(np.int32).max)
 
     def gain(self, n: int) -> np.ndarray:
@@ -136,11 +146,11 @@ def harmonic_index(orders, available: int) -> np.ndarray:
     if np.any(np.abs(2.0 * np.asarray(orders, dtype=float) - k) > 1e-9) or np.any(k < 1):
         raise ModelError(f"orders: must be positive multiples of 0.5, got {orders}")
     if np.any(k >= available):
-        raise ModelError(f"orders: order {k.max() / 2} is above the highest estimated order "
-                         f"{(available - 1) / 2}")
+        raise ModelError(
+            f"orders: order {k.max() / 2} is above the highest estimated order "
+            f"{(available - 1) / 2}"
+        )
     return k
-
-
 
 
 def _empty_buffers() -> dict:
@@ -163,17 +173,22 @@ class Balancer:
         data or non-steady operation (see the module docstring).
     """
 
-    def __init__(self, engine, config: BalancerConfig, u0, estimate: Callable | None = None,
-                 quality=None):
+    def __init__(
+        self, engine, config: BalancerConfig, u0, estimate: Callable | None = None, quality=None
+    ):
         self.engine = engine
         self.config = config
         n = int(engine.n_cyl)
         u0 = np.asarray(u0, dtype=float)
         if u0.shape != (n,) or not np.all(np.isfinite(u0)):
-            raise ModelError(f"u0: has shape {u0.shape} or non-finite values; expected ({n},) finite")
+            raise ModelError(
+                f"u0: has shape {u0.shape} or non-finite values; expected ({n},) finite"
+            )
         if np.any(u0 < config.u_min_s) or np.any(u0 > config.u_max_s):
-            raise ModelError(f"u0: {u0} [s] lies outside the injection range "
-                             f"[{config.u_min_s}, {config.u_max_s}] s")
+            raise ModelError(
+                f"u0: {u0} [s] lies outside the injection range "
+                f"[{config.u_min_s}, {config.u_max_s}] s"
+            )
         if estimate is None:
             from models.estimator import estimate_work as estimate
         self._estimate = estimate
@@ -186,30 +201,48 @@ class Balancer:
         self.u = u0.copy()
         self.state = "settling"
         self.iteration = 0
-        self.cycles = 0                      # cam events counted in the current phase
-        self.window_start_s = np.nan         # cam event that opened the measurement window
-        self.close_at_s = np.nan             # time after which the window is closed
+        self.cycles = 0  # cam events counted in the current phase
+        self.window_start_s = np.nan  # cam event that opened the measurement window
+        self.close_at_s = np.nan  # time after which the window is closed
         self.last_cam_s = np.nan
         self.cycle_period_s = np.nan
-        self.E_J = np.full(n, np.nan)        # latest estimate
+        self.E_J = np.full(n, np.nan)  # latest estimate
         self.E_history_J = np.full((n_rec, n), np.nan)
         self.u_history_s = np.full((n_rec, n), np.nan)
         self.u_history_s[0] = u0
-        self.window_s = np.full((n_rec, 2), np.nan)   # (start, end) of each measurement window
+        self.window_s = np.full((n_rec, 2), np.nan)  # (start, end) of each measurement window
         self.bound_history = np.zeros((n_rec, n), dtype=bool)
         self.step_scale = np.ones(n_rec)
-        self.torque_orders = np.zeros((n_rec, 0), dtype=complex)   # M_hat(k) per measurement
+        self.torque_orders = np.zeros((n_rec, 0), dtype=complex)  # M_hat(k) per measurement
         self.t_last_s = -np.inf
-        self.discarded: list = []            # (k, start [s], end [s], reason) per discarded window
-        self.saturated = np.zeros(n, dtype=bool)               # held: no response or at a limit
-        self.saturated_history = np.zeros((n_rec, n), dtype=bool)   # by update k
+        self.discarded: list = []  # (k, start [s], end [s], reason) per discarded window
+        self.saturated = np.zeros(n, dtype=bool)  # held: no response or at a limit
+        self.saturated_history = np.zeros((n_rec, n), dtype=bool)  # by update k
         self._buf = _empty_buffers()
 
     # ------------------------------------------------------------------ state save/restore
-    _SCALARS = ("state", "iteration", "cycles", "window_start_s", "close_at_s",
-                "last_cam_s", "cycle_period_s", "t_last_s")
-    _ARRAYS = ("u", "E_J", "E_history_J", "u_history_s", "window_s", "bound_history",
-               "step_scale", "torque_orders", "saturated", "saturated_history")
+    _SCALARS = (
+        "state",
+        "iteration",
+        "cycles",
+        "window_start_s",
+        "close_at_s",
+        "last_cam_s",
+        "cycle_period_s",
+        "t_last_s",
+    )
+    _ARRAYS = (
+        "u",
+        "E_J",
+        "E_history_J",
+        "u_history_s",
+        "window_s",
+        "bound_history",
+        "step_scale",
+        "torque_orders",
+        "saturated",
+        "saturated_history",
+    )
 
     def get_state(self) -> dict:
         """A deep copy of the complete controller state (numbers and numpy arrays)."""
@@ -227,7 +260,9 @@ class Balancer:
             setattr(self, k, s[k])
         for k in self._ARRAYS:
             setattr(self, k, np.array(s[k], copy=True))
-        self._buf = {c: array("d", np.asarray(s["buf_" + c], dtype=float).tobytes()) for c in _CHANNELS}
+        self._buf = {
+            c: array("d", np.asarray(s["buf_" + c], dtype=float).tobytes()) for c in _CHANNELS
+        }
         self.discarded = list(s.get("discarded", ()))
 
     # ------------------------------------------------------------------ streaming
@@ -241,8 +276,10 @@ class Balancer:
         without returning u (a caller that reads ``u`` itself: the FMU)."""
         t = float(t)
         if not t > self.t_last_s:
-            raise ModelError(f"t: update at t = {t!r} s after t = {self.t_last_s!r} s; "
-                             "time must increase from call to call")
+            raise ModelError(
+                f"t: update at t = {t!r} s after t = {self.t_last_s!r} s; "
+                "time must increase from call to call"
+            )
         self.t_last_s = t
         if self.state == "updating":
             self.state = "settling"
@@ -307,7 +344,7 @@ class Balancer:
         self.cycles = 0
         self.close_at_s = np.nan
         if k == self.config.n_iterations:
-            self.state = "done"             # E(n_iterations) measured: no further update
+            self.state = "done"  # E(n_iterations) measured: no further update
             return
         self.state = "updating"
         du = self._proposed_step(E, est)
@@ -326,10 +363,15 @@ class Balancer:
     def _around_saturated(self, k: int, E, du) -> np.ndarray:
         """Mark cylinders that did not respond to the last step; step around the saturated."""
         from models.data_quality import step_around, unresponsive
+
         if k >= 1:
-            self.saturated |= unresponsive(self.E_history_J[k - 1], E,
-                                           self.u_history_s[k] - self.u_history_s[k - 1],
-                                           self._g, self.quality)
+            self.saturated |= unresponsive(
+                self.E_history_J[k - 1],
+                E,
+                self.u_history_s[k] - self.u_history_s[k - 1],
+                self._g,
+                self.quality,
+            )
         if not self.saturated.any():
             return du
         return step_around(du, self.saturated, self._g, self.E_history_J[0].sum() - E.sum())
@@ -338,13 +380,18 @@ class Balancer:
         """Check the window (models.data_quality); if unfit, record it, hold u and settle again."""
         from models.data_quality import window_problems
         from models.estimator import EstimatorConfig
-        estimator = self.config.estimator if self.config.estimator is not None else EstimatorConfig()
-        problems = window_problems(window, self.engine, estimator, self._estimate, self.quality,
-                                   self.config.close_margin)
+
+        estimator = (
+            self.config.estimator if self.config.estimator is not None else EstimatorConfig()
+        )
+        problems = window_problems(
+            window, self.engine, estimator, self._estimate, self.quality, self.config.close_margin
+        )
         if not problems:
             return False
-        self.discarded.append((k, float(self.window_start_s), float(self.close_at_s),
-                               "; ".join(problems)))
+        self.discarded.append(
+            (k, float(self.window_start_s), float(self.close_at_s), "; ".join(problems))
+        )
         self._buf = _empty_buffers()
         self.cycles = 0
         self.close_at_s = np.nan

@@ -60,7 +60,8 @@ def check_mu(mu) -> float:
     if not (0.0 < m < 2.0):
         raise ModelError(
             f"mu: must lie in the open interval (0, 2) for the balancing loop to converge "
-            f"(|1 - mu| < 1), got {m}")
+            f"(|1 - mu| < 1), got {m}"
+        )
     return m
 
 
@@ -99,8 +100,9 @@ def gain_full(A, mu) -> np.ndarray:
     mu = check_mu(mu)
     cond = np.linalg.cond(A)
     if not np.isfinite(cond) or cond > 1e12:
-        raise ModelError(f"A: is singular or nearly so (condition number {cond:.3g}); "
-                         "cannot form K = -mu A^-1")
+        raise ModelError(
+            f"A: is singular or nearly so (condition number {cond:.3g}); cannot form K = -mu A^-1"
+        )
     return -mu * np.linalg.inv(A)
 
 
@@ -164,6 +166,7 @@ def diagonal_mu_limit(A) -> float:
 
 # ----------------------------------------------------------------------------- frequency domain
 
+
 def order_step(M_orders, S_orders, g, mu) -> np.ndarray:
     """Injection change that drives the low torque orders towards zero, decoupled.
 
@@ -204,6 +207,7 @@ def _nullspace_basis(g: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- limits
+
 
 @dataclass(frozen=True)
 class LimitedStep:
@@ -271,7 +275,9 @@ def limit_step(u_prev, du, u_min, u_max, g) -> LimitedStep:
     scale = 1.0
     if np.any(new < lo - 1e-15) or np.any(new > hi + 1e-15):
         with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(du > 0, (hi - u_prev) / du, np.where(du < 0, (lo - u_prev) / du, np.inf))
+            room = np.where(
+                du > 0, (hi - u_prev) / du, np.where(du < 0, (lo - u_prev) / du, np.inf)
+            )
         scale = float(np.clip(np.min(room), 0.0, 1.0))
         step = scale * du
         bound = np.isclose(u_prev + step, lo) | np.isclose(u_prev + step, hi)

@@ -93,8 +93,11 @@ class ClosedLoopResult:
             note += f" (linear prediction |1 - mu| = {abs(1 - self.mu):.2f})"
         note += f", {1 - self.reduction[-1]:.0%} reduction after {k} iterations"
         if abs(1.0 - self.mu) > 0.7:
-            note += (f"; mu = {self.mu:g} is near the stability limit 0 or 2: slow"
-                     + (" and oscillating" if self.mu > 1 else "") + " convergence")
+            note += (
+                f"; mu = {self.mu:g} is near the stability limit 0 or 2: slow"
+                + (" and oscillating" if self.mu > 1 else "")
+                + " convergence"
+            )
         return note
 
     @property
@@ -122,10 +125,17 @@ def injector_errors(n_cyl: int, seed: int, gain_std: float) -> np.ndarray:
     return 1.0 + e
 
 
-def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
-                    h_s: float = DEFAULT_STEP_S, u0_s=None, reference: bool = True,
-                    max_time_s: float | None = None, quality=None,
-                    sensor_faults=()) -> ClosedLoopResult:
+def run_closed_loop(
+    plant,
+    encoder_config,
+    balancer_config: BalancerConfig,
+    h_s: float = DEFAULT_STEP_S,
+    u0_s=None,
+    reference: bool = True,
+    max_time_s: float | None = None,
+    quality=None,
+    sensor_faults=(),
+) -> ClosedLoopResult:
     """Run the communication step until the balancer is done; return the per-iteration record.
 
     Parameters
@@ -153,10 +163,17 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     cfg = _with_estimator(balancer_config, encoder_config)
     u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
     balancer = Balancer(plant.engine, cfg, u0, quality=quality)
-    encoder = Encoder(encoder_config, plant.t, plant.flywheel_angle, plant.flywheel_speed,
-                      plant.generator_angle, plant.generator_speed)
+    encoder = Encoder(
+        encoder_config,
+        plant.t,
+        plant.flywheel_angle,
+        plant.flywheel_speed,
+        plant.generator_angle,
+        plant.generator_speed,
+    )
     if sensor_faults:
         from models.faults import FaultyEncoder
+
         encoder = FaultyEncoder(encoder, sensor_faults)
     n_rec = cfg.n_iterations + 1
     n = balancer.n_cyl
@@ -173,23 +190,32 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     i = n_discarded = 0
     while balancer.state != "done":
         if i >= n_steps_max:
-            last = f"; {n_discarded} windows discarded, the last: {balancer.discarded[-1][3]}" \
-                if n_discarded else ""
+            last = (
+                f"; {n_discarded} windows discarded, the last: {balancer.discarded[-1][3]}"
+                if n_discarded
+                else ""
+            )
             raise SimulationError(
                 f"t = {t0 + i * h_s:.3f} s: balancer not done after {i * h_s:.3f} s "
-                f"(state {balancer.state!r}, iteration {balancer.iteration}{last})")
+                f"(state {balancer.state!r}, iteration {balancer.iteration}{last})"
+            )
         plant.advance(h_s, u)
         i += 1
         t = t0 + i * h_s
-        events = encoder.update(t, plant.flywheel_angle, plant.flywheel_speed,
-                                plant.generator_angle, plant.generator_speed)
+        events = encoder.update(
+            t,
+            plant.flywheel_angle,
+            plant.flywheel_speed,
+            plant.generator_angle,
+            plant.generator_speed,
+        )
         k = balancer.iteration
         measuring = balancer.state == "measuring"
         u = balancer.update(t, events)
         if measuring:
             true_sum[k] += plant.indicated_work_J
             true_cnt[k] += 1
-        if len(balancer.discarded) > n_discarded:       # measurement k starts again
+        if len(balancer.discarded) > n_discarded:  # measurement k starts again
             n_discarded = len(balancer.discarded)
             if n_discarded <= MAX_RETRIES_PER_MEASUREMENT * n_rec:
                 n_steps_max += n_steps_retry
@@ -202,14 +228,21 @@ def run_closed_loop(plant, encoder_config, balancer_config: BalancerConfig,
     E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
     orders, amps = _order_table(balancer.torque_orders, n)
     return ClosedLoopResult(
-        E_J=E, E_true_J=E_true, u_s=balancer.u_history_s.copy(),
+        E_J=E,
+        E_true_J=E_true,
+        u_s=balancer.u_history_s.copy(),
         std_J=np.array([unbalance_std(e) for e in E]),
         std_true_J=np.array([unbalance_std(e) for e in E_true]),
-        total_J=E.sum(axis=1), total_true_J=E_true.sum(axis=1),
-        orders=orders, order_amplitude_Nm=amps,
+        total_J=E.sum(axis=1),
+        total_true_J=E_true.sum(axis=1),
+        orders=orders,
+        order_amplitude_Nm=amps,
         torque_orders=balancer.torque_orders.copy(),
-        bound=balancer.bound_history.copy(), step_scale=balancer.step_scale.copy(),
-        window_s=balancer.window_s.copy(), law=cfg.law, mu=cfg.mu,
+        bound=balancer.bound_history.copy(),
+        step_scale=balancer.step_scale.copy(),
+        window_s=balancer.window_s.copy(),
+        law=cfg.law,
+        mu=cfg.mu,
         sim_time_s=i * h_s,
         E_ref_J=None if ref is None else ref.E_J,
         order_amplitude_ref_Nm=None if ref is None else ref.amplitudes(n),
@@ -231,12 +264,18 @@ class _Reference:
         from models.sensors import Encoder
 
         ideal = dataclasses.replace(encoder_config, ideal=True, jitter_s=0.0, slots=None)
-        self.encoder = Encoder(ideal, plant.t, plant.flywheel_angle, plant.flywheel_speed,
-                               plant.generator_angle, plant.generator_speed)
+        self.encoder = Encoder(
+            ideal,
+            plant.t,
+            plant.flywheel_angle,
+            plant.flywheel_speed,
+            plant.generator_angle,
+            plant.generator_speed,
+        )
         self.estimator = dataclasses.replace(balancer_config.estimator, encoder=ideal)
         self.average_cycles = balancer_config.average_cycles
         self.close_margin = balancer_config.close_margin
-        self.parts = []          # (ideal events, the real cam events) of the window's steps
+        self.parts = []  # (ideal events, the real cam events) of the window's steps
         self.E_J = np.full((n_rec, plant.engine.n_cyl), np.nan)
         self.orders = [None] * n_rec
 
@@ -244,8 +283,13 @@ class _Reference:
         from models.estimator import estimate_work
         from models.sensors import Events
 
-        ev = self.encoder.update(t, plant.flywheel_angle, plant.flywheel_speed,
-                                 plant.generator_angle, plant.generator_speed)
+        ev = self.encoder.update(
+            t,
+            plant.flywheel_angle,
+            plant.flywheel_speed,
+            plant.generator_angle,
+            plant.generator_speed,
+        )
         if in_window:
             self.parts.append((ev, np.sort(np.asarray(events.cam_s, dtype=float))))
         if np.isfinite(balancer.E_history_J[k, 0]) and self.orders[k] is None:
@@ -258,30 +302,46 @@ class _Reference:
 
     def _window(self, start_s):
         """(start, end) [s] of the ideal window whose opening cam is the real one at start_s."""
-        ideal = np.concatenate([np.empty(0)] + [np.asarray(p[0].cam_s, dtype=float) for p in self.parts])
+        ideal = np.concatenate(
+            [np.empty(0)] + [np.asarray(p[0].cam_s, dtype=float) for p in self.parts]
+        )
         real = np.concatenate([np.empty(0)] + [p[1] for p in self.parts])
         m = int(np.searchsorted(real, start_s))
         c = self.average_cycles
         if ideal.size != real.size or m + c >= ideal.size or real[m] != start_s:
             raise SimulationError(
                 f"t = {start_s:.6f} s: the ideal-sensor reference holds {ideal.size} cam events "
-                f"against the sensors' {real.size}; cannot match the balancer's window")
+                f"against the sensors' {real.size}; cannot match the balancer's window"
+            )
         return ideal[m], window_end_s(ideal[m + c], ideal[m + c - 1], self.close_margin)
 
     def amplitudes(self, n_cyl):
         from models.orders import orders_below_ignition
+
         return np.array([orders_below_ignition(o, n_cyl)[1] for o in self.orders])
 
 
-def measure_steady(plant, u_s, encoder_config, estimator_config, settle_cycles: int,
-                   average_cycles: int, h_s: float = DEFAULT_STEP_S):
+def measure_steady(
+    plant,
+    u_s,
+    encoder_config,
+    estimator_config,
+    settle_cycles: int,
+    average_cycles: int,
+    h_s: float = DEFAULT_STEP_S,
+):
     """One steady-state measurement at injections u_s: (E_J, torque_orders, E_true_J).
 
     Runs the loop with zero balancing iterations (settle, then measure once).
     """
-    cfg = BalancerConfig(law="diagonal", a_J_per_s=1.0, n_iterations=0,
-                         settle_cycles=settle_cycles, average_cycles=average_cycles,
-                         estimator=estimator_config)
+    cfg = BalancerConfig(
+        law="diagonal",
+        a_J_per_s=1.0,
+        n_iterations=0,
+        settle_cycles=settle_cycles,
+        average_cycles=average_cycles,
+        estimator=estimator_config,
+    )
     r = run_closed_loop(plant, encoder_config, cfg, h_s=h_s, u0_s=u_s, reference=False)
     return r.E_J[0], r.torque_orders[0], r.E_true_J[0]
 
@@ -295,13 +355,16 @@ def _with_estimator(cfg: BalancerConfig, encoder_config) -> BalancerConfig:
     enc = cfg.estimator.encoder
     for f in ("holes", "every", "generator_pulses", "downsample"):
         if getattr(enc, f) != getattr(encoder_config, f):
-            raise ModelError(f"estimator.encoder.{f}: {getattr(enc, f)} differs from the sensors' "
-                             f"{f} = {getattr(encoder_config, f)}; the estimator must read these sensors")
+            raise ModelError(
+                f"estimator.encoder.{f}: {getattr(enc, f)} differs from the sensors' "
+                f"{f} = {getattr(encoder_config, f)}; the estimator must read these sensors"
+            )
     return cfg
 
 
 def _order_table(torque_orders, n_cyl):
     from models.orders import orders_below_ignition
+
     rows = [orders_below_ignition(m, n_cyl) for m in torque_orders]
     return rows[0][0], np.array([r[1] for r in rows])
 
@@ -324,8 +387,13 @@ def default_encoder(ideal: bool = False, **options):
     return EncoderConfig(ideal=ideal, **options)
 
 
-def default_plant(engine="w7l32", load: float = 0.5, seed: int = DEFAULT_SEED,
-                  gain_std: float = DEFAULT_GAIN_STD, **plant_options):
+def default_plant(
+    engine="w7l32",
+    load: float = 0.5,
+    seed: int = DEFAULT_SEED,
+    gain_std: float = DEFAULT_GAIN_STD,
+    **plant_options,
+):
     """The plant of section 5.1: ``engine`` at ``load`` with seeded injector gain errors."""
     from models.engine_data import load_engine
     from models.plant import Plant

@@ -63,8 +63,10 @@ def _sorted_times(events, name) -> np.ndarray:
         raise ModelError(f"events.{name}: holds non-finite times")
     if np.any(np.diff(x) <= 0):
         i = int(np.flatnonzero(np.diff(x) <= 0)[0])
-        raise SimulationError(f"events.{name}: times not strictly increasing at t = {x[i]:.9g} s "
-                              "(timer too slow or jitter larger than the event spacing)")
+        raise SimulationError(
+            f"events.{name}: times not strictly increasing at t = {x[i]:.9g} s "
+            "(timer too slow or jitter larger than the event spacing)"
+        )
     return x
 
 
@@ -102,8 +104,9 @@ def _first_after_each_reference(events, refs, expected, field, what, ref_name):
 
 def _flywheel_cycles(ticks, cams, per_cycle, cycles):
     """Index of the TDC tick that starts each of the last `cycles` whole cycles."""
-    first = _first_after_each_reference(ticks, cams, per_cycle, "events.flywheel_s", "ticks",
-                                        "cam events")
+    first = _first_after_each_reference(
+        ticks, cams, per_cycle, "events.flywheel_s", "ticks", "cam events"
+    )
     starts = first[:-1][first[1:] < ticks.size]  # whole cycles: the closing TDC tick is present
     available = starts.size
     n = available if cycles is None else cycles
@@ -112,15 +115,16 @@ def _flywheel_cycles(ticks, cams, per_cycle, cycles):
             f"events: the window holds {available} whole cycles (cam to cam, with the tick at "
             f"cylinder 1's TDC that closes each); {n if n else 'at least 1'} needed"
         )
-    return starts[available - n:]
+    return starts[available - n :]
 
 
 def _generator_angle(pulses, index, per_rev, dphi):
     """Generator angle [rad] at each pulse, 0 at the pulse after the first index event."""
     if index.size == 0:
         raise ModelError("events.generator_index_s: no generator index event in the window")
-    first = _first_after_each_reference(pulses, index, per_rev, "events.generator_s", "pulses",
-                                        "index events")
+    first = _first_after_each_reference(
+        pulses, index, per_rev, "events.generator_s", "pulses", "index events"
+    )
     return (np.arange(pulses.size) - first[0]) * dphi
 
 
@@ -165,7 +169,7 @@ def cycle_speeds(events, encoder: EncoderConfig, cycles: int | None) -> CycleSpe
         time_orders_s=np.fft.rfft(tau) / p,
         twist_orders_rad=twist_orders,
         mean_speed_rad_s=4.0 * np.pi / period,
-        mean_acceleration_rad_s2=-4.0 * np.pi * drift / period ** 3,
+        mean_acceleration_rad_s2=-4.0 * np.pi * drift / period**3,
         cycles=n_cyc,
         t_start_s=float(fw[0, 0]),
         t_end_s=float(fw[-1, -1]),

@@ -32,9 +32,9 @@ from scipy.interpolate import CubicSpline
 from models.engine_data import EngineData
 from models.errors import ModelError
 
-THETA0 = -math.pi        # start of the tabulated cycle (BDC before compression) [rad]
-CYCLE = 4.0 * math.pi    # one four-stroke cycle [rad]
-GAS_EXCHANGE_BLEND = math.radians(20.0)   # half width of the exhaust-to-intake blend at 360 deg
+THETA0 = -math.pi  # start of the tabulated cycle (BDC before compression) [rad]
+CYCLE = 4.0 * math.pi  # one four-stroke cycle [rad]
+GAS_EXCHANGE_BLEND = math.radians(20.0)  # half width of the exhaust-to-intake blend at 360 deg
 
 
 # ---------------------------------------------------------------- kinematics
@@ -78,7 +78,7 @@ def wiebe(theta, e: EngineData):
     theta = np.asarray(theta, dtype=float)
     a = e.wiebe_a
     norm = 1.0 - math.exp(-a)
-    x = dx = 0.0                 # ufuncs only (no np.clip, zeros_like): cheap on the scalars of solve_ivp
+    x = dx = 0.0  # ufuncs only (no np.clip, zeros_like): cheap on the scalars of solve_ivp
     for f, d, w, m in zip(e.wiebe_fraction, e.wiebe_delay_rad, e.wiebe_duration_rad, e.wiebe_shape):
         tau = np.minimum(np.maximum((theta - e.soc_rad - d) / w, 0.0), 1.0)
         ex = np.exp(-a * tau ** (m + 1.0))
@@ -95,7 +95,9 @@ def delivered_fuel_kg(u_s, e: EngineData, gain=1.0, offset_kg=0.0):
     `gain` and `offset_kg` are the per-cylinder injector errors (1 and 0 when ideal).
     """
     u = np.asarray(u_s, dtype=float)
-    return np.maximum(gain * e.injector_rate_kg_s * np.maximum(u - e.injector_dead_time_s, 0.0) + offset_kg, 0.0)
+    return np.maximum(
+        gain * e.injector_rate_kg_s * np.maximum(u - e.injector_dead_time_s, 0.0) + offset_kg, 0.0
+    )
 
 
 def injection_for_fuel_s(m_f_kg, e: EngineData):
@@ -106,7 +108,9 @@ def injection_for_fuel_s(m_f_kg, e: EngineData):
 # ---------------------------------------------------------------- pressure
 def _gas_exchange(theta, p_exh, p_int):
     """Pressure outside the closed part: exhaust stroke at p_exh, intake at p_int [Pa]."""
-    b = np.clip((theta - (2.0 * math.pi - GAS_EXCHANGE_BLEND)) / (2.0 * GAS_EXCHANGE_BLEND), 0.0, 1.0)
+    b = np.clip(
+        (theta - (2.0 * math.pi - GAS_EXCHANGE_BLEND)) / (2.0 * GAS_EXCHANGE_BLEND), 0.0, 1.0
+    )
     w = 0.5 - 0.5 * np.cos(math.pi * b)
     p = p_exh + (p_int - p_exh) * w
     return np.where(theta < 0.0, p_int, p)
@@ -134,8 +138,16 @@ def _closed_traces(theta, e: EngineData, p_ivc):
     p_b, p_r = p_mot.copy(), np.zeros_like(theta)
     fired = theta > e.soc_rad
     p_soc = p_ivc * (v_ivc / volume(e.soc_rad, e)) ** e.n_compression
-    sol = solve_ivp(rhs, (e.soc_rad, theta[-1]), [p_soc, 0.0], method="DOP853", t_eval=theta[fired],
-                    rtol=1e-11, atol=[1e-6, 1e-3], max_step=math.radians(0.5))
+    sol = solve_ivp(
+        rhs,
+        (e.soc_rad, theta[-1]),
+        [p_soc, 0.0],
+        method="DOP853",
+        t_eval=theta[fired],
+        rtol=1e-11,
+        atol=[1e-6, 1e-3],
+        max_step=math.radians(0.5),
+    )
     if not sol.success:
         raise ModelError(f"pressure integration failed: {sol.message}")
     p_b[fired], p_r[fired] = sol.y
@@ -168,7 +180,7 @@ class CylinderTables:
     work_comb_J_per_kg: float
     fuel_ref_kg: float
     p_crankcase_Pa: float
-    _coef: np.ndarray = dataclasses.field(repr=False)   # (n_grid - 1, 16) spline coefficients
+    _coef: np.ndarray = dataclasses.field(repr=False)  # (n_grid - 1, 16) spline coefficients
     _dtheta: float = dataclasses.field(repr=False)
 
     def __post_init__(self):
@@ -178,7 +190,9 @@ class CylinderTables:
     def pressure_Pa(self, theta, fuel_kg):
         """Cylinder pressure p(theta; m_f) [Pa], theta in any cycle (periodic in 4 pi)."""
         th = np.mod(np.asarray(theta, dtype=float) - THETA0, CYCLE) + THETA0
-        return np.interp(th, self.theta, self.p_motored_Pa) + fuel_kg * np.interp(th, self.theta, self.p_comb_Pa_per_kg)
+        return np.interp(th, self.theta, self.p_motored_Pa) + fuel_kg * np.interp(
+            th, self.theta, self.p_comb_Pa_per_kg
+        )
 
     def evaluate(self, theta):
         """Spline values (torque_motored, torque_comb_per_kg, j_osc, dj_osc) at crank angles `theta`.
@@ -188,7 +202,7 @@ class CylinderTables:
         u = np.mod(np.asarray(theta, dtype=float) - THETA0, CYCLE) * self._inv_dtheta
         i = np.minimum(u.astype(np.intp), self._n_seg - 1)
         s = ((u - i) * self._dtheta)[..., None]
-        c = self._coef[i]                      # (..., 16): powers 3, 2, 1, 0 of the four tables
+        c = self._coef[i]  # (..., 16): powers 3, 2, 1, 0 of the four tables
         return ((c[..., 0:4] * s + c[..., 4:8]) * s + c[..., 8:12]) * s + c[..., 12:16]
 
 
@@ -219,29 +233,44 @@ def cylinder_tables(e: EngineData, load: float, n_grid: int = 14401) -> Cylinder
     dv = volume_derivative(theta, e)
     work_b = _cycle_integral(theta, p_b * dv)
     work_r = _cycle_integral(theta, p_r * dv)
-    work_mot = _cycle_integral(theta, p_mot * dv)
     # indicated work needed: brake work at `load` plus friction work, per cylinder per cycle
     w_target = load * e.rated_power_W / e.n_cyl * e.cycle_s + e.friction_torque_Nm * CYCLE
     fuel_ref = (w_target - work_b) / work_r
     if not fuel_ref > 0:
-        raise ModelError(f"load = {load}: the motored cycle already gives {work_b:.0f} J; no fuel needed")
+        raise ModelError(
+            f"load = {load}: the motored cycle already gives {work_b:.0f} J; no fuel needed"
+        )
     p_comb = (p_b - p_mot) / fuel_ref + p_r
     area = e.piston_area_m2
     lever = piston_lever(theta, e.crank_radius_m, e.lambda_rod)
     t_mot = (p_mot - e.crankcase_pressure_Pa) * area * lever
     t_comb = p_comb * area * lever
     j_osc = e.oscillating_mass_kg * lever**2
-    dj_osc = 2.0 * e.oscillating_mass_kg * lever * piston_lever_derivative(theta, e.crank_radius_m, e.lambda_rod)
+    dj_osc = (
+        2.0
+        * e.oscillating_mass_kg
+        * lever
+        * piston_lever_derivative(theta, e.crank_radius_m, e.lambda_rod)
+    )
     values = np.stack([t_mot, t_comb, j_osc, dj_osc], axis=1)
-    values[-1] = values[0]         # exact periodicity for the spline (the grid spans 4 pi)
+    values[-1] = values[0]  # exact periodicity for the spline (the grid spans 4 pi)
     spline = CubicSpline(theta, values, bc_type="periodic")
     work = spline.integrate(THETA0, THETA0 + CYCLE)
     return CylinderTables(
-        theta=theta, p_motored_Pa=p_mot, p_comb_Pa_per_kg=p_comb, torque_motored_Nm=t_mot,
-        torque_comb_Nm_per_kg=t_comb, j_osc_kg_m2=j_osc, dj_osc_kg_m2=dj_osc,
-        work_motored_J=float(work[0]), work_comb_J_per_kg=float(work[1]), fuel_ref_kg=float(fuel_ref),
-        p_crankcase_Pa=e.crankcase_pressure_Pa, _coef=np.ascontiguousarray(spline.c.transpose(1, 0, 2).reshape(-1, 16)),
-        _dtheta=float(theta[1] - theta[0]))
+        theta=theta,
+        p_motored_Pa=p_mot,
+        p_comb_Pa_per_kg=p_comb,
+        torque_motored_Nm=t_mot,
+        torque_comb_Nm_per_kg=t_comb,
+        j_osc_kg_m2=j_osc,
+        dj_osc_kg_m2=dj_osc,
+        work_motored_J=float(work[0]),
+        work_comb_J_per_kg=float(work[1]),
+        fuel_ref_kg=float(fuel_ref),
+        p_crankcase_Pa=e.crankcase_pressure_Pa,
+        _coef=np.ascontiguousarray(spline.c.transpose(1, 0, 2).reshape(-1, 16)),
+        _dtheta=float(theta[1] - theta[0]),
+    )
 
 
 def _cycle_integral(theta, y):

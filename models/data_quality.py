@@ -28,6 +28,7 @@ Operation, not steady if either:
   balancer's estimator) differs by more than ``max_cylinder_change`` of E_bar in any
   cylinder (one cylinder drifting).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -63,8 +64,14 @@ class QualityConfig:
     min_response_step: float = 0.1
 
     def __post_init__(self):
-        for name in ("max_noise_counts", "max_tooth_error_rad", "max_total_change",
-                     "max_cylinder_change", "min_response", "min_response_step"):
+        for name in (
+            "max_noise_counts",
+            "max_tooth_error_rad",
+            "max_total_change",
+            "max_cylinder_change",
+            "min_response",
+            "min_response_step",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ModelError(f"{name}: must be finite and > 0, got {v!r}")
@@ -92,7 +99,9 @@ def _cycle_matrix(events: Events, ticks: int):
     return counts, (np.array(rows) if rows and all(c == ticks for c in counts) else None)
 
 
-def check_sensor_data(events: Events, encoder, config: QualityConfig = QualityConfig()) -> SensorReport:
+def check_sensor_data(
+    events: Events, encoder, config: QualityConfig = QualityConfig()
+) -> SensorReport:
     """The sensor figures and problems of a window of whole cycles (see the module)."""
     ticks = 2 * encoder.flywheel_ticks_per_rev
     problems = []
@@ -104,8 +113,10 @@ def check_sensor_data(events: Events, encoder, config: QualityConfig = QualityCo
     counts, rows = _cycle_matrix(events, ticks)
     wrong = [(i, c) for i, c in enumerate(counts) if c != ticks]
     if wrong:
-        problems.append(f"missing ticks: {len(wrong)} of {len(counts)} cycles do not hold "
-                        f"{ticks} flywheel ticks (cycle {wrong[0][0]}: {wrong[0][1]})")
+        problems.append(
+            f"missing ticks: {len(wrong)} of {len(counts)} cycles do not hold "
+            f"{ticks} flywheel ticks (cycle {wrong[0][0]}: {wrong[0][1]})"
+        )
     noise = tooth = np.nan
     if rows is not None and len(rows) >= 2:
         q = 1.0 / encoder.timer_hz
@@ -113,23 +124,27 @@ def check_sensor_data(events: Events, encoder, config: QualityConfig = QualityCo
         noise = float(np.sqrt(np.mean(np.diff(intervals, axis=0) ** 2)) / q)
         tooth = _tooth_error_rad(rows, config.tooth_order)
         if not encoder.ideal and noise > config.max_noise_counts:
-            problems.append(f"noise: tick intervals change by {noise:.2f} timer periods RMS "
-                            f"from cycle to cycle; at most {config.max_noise_counts:g}")
+            problems.append(
+                f"noise: tick intervals change by {noise:.2f} timer periods RMS "
+                f"from cycle to cycle; at most {config.max_noise_counts:g}"
+            )
         if tooth > config.max_tooth_error_rad:
-            problems.append(f"tooth spacing: {tooth:.3g} rad RMS tick angle error above order "
-                            f"{config.tooth_order}; at most {config.max_tooth_error_rad:g} rad")
+            problems.append(
+                f"tooth spacing: {tooth:.3g} rad RMS tick angle error above order "
+                f"{config.tooth_order}; at most {config.max_tooth_error_rad:g} rad"
+            )
     return SensorReport(len(counts), tuple(counts), noise, tooth, tuple(problems))
 
 
 def _tooth_error_rad(rows: np.ndarray, order: int) -> float:
     """RMS tick angle error [rad] above ``order`` per revolution in the cycle-mean tick times."""
     period = rows[:, -1:] - rows[:, :1]
-    phase = (rows - rows[:, :1]) / period                 # per cycle, 0 .. (ticks-1)/ticks
+    phase = (rows - rows[:, :1]) / period  # per cycle, 0 .. (ticks-1)/ticks
     mean = phase.mean(axis=0)
     n = mean.size
-    dev = (mean - np.arange(n) / (n - 1)) * 4.0 * np.pi * (n - 1) / n   # tick angle [rad]
+    dev = (mean - np.arange(n) / (n - 1)) * 4.0 * np.pi * (n - 1) / n  # tick angle [rad]
     spectrum = np.fft.rfft(dev - dev.mean())
-    spectrum[: 2 * order + 1] = 0.0                       # cycle harmonics: 2 per revolution order
+    spectrum[: 2 * order + 1] = 0.0  # cycle harmonics: 2 per revolution order
     return float(np.sqrt(np.mean(np.fft.irfft(spectrum, n) ** 2)))
 
 
@@ -143,8 +158,9 @@ def cycle_twist_rad(events: Events, encoder) -> np.ndarray:
     phi_g = np.interp(fw, gen, np.arange(gen.size) * encoder.dphi_g)
     twist = phi_f - phi_g
     inside = (fw >= gen[0]) & (fw <= gen[-1])
-    return np.array([twist[(fw >= a) & (fw < b) & inside].mean()
-                     for a, b in zip(cams[:-1], cams[1:])])
+    return np.array(
+        [twist[(fw >= a) & (fw < b) & inside].mean() for a, b in zip(cams[:-1], cams[1:])]
+    )
 
 
 def split_window(events: Events, close_margin: float = 0.25):
@@ -157,9 +173,16 @@ def split_window(events: Events, close_margin: float = 0.25):
 
     def part(a, b):
         end = window_end_s(cams[b], cams[b - 1], close_margin)
-        return Events(*(np.asarray(getattr(events, c), dtype=float)[
-            (np.asarray(getattr(events, c)) >= cams[a]) & (np.asarray(getattr(events, c)) <= end)]
-            for c in CHANNELS))
+        return Events(
+            *(
+                np.asarray(getattr(events, c), dtype=float)[
+                    (np.asarray(getattr(events, c)) >= cams[a])
+                    & (np.asarray(getattr(events, c)) <= end)
+                ]
+                for c in CHANNELS
+            )
+        )
+
     return part(0, m), part(cams.size - 1 - m, cams.size - 1)
 
 
@@ -174,8 +197,14 @@ def steady_change(events: Events, engine, estimator, estimate, close_margin: flo
     return float(mean.sum()), float(np.max(np.abs(second - first)) / abs(mean.mean()))
 
 
-def window_problems(events: Events, engine, estimator, estimate,
-                    config: QualityConfig = QualityConfig(), close_margin: float = 0.25) -> list[str]:
+def window_problems(
+    events: Events,
+    engine,
+    estimator,
+    estimate,
+    config: QualityConfig = QualityConfig(),
+    close_margin: float = 0.25,
+) -> list[str]:
     """Every reason not to act on a window: bad sensor data first, then non-steady operation."""
     problems = list(check_sensor_data(events, estimator.encoder, config).problems)
     if problems:
@@ -188,10 +217,12 @@ def window_problems(events: Events, engine, estimator, estimate,
     torque = engine.coupling_stiffness_Nm_rad * (twist.max() - twist.min())
     total = torque * 4.0 * np.pi / abs(total_work)
     if total > config.max_total_change or cylinder > config.max_cylinder_change:
-        problems.append(f"not steady: the mean torque changed by {total:.2%} within the window "
-                        f"and a cylinder's work by up to {cylinder:.2%} of E_bar between its "
-                        f"halves (at most {config.max_total_change:.2%}, "
-                        f"{config.max_cylinder_change:.2%})")
+        problems.append(
+            f"not steady: the mean torque changed by {total:.2%} within the window "
+            f"and a cylinder's work by up to {cylinder:.2%} of E_bar between its "
+            f"halves (at most {config.max_total_change:.2%}, "
+            f"{config.max_cylinder_change:.2%})"
+        )
     return problems
 
 

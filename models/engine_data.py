@@ -153,8 +153,14 @@ class EngineData:
             a = np.array(getattr(self, f), dtype=float)
             a.setflags(write=False)
             object.__setattr__(self, f, a)
-        for f in ("firing_order", "mass_names", "wiebe_fraction", "wiebe_delay_rad",
-                  "wiebe_duration_rad", "wiebe_shape"):
+        for f in (
+            "firing_order",
+            "mass_names",
+            "wiebe_fraction",
+            "wiebe_delay_rad",
+            "wiebe_duration_rad",
+            "wiebe_shape",
+        ):
             object.__setattr__(self, f, tuple(getattr(self, f)))
         _validate(self)
 
@@ -242,22 +248,31 @@ class EngineData:
 
     def charge_pressure_Pa(self, load: float) -> float:
         """Charge (inlet) pressure at `load` (fraction of rated power), linear idle..full [Pa]."""
-        return self.charge_pressure_idle_Pa + load * (self.charge_pressure_full_Pa - self.charge_pressure_idle_Pa)
+        return self.charge_pressure_idle_Pa + load * (
+            self.charge_pressure_full_Pa - self.charge_pressure_idle_Pa
+        )
 
     def exhaust_pressure_Pa(self, load: float) -> float:
         """Exhaust back pressure at `load`, linear idle..full [Pa]."""
-        return self.exhaust_pressure_idle_Pa + load * (self.exhaust_pressure_full_Pa - self.exhaust_pressure_idle_Pa)
+        return self.exhaust_pressure_idle_Pa + load * (
+            self.exhaust_pressure_full_Pa - self.exhaust_pressure_idle_Pa
+        )
 
-    def with_rigid_crankshaft(self, factor: float = 100.0) -> "EngineData":
+    def with_rigid_crankshaft(self, factor: float = 100.0) -> EngineData:
         """Variant with the engine shaft segments (flange .. flywheel) `factor` times stiffer.
 
         Coupling, generator and grid are unchanged, the cylinders are identical as
         before. Used for section 4 of the paper (rigid crankshaft, identical cylinders).
         """
         if not factor >= 1.0:
-            raise EngineDataError(f"{self.source}: with_rigid_crankshaft factor = {factor!r}; expected >= 1")
+            raise EngineDataError(
+                f"{self.source}: with_rigid_crankshaft factor = {factor!r}; expected >= 1"
+            )
         return dataclasses.replace(
-            self, name=f"{self.name}-rigid", shaft_stiffness_Nm_rad=self.shaft_stiffness_Nm_rad * factor)
+            self,
+            name=f"{self.name}-rigid",
+            shaft_stiffness_Nm_rad=self.shaft_stiffness_Nm_rad * factor,
+        )
 
 
 def _fail(source, field, problem):
@@ -269,33 +284,74 @@ def _validate(e: EngineData) -> None:
     if e.n_cyl < 1:
         _fail(src, "engine.n_cyl", f"{e.n_cyl}; expected a positive integer")
     if sorted(e.firing_order) != list(range(1, e.n_cyl + 1)):
-        _fail(src, "engine.firing_order", f"{list(e.firing_order)} is not a permutation of cylinders 1..{e.n_cyl}")
+        _fail(
+            src,
+            "engine.firing_order",
+            f"{list(e.firing_order)} is not a permutation of cylinders 1..{e.n_cyl}",
+        )
     if e.firing_order[0] != 1:
-        _fail(src, "engine.firing_order", f"{list(e.firing_order)}; must start with cylinder 1 (TDC convention)")
-    positive = ["speed_rpm", "rated_power_W", "bore_m", "stroke_m", "conrod_m", "oscillating_mass_kg",
-                "crankcase_pressure_Pa", "charge_pressure_idle_Pa", "charge_pressure_full_Pa",
-                "exhaust_pressure_idle_Pa", "exhaust_pressure_full_Pa", "blowdown_rad", "lhv_J_kg",
-                "combustion_efficiency", "wiebe_a", "injector_rate_kg_s", "u_max_s",
-                "coupling_stiffness_Nm_rad", "grid_stiffness_Nm_rad"]
+        _fail(
+            src,
+            "engine.firing_order",
+            f"{list(e.firing_order)}; must start with cylinder 1 (TDC convention)",
+        )
+    positive = [
+        "speed_rpm",
+        "rated_power_W",
+        "bore_m",
+        "stroke_m",
+        "conrod_m",
+        "oscillating_mass_kg",
+        "crankcase_pressure_Pa",
+        "charge_pressure_idle_Pa",
+        "charge_pressure_full_Pa",
+        "exhaust_pressure_idle_Pa",
+        "exhaust_pressure_full_Pa",
+        "blowdown_rad",
+        "lhv_J_kg",
+        "combustion_efficiency",
+        "wiebe_a",
+        "injector_rate_kg_s",
+        "u_max_s",
+        "coupling_stiffness_Nm_rad",
+        "grid_stiffness_Nm_rad",
+    ]
     for f in positive:
         v = getattr(e, f)
         if not (math.isfinite(v) and v > 0):
             _fail(src, f, f"{v!r}; expected a positive finite number")
-    for f in ("friction_mep_Pa", "injector_dead_time_s", "u_min_s", "crank_absolute_damping_Nms_rad",
-              "coupling_damping_Nms_rad", "grid_damping_Nms_rad"):
+    for f in (
+        "friction_mep_Pa",
+        "injector_dead_time_s",
+        "u_min_s",
+        "crank_absolute_damping_Nms_rad",
+        "coupling_damping_Nms_rad",
+        "grid_damping_Nms_rad",
+    ):
         v = getattr(e, f)
         if not (math.isfinite(v) and v >= 0):
             _fail(src, f, f"{v!r}; expected a non-negative finite number")
     if not e.compression_ratio > 1:
         _fail(src, "cylinder.compression_ratio", f"{e.compression_ratio}; expected > 1")
     if not e.lambda_rod < 1:
-        _fail(src, "cylinder.conrod_m", f"{e.conrod_m}; must exceed the crank radius {e.crank_radius_m}")
+        _fail(
+            src,
+            "cylinder.conrod_m",
+            f"{e.conrod_m}; must exceed the crank radius {e.crank_radius_m}",
+        )
     for f in ("n_compression", "n_expansion"):
         if not 1.0 < getattr(e, f) < 1.67:
-            _fail(src, f"cylinder.{f}", f"{getattr(e, f)}; expected a polytropic exponent in (1, 1.67)")
+            _fail(
+                src,
+                f"cylinder.{f}",
+                f"{getattr(e, f)}; expected a polytropic exponent in (1, 1.67)",
+            )
     if not -math.pi < e.ivc_rad < e.soc_rad < e.evo_rad < e.evo_rad + e.blowdown_rad <= math.pi:
-        _fail(src, "cylinder.ivc_deg/evo_deg/blowdown_deg, combustion.start_deg",
-              "expected -180 < ivc < start of combustion < evo < evo + blowdown <= 180 deg")
+        _fail(
+            src,
+            "cylinder.ivc_deg/evo_deg/blowdown_deg, combustion.start_deg",
+            "expected -180 < ivc < start of combustion < evo < evo + blowdown <= 180 deg",
+        )
     if not e.combustion_efficiency <= 1:
         _fail(src, "combustion.efficiency", f"{e.combustion_efficiency}; expected <= 1")
     nw = len(e.wiebe_fraction)
@@ -303,12 +359,24 @@ def _validate(e: EngineData) -> None:
         if len(getattr(e, f)) != nw:
             _fail(src, f, f"has {len(getattr(e, f))} entries; combustion.fraction has {nw}")
     if nw < 1 or abs(sum(e.wiebe_fraction) - 1.0) > 1e-9 or min(e.wiebe_fraction) <= 0:
-        _fail(src, "combustion.fraction", f"{list(e.wiebe_fraction)}; expected positive values summing to 1")
+        _fail(
+            src,
+            "combustion.fraction",
+            f"{list(e.wiebe_fraction)}; expected positive values summing to 1",
+        )
     if min(e.wiebe_duration_rad) <= 0 or min(e.wiebe_shape) < 0 or min(e.wiebe_delay_rad) < 0:
-        _fail(src, "combustion.duration_deg/shape_m/delay_deg", "durations > 0, shapes >= 0, delays >= 0 expected")
+        _fail(
+            src,
+            "combustion.duration_deg/shape_m/delay_deg",
+            "durations > 0, shapes >= 0, delays >= 0 expected",
+        )
     end = e.soc_rad + max(d + w for d, w in zip(e.wiebe_delay_rad, e.wiebe_duration_rad))
     if end > e.evo_rad:
-        _fail(src, "combustion.duration_deg", f"combustion ends at {end / _DEG:.1f} deg after EVO {e.evo_rad / _DEG:.1f} deg")
+        _fail(
+            src,
+            "combustion.duration_deg",
+            f"combustion ends at {end / _DEG:.1f} deg after EVO {e.evo_rad / _DEG:.1f} deg",
+        )
     if not e.u_min_s < e.u_max_s:
         _fail(src, "injector.u_min_s", f"{e.u_min_s}; expected < u_max_s = {e.u_max_s}")
     n = len(e.mass_names)
@@ -317,13 +385,23 @@ def _validate(e: EngineData) -> None:
     expected = [f"crank{c}" for c in range(1, e.n_cyl + 1)] + ["flywheel", "generator"]
     for name in expected:
         if name not in e.mass_names:
-            _fail(src, "shaft.mass_names", f"missing '{name}' (need crank1..crank{e.n_cyl}, flywheel, generator)")
+            _fail(
+                src,
+                "shaft.mass_names",
+                f"missing '{name}' (need crank1..crank{e.n_cyl}, flywheel, generator)",
+            )
     if e.mass_names[-2:] != ("flywheel", "generator"):
-        _fail(src, "shaft.mass_names", "must end with 'flywheel', 'generator' (coupling between them)")
+        _fail(
+            src, "shaft.mass_names", "must end with 'flywheel', 'generator' (coupling between them)"
+        )
     extra = [m for m in e.mass_names if m.startswith("crank") and m not in expected]
     if extra:
         _fail(src, "shaft.mass_names", f"{extra} do not match n_cyl = {e.n_cyl}")
-    for f, size in (("inertia_kg_m2", n), ("shaft_stiffness_Nm_rad", n - 2), ("shaft_damping_Nms_rad", n - 2)):
+    for f, size in (
+        ("inertia_kg_m2", n),
+        ("shaft_stiffness_Nm_rad", n - 2),
+        ("shaft_damping_Nms_rad", n - 2),
+    ):
         a = getattr(e, f)
         if a.shape != (size,):
             _fail(src, f, f"has {a.size} entries; expected {size} for {n} masses")
@@ -397,10 +475,20 @@ def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
             kw[attr] = value
     psi, order = kw.pop("_psi"), kw.pop("_psi_order")
     if not (psi >= 0 and order > 0):
-        _fail(src, "coupling.relative_damping/damping_reference_order", f"{psi}, {order}; expected >= 0 and > 0")
+        _fail(
+            src,
+            "coupling.relative_damping/damping_reference_order",
+            f"{psi}, {order}; expected >= 0 and > 0",
+        )
     # equivalent viscous damping c = psi K / (2 pi Omega) at the reference order (engine-data.md)
     omega_ref = order * kw["speed_rpm"] * math.pi / 30.0
-    kw["coupling_damping_Nms_rad"] = psi * kw["coupling_stiffness_Nm_rad"] / (2.0 * math.pi * omega_ref)
+    kw["coupling_damping_Nms_rad"] = (
+        psi * kw["coupling_stiffness_Nm_rad"] / (2.0 * math.pi * omega_ref)
+    )
     if kw["n_cyl"] != len(kw["firing_order"]):
-        _fail(src, "engine.firing_order", f"has {len(kw['firing_order'])} entries; n_cyl = {kw['n_cyl']}")
+        _fail(
+            src,
+            "engine.firing_order",
+            f"has {len(kw['firing_order'])} entries; n_cyl = {kw['n_cyl']}",
+        )
     return EngineData(**kw)

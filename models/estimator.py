@@ -56,12 +56,18 @@ class EstimatorConfig:
                 f"order of {ticks} ticks per revolution (the coarser of flywheel and generator)"
             )
         if self.cycles is not None and (
-            not isinstance(self.cycles, (int, np.integer)) or isinstance(self.cycles, bool) or self.cycles < 1
+            not isinstance(self.cycles, (int, np.integer))
+            or isinstance(self.cycles, bool)
+            or self.cycles < 1
         ):
-            raise ModelError(f"cycles: must be a whole number of cycles >= 1 (or None = all), got {self.cycles!r}")
+            raise ModelError(
+                f"cycles: must be a whole number of cycles >= 1 (or None = all), got {self.cycles!r}"
+            )
         if self.report_order is not None and not (self.cutoff_order <= self.report_order < nyquist):
-            raise ModelError(f"report_order: {self.report_order!r} must lie in [cutoff_order = "
-                             f"{self.cutoff_order}, {nyquist:g})")
+            raise ModelError(
+                f"report_order: {self.report_order!r} must lie in [cutoff_order = "
+                f"{self.cutoff_order}, {nyquist:g})"
+            )
 
     @property
     def cutoff_harmonic(self) -> int:
@@ -96,8 +102,13 @@ class WorkEstimate:
         return torque_from_orders(self.torque_orders[: self.cutoff_harmonic + 1], phi_rad)
 
 
-def torque_orders_eq2(speeds: CycleSpeeds, inertia_kg_m2: float, stiffness_Nm_rad: float,
-                      damping_Nms_rad: float, max_harmonic: int) -> np.ndarray:
+def torque_orders_eq2(
+    speeds: CycleSpeeds,
+    inertia_kg_m2: float,
+    stiffness_Nm_rad: float,
+    damping_Nms_rad: float,
+    max_harmonic: int,
+) -> np.ndarray:
     """Eq. (2) in the flywheel angle domain: M_hat(k) [N m], k = 0..K, from the cycle motion.
 
     M(phi) = J_1 phi_f'' + C (w_f - w_g) + K (phi_f - phi_g) with, from t(phi) and theta(phi),
@@ -116,9 +127,12 @@ def torque_orders_eq2(speeds: CycleSpeeds, inertia_kg_m2: float, stiffness_Nm_ra
 
     dt_dphi = 1.0 / speeds.mean_speed_rad_s + on_grid(1j * half_k * tau)
     w_f = 1.0 / dt_dphi
-    accel = -on_grid(-half_k ** 2 * tau) * w_f ** 3 + speeds.mean_acceleration_rad_s2
-    torque = (inertia_kg_m2 * accel + damping_Nms_rad * on_grid(1j * half_k * theta) * w_f
-              + stiffness_Nm_rad * on_grid(theta))
+    accel = -on_grid(-(half_k**2) * tau) * w_f**3 + speeds.mean_acceleration_rad_s2
+    torque = (
+        inertia_kg_m2 * accel
+        + damping_Nms_rad * on_grid(1j * half_k * theta) * w_f
+        + stiffness_Nm_rad * on_grid(theta)
+    )
     return np.fft.rfft(torque)[: max_harmonic + 1] / n_grid
 
 
@@ -146,8 +160,13 @@ def estimate_work(events, engine, config: EstimatorConfig | None = None) -> Work
     """
     config = EstimatorConfig() if config is None else config
     speeds = cycle_speeds(events, config.encoder, config.cycles)
-    m_hat = torque_orders_eq2(speeds, engine.flywheel_inertia_kg_m2, engine.coupling_stiffness_Nm_rad,
-                              engine.coupling_damping_Nms_rad, config.report_harmonic)
+    m_hat = torque_orders_eq2(
+        speeds,
+        engine.flywheel_inertia_kg_m2,
+        engine.coupling_stiffness_Nm_rad,
+        engine.coupling_damping_Nms_rad,
+        config.report_harmonic,
+    )
     start, stop = tdc_intervals(engine)
     return WorkEstimate(
         E_J=interval_work(m_hat[: config.cutoff_harmonic + 1], start, stop),

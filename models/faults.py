@@ -24,6 +24,7 @@ Sensor faults act on the encoder events:
 :class:`FaultyPlant` and :class:`FaultyEncoder` wrap a Plant and an Encoder with the same
 stepping interface (docs/architecture.md), so models.closed_loop runs them unchanged.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -125,7 +126,7 @@ class FaultyPlant:
         bad = [f for f in self.faults if not isinstance(f, (InjectorFault, LoadStep))]
         if bad:
             raise ModelError(f"faults: {bad[0]!r} is not an InjectorFault or LoadStep")
-        fuel_factors(self.faults, np.inf, plant.engine.n_cyl)     # cylinder numbers
+        fuel_factors(self.faults, np.inf, plant.engine.n_cyl)  # cylinder numbers
         self.u_applied_s = None
 
     def __getattr__(self, name):
@@ -148,8 +149,8 @@ class FaultyEncoder:
     def __init__(self, encoder, faults):
         self._encoder = encoder
         self.faults = tuple(faults)
-        self._count = 0                       # flywheel ticks seen (for missing_ticks)
-        self._last = -np.inf                  # last time the timer captured
+        self._count = 0  # flywheel ticks seen (for missing_ticks)
+        self._last = -np.inf  # last time the timer captured
         self._rng = {id(f): np.random.default_rng(f.seed) for f in self.faults}
 
     def __getattr__(self, name):
@@ -157,8 +158,12 @@ class FaultyEncoder:
 
     def get_state(self) -> dict:
         """The wrapped encoder's state (`Encoder.get_state`) and the faults' own (a copy)."""
-        return {"encoder": self._encoder.get_state(), "count": self._count, "last": self._last,
-                "rng": [self._rng[id(f)].bit_generator.state for f in self.faults]}
+        return {
+            "encoder": self._encoder.get_state(),
+            "count": self._count,
+            "last": self._last,
+            "rng": [self._rng[id(f)].bit_generator.state for f in self.faults],
+        }
 
     def set_state(self, state: dict) -> None:
         """Restore a state returned by `get_state`."""
@@ -180,8 +185,13 @@ class FaultyEncoder:
                 keep &= ~(on & (index % fault.every == 0))
             elif fault.kind == "noise":
                 fw[on] += self._rng[id(fault)].normal(0.0, fault.amount, int(on.sum()))
-        channels = [fw[keep], *(np.asarray(getattr(ev, c), dtype=float).copy()
-                                for c in ("generator_s", "cam_s", "generator_index_s"))]
+        channels = [
+            fw[keep],
+            *(
+                np.asarray(getattr(ev, c), dtype=float).copy()
+                for c in ("generator_s", "cam_s", "generator_index_s")
+            ),
+        ]
         for fault in self.faults:
             if fault.kind == "stuck_timer":
                 for x in channels:

@@ -18,7 +18,9 @@ from models.errors import ModelError
 def _harmonics(torque_orders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m_hat = np.asarray(torque_orders, dtype=complex)
     if m_hat.ndim != 1 or m_hat.size < 1:
-        raise ModelError(f"torque_orders: must be a 1-D array of M_hat(k), k = 0..K; got shape {m_hat.shape}")
+        raise ModelError(
+            f"torque_orders: must be a 1-D array of M_hat(k), k = 0..K; got shape {m_hat.shape}"
+        )
     return m_hat, np.arange(m_hat.size)
 
 
@@ -55,7 +57,9 @@ def torque_from_orders(torque_orders: np.ndarray, phi_rad: np.ndarray) -> np.nda
     return m_hat[0].real + 2.0 * (phase @ m_hat[1:]).real
 
 
-def interval_work(torque_orders: np.ndarray, start_rad: np.ndarray, stop_rad: np.ndarray) -> np.ndarray:
+def interval_work(
+    torque_orders: np.ndarray, start_rad: np.ndarray, stop_rad: np.ndarray
+) -> np.ndarray:
     """Exact integral of the series (18) over [start, stop] for each pair of angles [J].
 
     This is eq. (4) for a band-limited torque, integrated term by term as in the proof of
@@ -74,7 +78,9 @@ def work_dft(work_firing_order_J: np.ndarray) -> np.ndarray:
     """E_hat_l, l = 0..N-1, of eq. (19) from the work sequence E_n taken in firing order [J]."""
     e = np.asarray(work_firing_order_J, dtype=float)
     if e.ndim != 1 or e.size < 1:
-        raise ModelError(f"work_firing_order_J: must be a 1-D array of N work values, got shape {e.shape}")
+        raise ModelError(
+            f"work_firing_order_J: must be a 1-D array of N work values, got shape {e.shape}"
+        )
     return np.fft.fft(e) / e.size
 
 

@@ -90,7 +90,7 @@ def _hold_weights(x, nodes):
         for r, nr in enumerate(nodes):
             if r != s:
                 basis[s] *= (_GL_NODE - nr) / (ns - nr)
-    kernel = np.exp(np.outer(1.0 - _GL_NODE, x)) * _GL_WEIGHT[:, None]       # (quadrature, modes)
+    kernel = np.exp(np.outer(1.0 - _GL_NODE, x)) * _GL_WEIGHT[:, None]  # (quadrature, modes)
     return basis @ kernel
 
 
@@ -107,8 +107,25 @@ def _shift_in_time(f, tau, dt):
 class _Block:
     """Solution over internal steps t0 + k dt, k = 0..m, and the events inside it."""
 
-    __slots__ = ("t0_ns", "dt", "m", "z", "y_out", "fuel_cmd", "latch_k", "event_k", "fuel_seg", "work_seg",
-                 "power_start", "power_new", "boundary_k", "energy_start", "cum", "energy_at_boundary", "mem_idx")
+    __slots__ = (
+        "t0_ns",
+        "dt",
+        "m",
+        "z",
+        "y_out",
+        "fuel_cmd",
+        "latch_k",
+        "event_k",
+        "fuel_seg",
+        "work_seg",
+        "power_start",
+        "power_new",
+        "boundary_k",
+        "energy_start",
+        "cum",
+        "energy_at_boundary",
+        "mem_idx",
+    )
 
 
 class _Layout:
@@ -116,8 +133,17 @@ class _Layout:
     event indices (`Plant._event_index`), the latches and reports passed at each distinct event
     index (rows), the table positions of the nominal crank angles and the cycle-memory indices."""
 
-    __slots__ = ("latch_k", "report_k", "latch_in", "event_k", "latched", "reported", "ubase", "mem_idx",
-                 "gathered")
+    __slots__ = (
+        "latch_k",
+        "report_k",
+        "latch_in",
+        "event_k",
+        "latched",
+        "reported",
+        "ubase",
+        "mem_idx",
+        "gathered",
+    )
 
 
 class Plant:
@@ -143,9 +169,20 @@ class Plant:
         the static twist only, so that a run is stationary from the first cycle
     """
 
-    def __init__(self, engine: EngineData | str, load: float, injector_gain=None, injector_offset_kg=None,
-                 *, step_s: float = 2.5e-4, block_s: float = 0.04, tol_speed: float = 1e-7,
-                 max_sweeps: int = 40, n_grid: int = 14401, periodic_start: bool = True):
+    def __init__(
+        self,
+        engine: EngineData | str,
+        load: float,
+        injector_gain=None,
+        injector_offset_kg=None,
+        *,
+        step_s: float = 2.5e-4,
+        block_s: float = 0.04,
+        tol_speed: float = 1e-7,
+        max_sweeps: int = 40,
+        n_grid: int = 14401,
+        periodic_start: bool = True,
+    ):
         e = load_engine(engine) if isinstance(engine, str) else engine
         if not isinstance(e, EngineData):
             raise ModelError(f"engine = {engine!r}; expected EngineData or a shipped engine name")
@@ -153,16 +190,27 @@ class Plant:
         self.load = load
         nc, n = e.n_cyl, e.n_mass
         self.gain = self._per_cylinder("injector_gain", injector_gain, 1.0, positive=True)
-        self.offset_kg = self._per_cylinder("injector_offset_kg", injector_offset_kg, 0.0, positive=False)
+        self.offset_kg = self._per_cylinder(
+            "injector_offset_kg", injector_offset_kg, 0.0, positive=False
+        )
         if not (1e-6 <= step_s <= 1e-3):
             raise ModelError(f"step_s = {step_s!r}; expected 1e-6 <= step_s <= 1e-3 s")
         if not (step_s <= block_s <= 0.25 * e.cycle_s):
-            raise ModelError(f"block_s = {block_s!r}; expected step_s <= block_s <= a quarter cycle ({0.25 * e.cycle_s:.4f} s)")
+            raise ModelError(
+                f"block_s = {block_s!r}; expected step_s <= block_s <= a quarter cycle ({0.25 * e.cycle_s:.4f} s)"
+            )
         if not (tol_speed > 0 and max_sweeps >= 2):
-            raise ModelError(f"tol_speed = {tol_speed!r}, max_sweeps = {max_sweeps!r}; expected > 0 and >= 2")
-        self.step_s, self.block_s, self.tol_speed, self.max_sweeps = step_s, block_s, tol_speed, max_sweeps
+            raise ModelError(
+                f"tol_speed = {tol_speed!r}, max_sweeps = {max_sweeps!r}; expected > 0 and >= 2"
+            )
+        self.step_s, self.block_s, self.tol_speed, self.max_sweeps = (
+            step_s,
+            block_s,
+            tol_speed,
+            max_sweeps,
+        )
         self._step_ns = int(round(step_s * _NS))
-        self._h_last, self._h_ns = None, 0        # the last step of `advance` and it in ns
+        self._h_last, self._h_ns = None, 0  # the last step of `advance` and it in ns
         self._block_steps = max(1, int(block_s / step_s + 1e-9))
         self.tables = tab = cylinder_tables(e, load, n_grid)
         self.u_nominal_s = nominal_injection_and_gain(e, tab)[0]
@@ -173,17 +221,21 @@ class Plant:
         # ---- linear part, modal coordinates: one mode of each complex-conjugate pair (weight 2)
         sm = shaft_matrices(e)
         self.matrices = sm
-        A = np.block([[np.zeros((n, n)), np.eye(n)], [-sm.K / sm.J[:, None], -sm.C / sm.J[:, None]]])
+        A = np.block(
+            [[np.zeros((n, n)), np.eye(n)], [-sm.K / sm.J[:, None], -sm.C / sm.J[:, None]]]
+        )
         lam, V = scipy.linalg.eig(A)
         if np.linalg.cond(V) > 1e8:
-            raise ModelError(f"{e.source}: shaft state matrix is nearly defective (cond(V) = {np.linalg.cond(V):.1e})")
+            raise ModelError(
+                f"{e.source}: shaft state matrix is nearly defective (cond(V) = {np.linalg.cond(V):.1e})"
+            )
         upper, real = lam.imag > 0, lam.imag == 0
         if upper.sum() != (lam.imag < 0).sum():
             raise ModelError(f"{e.source}: shaft eigenvalues are not in conjugate pairs")
         sel = upper | real
         Vinv = np.linalg.inv(V)
         self._lam = lam[sel]
-        self._V = V[:, sel] * np.where(real[sel], 1.0, 2.0)       # s = Re(V z) over the kept modes
+        self._V = V[:, sel] * np.where(real[sel], 1.0, 2.0)  # s = Re(V z) over the kept modes
         self._Vinv = Vinv[sel]
         B = np.zeros((2 * n, nc))
         B[n + cr, np.arange(nc)] = 1.0 / sm.J[cr]
@@ -195,12 +247,14 @@ class Plant:
         # Arrays are time-major, (step, row); complex products as real matrix products on the
         # interleaved (re, im) view: g = f @ W (complex g), y = Re(z @ R^T) = z.view(float) @ Rr.
         grid = e.grid_stiffness_Nm_rad * self._V[g] + e.grid_damping_Nms_rad * self._V[n + g]
-        R = np.vstack([self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g, fw, n + fw]], grid])
+        R = np.vstack(
+            [self._V[cr], self._V[n + cr], kc @ self._V, self._V[[g, n + g, fw, n + fw]], grid]
+        )
         self._Rr = np.empty((2 * R.shape[1], R.shape[0]))
         self._Rr[0::2], self._Rr[1::2] = R.real.T, -R.imag.T
-        self._Rr_q = np.ascontiguousarray(self._Rr[:, :3 * nc])      # the sweep's unknowns
-        self._Rr_out = np.ascontiguousarray(self._Rr[:, 3 * nc:3 * nc + 4])    # xg, vg, xf, vf
-        self._r_mean = self._Rr[:, :nc].mean(axis=1)                  # mean crank deviation
+        self._Rr_q = np.ascontiguousarray(self._Rr[:, : 3 * nc])  # the sweep's unknowns
+        self._Rr_out = np.ascontiguousarray(self._Rr[:, 3 * nc : 3 * nc + 4])  # xg, vg, xf, vf
+        self._r_mean = self._Rr[:, :nc].mean(axis=1)  # mean crank deviation
         self._W = np.empty((nc, 2 * Wc.shape[0]))
         self._W[:, 0::2], self._W[:, 1::2] = Wc.real.T, Wc.imag.T
         self._disc = {}
@@ -216,7 +270,7 @@ class Plant:
         dth = float(th[1] - th[0])
         self._inv_dth = 1.0 / dth
         ns = th.size - 1
-        self._pad_lo = pad_lo = 0.5                                  # [rad] room for crank deviations
+        self._pad_lo = pad_lo = 0.5  # [rad] room for crank deviations
         lo = int(math.ceil(pad_lo / dth))
         hi = int(math.ceil((w_s * block_s + pad_lo) / dth)) + 1
         wrap = np.arange(-lo, ns + hi) % ns
@@ -225,13 +279,23 @@ class Plant:
         self._j_rot_c = e.inertia_kg_m2[cr]
 
         def coefs(values):
-            values = np.append(values[:-1], values[0])          # exactly periodic, as in the tables
-            c = CubicSpline(th, values, bc_type="periodic").c * (dth ** np.arange(3, -1, -1))[:, None]
-            return c.T[wrap]                                     # (segments, 4)
+            values = np.append(values[:-1], values[0])  # exactly periodic, as in the tables
+            c = (
+                CubicSpline(th, values, bc_type="periodic").c
+                * (dth ** np.arange(3, -1, -1))[:, None]
+            )
+            return c.T[wrap]  # (segments, 4)
 
-        self._coef = np.ascontiguousarray(np.stack(
-            [coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2),
-             coefs(tab.torque_comb_Nm_per_kg), coefs(tab.dj_osc_kg_m2), coefs(tab.j_osc_kg_m2)]).transpose(2, 0, 1))
+        self._coef = np.ascontiguousarray(
+            np.stack(
+                [
+                    coefs(tab.torque_motored_Nm - self._fric - 0.5 * w_s**2 * tab.dj_osc_kg_m2),
+                    coefs(tab.torque_comb_Nm_per_kg),
+                    coefs(tab.dj_osc_kg_m2),
+                    coefs(tab.j_osc_kg_m2),
+                ]
+            ).transpose(2, 0, 1)
+        )
         self._coef.setflags(write=False)
         # nominal crank angles of the fuel latch (-pi) and the work report (pi) in flywheel angle
         self._event_angle = np.vstack([self._tdc - math.pi, self._tdc + math.pi])
@@ -243,13 +307,13 @@ class Plant:
         self._mem_ok = np.zeros(self._n_mem, dtype=bool)
         self._mem_full = False
         self._layouts = {}
-        self._sens = None                 # block position -> `_sensitivity`; None: not used (the start)
+        self._sens = None  # block position -> `_sensitivity`; None: not used (the start)
         # ---- operating point
         self._t_ns = 0
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
         self._phi0 = 0.0
         x0, v0 = self._initial_state(periodic_start)
-        self._phi0 = -x0[e.flywheel_index]          # phi_grid0: phi_f(0) = 0
+        self._phi0 = -x0[e.flywheel_index]  # phi_grid0: phi_f(0) = 0
         self._restart(self._Vinv @ np.concatenate([x0, v0]))
         if periodic_start:
             # shooting on the plant's own stepping: z(0) <- z(0) + (z(T) - z(0)) / (1 - mu(T)) per mode,
@@ -270,9 +334,11 @@ class Plant:
         self._u_key, self._fuel_cmd = None, None
         self.fuel_kg = delivered_fuel_kg(self.u_nominal_s, e, self.gain, self.offset_kg)
         self.indicated_work_J = tab.work_motored_J + self.fuel_kg * tab.work_comb_J_per_kg
-        self.mean_power_W = float(np.sum(self.indicated_work_J) / e.cycle_s - e.n_cyl * self._fric * CYCLE / e.cycle_s)
-        self._cycle_energy_J = 0.0        # grid energy since the start of the current cycle
-        self._blk = None                  # block being served and the present index in it
+        self.mean_power_W = float(
+            np.sum(self.indicated_work_J) / e.cycle_s - e.n_cyl * self._fric * CYCLE / e.cycle_s
+        )
+        self._cycle_energy_J = 0.0  # grid energy since the start of the current cycle
+        self._blk = None  # block being served and the present index in it
         self._k = 0
         self.last_sweeps = 0
 
@@ -283,11 +349,15 @@ class Plant:
             return np.full(nc, default)
         a = np.asarray(value, dtype=float)
         if a.shape != (nc,):
-            raise ModelError(f"{field} has shape {a.shape}; expected ({nc},), one value per cylinder")
+            raise ModelError(
+                f"{field} has shape {a.shape}; expected ({nc},), one value per cylinder"
+            )
         bad = ~np.isfinite(a) | ((a <= 0) if positive else False)
         if np.any(bad):
             i = int(np.argmax(bad))
-            raise ModelError(f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value")
+            raise ModelError(
+                f"{field}[{i + 1}] = {float(a[i])!r}; expected a {'positive ' if positive else ''}finite value"
+            )
         return a.copy()
 
     def _forcing(self, u, v_c, kxc, fuel, jacobian=False, gathered=None):
@@ -304,7 +374,7 @@ class Plant:
         s = u - i
         try:
             if gathered is not None and gathered[0] is not None:
-                c = gathered[1]                                  # (power, table) + u.shape
+                c = gathered[1]  # (power, table) + u.shape
                 moved = i != gathered[0]
                 if moved.any():
                     c[:, :, moved] = np.take(self._coef, i[moved], axis=2)
@@ -314,9 +384,11 @@ class Plant:
                 if gathered is not None:
                     gathered[:] = i, c
         except IndexError:
-            raise SimulationError(f"t = {self.t:.6f} s: a crank angle left the tabulated range "
-                                  f"(crank deviation beyond {self._pad_lo} rad)") from None
-        v = c[0] * s                                             # Horner, in place: (table,) + u.shape
+            raise SimulationError(
+                f"t = {self.t:.6f} s: a crank angle left the tabulated range "
+                f"(crank deviation beyond {self._pad_lo} rad)"
+            ) from None
+        v = c[0] * s  # Horner, in place: (table,) + u.shape
         v += c[1]
         v *= s
         v += c[2]
@@ -326,7 +398,7 @@ class Plant:
         rho = self._j0_c / (self._j_rot_c + v[3])
         if not jacobian:
             return rho * (F - kxc) + kxc
-        dv = ((3.0 * c[0] * s + 2.0 * c[1]) * s + c[2]) * self._inv_dth     # per rad
+        dv = ((3.0 * c[0] * s + 2.0 * c[1]) * s + c[2]) * self._inv_dth  # per rad
         F_x = dv[0] + fuel * dv[1] - dv[2] * v_c * (self.w_s + 0.5 * v_c)
         rho_x = -rho * dv[3] / (self._j_rot_c + v[3])
         return rho_x * (F - kxc) + rho * F_x, -rho * v[2] * (self.w_s + v_c), 1.0 - rho
@@ -340,7 +412,9 @@ class Plant:
         e, sm = self.engine, self.matrices
         n = e.n_mass
         c = self._cranks
-        mean_t = (self.tables.work_motored_J + self.fuel_kg * self.tables.work_comb_J_per_kg) / CYCLE - self._fric
+        mean_t = (
+            self.tables.work_motored_J + self.fuel_kg * self.tables.work_comb_J_per_kg
+        ) / CYCLE - self._fric
         f0 = np.zeros(n)
         f0[c] = mean_t
         x_static = np.linalg.solve(sm.K, f0)
@@ -349,21 +423,25 @@ class Plant:
         nh = 4096
         t = np.arange(nh) * (e.cycle_s / nh)
         w = 2 * np.pi * np.fft.rfftfreq(nh, e.cycle_s / nh)
-        H = -w[:, None, None] ** 2 * np.diag(sm.J) + 1j * w[:, None, None] * sm.C + sm.K
+        H = -(w[:, None, None] ** 2) * np.diag(sm.J) + 1j * w[:, None, None] * sm.C + sm.K
         x = np.repeat(x_static[:, None], nh, axis=1)
         v = np.zeros((n, nh))
         for _ in range(5):
             theta = (self.w_s * t)[:, None] - self._tdc + (x[c] - x[e.flywheel_index, 0]).T
             f = np.zeros((n, nh))
-            f[c] = self._forcing(self._table_position(theta), v[c].T, (sm.K[c] @ x + sm.C[c] @ v).T,
-                                 self.fuel_kg).T
+            f[c] = self._forcing(
+                self._table_position(theta), v[c].T, (sm.K[c] @ x + sm.C[c] @ v).T, self.fuel_kg
+            ).T
             X = np.linalg.solve(H, np.fft.rfft(f, axis=1).T[:, :, None])[:, :, 0].T
             x = np.fft.irfft(X, nh, axis=1)
             v = np.fft.irfft(1j * w * X, nh, axis=1)
         nm = self._n_mem
-        if self._mem_aligned and nm % 2 == 0 and nm < nh:        # fill the cycle memory
+        if self._mem_aligned and nm % 2 == 0 and nm < nh:  # fill the cycle memory
             Xm = X[:, : nm // 2 + 1] * (nm / nh)
-            xm, vm = np.fft.irfft(Xm, nm, axis=1), np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1)
+            xm, vm = (
+                np.fft.irfft(Xm, nm, axis=1),
+                np.fft.irfft(1j * w[: nm // 2 + 1] * Xm, nm, axis=1),
+            )
             self._mem[:] = np.vstack([xm, vm]).T @ self._Vinv.T
             self._mem_ok[:] = True
             self._mem_full = True
@@ -384,11 +462,17 @@ class Plant:
             k = np.arange(m + 1)
             P = np.exp(np.outer(k, x))
             if np.max(np.abs(P[-1])) < 1e-12:
-                raise ModelError(f"block of {m} steps of {dt:.3e} s is too long for the fastest decaying mode; "
-                                 "reduce block_s")
-            Q = dt * np.exp(-np.outer(k[1:], x))          # (m, modes), row j for step j -> j + 1
+                raise ModelError(
+                    f"block of {m} steps of {dt:.3e} s is too long for the fastest decaying mode; "
+                    "reduce block_s"
+                )
+            Q = dt * np.exp(-np.outer(k[1:], x))  # (m, modes), row j for step j -> j + 1
             if m >= 4:
-                stencils = [(0, 1, 0, (0, 1, 2, 3)), (1, m - 1, -1, (-1, 0, 1, 2)), (m - 1, m, -2, (-2, -1, 0, 1))]
+                stencils = [
+                    (0, 1, 0, (0, 1, 2, 3)),
+                    (1, m - 1, -1, (-1, 0, 1, 2)),
+                    (m - 1, m, -2, (-2, -1, 0, 1)),
+                ]
             else:
                 stencils = [(0, m, 0, (0, 1))]
             groups = []
@@ -412,17 +496,21 @@ class Plant:
         e = self.engine
         u = np.asarray(u_s, dtype=float)
         key = (u.shape, u.tobytes())
-        if key == self._u_key:                   # same command as the last call: already checked
+        if key == self._u_key:  # same command as the last call: already checked
             fuel_cmd = self._fuel_cmd
         else:
             if u.shape != (e.n_cyl,):
-                raise ModelError(f"u_s has shape {u.shape}; expected ({e.n_cyl},), one injection duration per cylinder")
-            if not (np.all(u >= e.u_min_s) and np.all(u <= e.u_max_s)):      # also catches NaN
+                raise ModelError(
+                    f"u_s has shape {u.shape}; expected ({e.n_cyl},), one injection duration per cylinder"
+                )
+            if not (np.all(u >= e.u_min_s) and np.all(u <= e.u_max_s)):  # also catches NaN
                 i = int(np.argmax(~((u >= e.u_min_s) & (u <= e.u_max_s))))
-                raise ModelError(f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)")
+                raise ModelError(
+                    f"u_s[{i + 1}] = {float(u[i])!r} s; expected {e.u_min_s} <= u <= {e.u_max_s} s (engine data)"
+                )
             fuel_cmd = delivered_fuel_kg(u, e, self.gain, self.offset_kg)
             self._u_key, self._fuel_cmd = key, fuel_cmd
-        if h == self._h_last:                    # the same step as the last call
+        if h == self._h_last:  # the same step as the last call
             h_ns = self._h_ns
         else:
             h_ns = int(round(h * _NS)) if math.isfinite(h) else 0
@@ -435,14 +523,16 @@ class Plant:
             while steps:
                 blk, k = self._blk, self._k
                 if blk is None or blk.dt != dt or k == blk.m or self._stale(blk, k, fuel_cmd):
-                    self._blk = blk = self._solve(self._present(), dt, self._next_block_steps(), fuel_cmd)
+                    self._blk = blk = self._solve(
+                        self._present(), dt, self._next_block_steps(), fuel_cmd
+                    )
                     self._k = k = 0
                 take = min(steps, blk.m - k)
                 self._k = k + take
                 self._t_ns += take * self._step_ns
                 steps -= take
         else:
-            n_steps = max(4, math.ceil(h_ns / self._step_ns))     # at least the cubic hold's 4 steps
+            n_steps = max(4, math.ceil(h_ns / self._step_ns))  # at least the cubic hold's 4 steps
             dt = h_ns / n_steps / _NS
             t_start, done = self._t_ns, 0
             while done < n_steps:
@@ -476,8 +566,14 @@ class Plant:
         """(t [ns], z, fuel, work, mean power, cycle energy) now: the start of a new block."""
         if self._blk is not None:
             self._publish()
-        return (self._t_ns, self._z, self.fuel_kg, self.indicated_work_J, self.mean_power_W,
-                self._cycle_energy_J)
+        return (
+            self._t_ns,
+            self._z,
+            self.fuel_kg,
+            self.indicated_work_J,
+            self.mean_power_W,
+            self._cycle_energy_J,
+        )
 
     def _publish(self):
         """Set the visible state from the block at the present index."""
@@ -496,7 +592,7 @@ class Plant:
     def _event_index(self, t0, dt, m):
         """Grid indices (1..m) of the first point at or after each cylinder's fuel latch (row 0) and
         work report (row 1) in (t0, t0 + m dt], from nominal crank angles; m + 1 where none."""
-        wait = np.mod(self._event_angle - self.w_s * t0, CYCLE) / self.w_s      # time to the next event
+        wait = np.mod(self._event_angle - self.w_s * t0, CYCLE) / self.w_s  # time to the next event
         k = np.ceil(wait / dt - 1e-9)
         return np.where((wait > 0) & (k <= m), np.maximum(k, 1), m + 1).astype(np.intp)
 
@@ -504,7 +600,9 @@ class Plant:
         """The `_Layout` of a block of m steps of dt from t0_ns: cached by position in the cycle
         when the cycle memory applies (computed at that position in the first cycle, so that
         it does not depend on the history), else computed."""
-        aligned = self._mem_aligned and round(dt * _NS) == self._step_ns and t0_ns % self._step_ns == 0
+        aligned = (
+            self._mem_aligned and round(dt * _NS) == self._step_ns and t0_ns % self._step_ns == 0
+        )
         if aligned:
             pos = (t0_ns // self._step_ns) % self._n_mem
             key = (pos, m, self._phi0)
@@ -525,7 +623,11 @@ class Plant:
         lay.mem_idx = np.arange(pos, pos + m + 1) % self._n_mem if aligned else None
         # the table rows of the last sweep at this position, for the regular blocks of the cycle
         # only (a few per cycle; a block after a command change starts anywhere)
-        lay.gathered = [None, None] if aligned and pos % self._block_steps == 0 and m == self._block_steps else None
+        lay.gathered = (
+            [None, None]
+            if aligned and pos % self._block_steps == 0 and m == self._block_steps
+            else None
+        )
         if aligned:
             if len(self._layouts) > 256:
                 self._layouts.clear()
@@ -540,8 +642,8 @@ class Plant:
         if old is not None and old.mem_idx is not None:
             # retire the block served so far into the cycle memory; the present point itself
             # stays as it was one cycle ago, the reference of the next guess
-            done = old.mem_idx[:self._k]
-            self._mem[done] = old.z[:self._k]
+            done = old.mem_idx[: self._k]
+            self._mem[done] = old.z[: self._k]
             if not self._mem_full:
                 self._mem_ok[done] = True
                 self._mem_full = bool(self._mem_ok.all())
@@ -562,7 +664,9 @@ class Plant:
             blk.work_seg += list(np.where(lay.reported, work_block, work_start))
         Rr = self._Rr
         if not np.isfinite(z0).all():
-            self._fail(np.array([t0]), (z0.view(float) @ Rr)[None, :], "state at the start of the step")
+            self._fail(
+                np.array([t0]), (z0.view(float) @ Rr)[None, :], "state at the start of the step"
+            )
         ubase = lay.ubase
         inv = self._inv_dth
         # first guess: the modal trajectory one cycle earlier plus the free response of the
@@ -577,31 +681,42 @@ class Plant:
             # away from the remembered orbit (after a change of injection), add the linearised
             # response of the nonlinear forcing to the difference d: ~2 sweeps fewer per block
             d = (z0 - self._mem[mem_idx[0]]).view(float)
-            if self._sens is not None and mem_idx[0] % self._block_steps == 0 and np.abs(d).max() > 1e-6:
+            if (
+                self._sens is not None
+                and mem_idx[0] % self._block_steps == 0
+                and np.abs(d).max() > 1e-6
+            ):
                 key = (int(mem_idx[0]), m, self._phi0)
                 S = self._sens.get(key)
                 if S is None:
                     if len(self._sens) > 64:
                         self._sens.clear()
-                    S = self._sens[key] = self._sensitivity(mem_idx, dt, P1, groups, ubase, fuel, t0 + tk)
+                    S = self._sens[key] = self._sensitivity(
+                        mem_idx, dt, P1, groups, ubase, fuel, t0 + tk
+                    )
                 z[1:].view(float).reshape(-1)[:] += S @ d
             q = zf @ self._Rr_q
         else:
             y0 = z0.view(float) @ Rr
             q = np.repeat(y0[None, :nc3], m + 1, axis=0)
-            q[:, :nc] += tk[:, None] * y0[nc:2 * nc]
+            q[:, :nc] += tk[:, None] * y0[nc : 2 * nc]
 
         def forcing(q):
-            return self._forcing(ubase + q[..., :nc] * inv, q[..., nc:2 * nc], q[..., 2 * nc:], fuel,
-                                 gathered=lay.gathered)
+            return self._forcing(
+                ubase + q[..., :nc] * inv,
+                q[..., nc : 2 * nc],
+                q[..., 2 * nc :],
+                fuel,
+                gathered=lay.gathered,
+            )
 
         y, sweep = self._converge(z, q, forcing, P1, groups, self.tol_speed, t0 + tk)
-        v_c = y[:, nc:2 * nc]
+        v_c = y[:, nc : 2 * nc]
         self.last_sweeps = sweep
         if np.abs(v_c).max() > 0.2 * self.w_s:
             self._fail(t0 + tk, y, "crank speed deviation")
         blk.z = z
-        blk.y_out = y[:, nc3:nc3 + 4]
+        blk.y_out = y[:, nc3 : nc3 + 4]
         blk.mem_idx = mem_idx
         # energy into the grid (trapezoid over the block) and the cycle mean power
         p_grid = y[:, nc3 + 4] * (self.w_s + y[:, nc3 + 1])
@@ -643,8 +758,13 @@ class Plant:
         past = self._mem[mem_idx]
         m, nd = mem_idx.size - 1, 2 * past.shape[1]
         q = past.view(float) @ self._Rr_q
-        f_x, f_v, f_k = self._forcing(ubase + q[:, :nc] * self._inv_dth, q[:, nc:2 * nc], q[:, 2 * nc:], fuel,
-                                      jacobian=True)
+        f_x, f_v, f_k = self._forcing(
+            ubase + q[:, :nc] * self._inv_dth,
+            q[:, nc : 2 * nc],
+            q[:, 2 * nc :],
+            fuel,
+            jacobian=True,
+        )
         # the guess is affine in d: its derivative from unit steps of d
         z = np.empty((nd + 1, m + 1, past.shape[1]), dtype=complex)
         z[:, 0] = past[0]
@@ -655,7 +775,7 @@ class Plant:
         guess = dz[:, 1:].copy()
 
         def tangent(dq):
-            return f_x * dq[..., :nc] + f_v * dq[..., nc:2 * nc] + f_k * dq[..., 2 * nc:]
+            return f_x * dq[..., :nc] + f_v * dq[..., nc : 2 * nc] + f_k * dq[..., 2 * nc :]
 
         # to 3e-3 [rad/s per unit of d]: the correction only has to bring the guess near, the
         # accuracy is that of the sweeps (tol_speed)
@@ -673,31 +793,33 @@ class Plant:
         Rr = self._Rr if rows is None else rows
         hold = np.empty(z[..., 1:, :].shape, dtype=complex)
         W = self._W
-        for sweep in range(1, self.max_sweeps + 1):
-            v_c = q[..., nc:2 * nc]
+        for sweep in range(1, self.max_sweeps + 1):  # noqa: B007 (returned after the loop)
+            v_c = q[..., nc : 2 * nc]
             g = (forcing(q[..., :nc3]) @ W).view(complex)
             for r0, r1, p0, b in groups:
                 n_rows = r1 - r0
                 if n_rows == 1:
-                    hold[..., r0, :] = (b[:, 0] * g[..., p0:p0 + b.shape[0], :]).sum(axis=-2)
+                    hold[..., r0, :] = (b[:, 0] * g[..., p0 : p0 + b.shape[0], :]).sum(axis=-2)
                     continue
-                term = b[0] * g[..., p0:p0 + n_rows, :]
+                term = b[0] * g[..., p0 : p0 + n_rows, :]
                 for s in range(1, b.shape[0]):
-                    term += b[s] * g[..., p0 + s:p0 + s + n_rows, :]
+                    term += b[s] * g[..., p0 + s : p0 + s + n_rows, :]
                 hold[..., r0:r1, :] = term
             hold[..., 0, :] += z0
-            np.cumsum(hold, axis=-2, out=hold)                    # z0 + sum_{j<k} hold_j
+            np.cumsum(hold, axis=-2, out=hold)  # z0 + sum_{j<k} hold_j
             np.multiply(P1, hold, out=z[..., 1:, :])
             y = zf @ Rr
-            change = np.abs(y[..., nc:2 * nc] - v_c).max()
+            change = np.abs(y[..., nc : 2 * nc] - v_c).max()
             if change < tol:
                 break
             if not math.isfinite(change):
                 self._fail(t, np.abs(y).reshape(-1, *y.shape[-2:]).max(axis=0), "crank state")
             q = y
         else:
-            raise SimulationError(f"t = {t[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
-                                  f"(last change {change:.3e} rad/s > tol_speed {tol:.1e}) in {self.max_sweeps} sweeps")
+            raise SimulationError(
+                f"t = {t[-1]:.6f} s: fixed-point sweeps on the crank speeds did not converge "
+                f"(last change {change:.3e} rad/s > tol_speed {tol:.1e}) in {self.max_sweeps} sweeps"
+            )
         return y, sweep
 
     def _fail(self, t, y, what):
@@ -705,7 +827,9 @@ class Plant:
         bad = ~np.isfinite(y) | (np.abs(y) > 0.2 * self.w_s)
         k = int(np.argmax(bad.any(axis=1)))
         col = np.abs(np.where(np.isfinite(y[k]), y[k], np.inf))
-        raise SimulationError(f"t = {t[k]:.6f} s: {what} is not finite or diverged (largest |value| {col.max():.3e})")
+        raise SimulationError(
+            f"t = {t[k]:.6f} s: {what} is not finite or diverged (largest |value| {col.max():.3e})"
+        )
 
     # ------------------------------------------------------------ outputs
     @property
@@ -739,7 +863,11 @@ class Plant:
         [rad/s]) now, the outputs read every communication step: from the rows the block's
         sweeps already computed (`angles` / `speeds` at these masses up to rounding)."""
         if self._out is None:
-            r = self._blk.y_out[self._k] if self._blk is not None else self._z.view(float) @ self._Rr_out
+            r = (
+                self._blk.y_out[self._k]
+                if self._blk is not None
+                else self._z.view(float) @ self._Rr_out
+            )
             xg, vg, xf, vf = r.tolist()
             base = self.w_s * (self._t_ns / _NS) + self._phi0
             self._out = (base + xf, self.w_s + vf, base + xg, self.w_s + vg)
@@ -788,12 +916,22 @@ class Plant:
     def get_state(self) -> dict:
         """Complete state (copies), for FMU get/set state; restoring it reproduces a run exactly."""
         x, v = self._state
-        return {"t_ns": self._t_ns, "x": x.copy(), "v": v.copy(), "z": self._z.copy(), "fuel_kg": self.fuel_kg.copy(),
-                "indicated_work_J": self.indicated_work_J.copy(), "mean_power_W": self.mean_power_W,
-                "cycle_energy_J": self._cycle_energy_J, "phi_grid0": self._phi0,
-                "block": self._blk, "block_index": self._k,
-                "memory": self._mem.copy(), "memory_ok": self._mem_ok.copy(),
-                "sensitivity": None if self._sens is None else dict(self._sens)}
+        return {
+            "t_ns": self._t_ns,
+            "x": x.copy(),
+            "v": v.copy(),
+            "z": self._z.copy(),
+            "fuel_kg": self.fuel_kg.copy(),
+            "indicated_work_J": self.indicated_work_J.copy(),
+            "mean_power_W": self.mean_power_W,
+            "cycle_energy_J": self._cycle_energy_J,
+            "phi_grid0": self._phi0,
+            "block": self._blk,
+            "block_index": self._k,
+            "memory": self._mem.copy(),
+            "memory_ok": self._mem_ok.copy(),
+            "sensitivity": None if self._sens is None else dict(self._sens),
+        }
 
     def set_state(self, s: dict) -> None:
         """Restore a state from `get_state` of a plant with the same engine and options.
@@ -803,11 +941,16 @@ class Plant:
         n, nc = self.engine.n_mass, self.engine.n_cyl
         for key, size in (("x", n), ("v", n), ("fuel_kg", nc), ("indicated_work_J", nc)):
             if np.shape(s.get(key)) != (size,):
-                raise ModelError(f"state['{key}'] has shape {np.shape(s.get(key))}; expected ({size},)")
+                raise ModelError(
+                    f"state['{key}'] has shape {np.shape(s.get(key))}; expected ({size},)"
+                )
         self._t_ns = int(s["t_ns"])
         z = s.get("z")
-        self._z = (np.array(z, dtype=complex) if z is not None and np.shape(z) == self._z.shape
-                   else self._Vinv @ np.concatenate([s["x"], s["v"]]))
+        self._z = (
+            np.array(z, dtype=complex)
+            if z is not None and np.shape(z) == self._z.shape
+            else self._Vinv @ np.concatenate([s["x"], s["v"]])
+        )
         self._s = self._out = None
         self.fuel_kg = np.array(s["fuel_kg"], dtype=float)
         self.indicated_work_J = np.array(s["indicated_work_J"], dtype=float)
@@ -821,5 +964,5 @@ class Plant:
             self._mem[:] = s["memory"]
             self._mem_ok[:] = s["memory_ok"]
             self._mem_full = bool(self._mem_ok.all())
-        if "sensitivity" in s:          # never modified once computed, so shared
+        if "sensitivity" in s:  # never modified once computed, so shared
             self._sens = None if s["sensitivity"] is None else dict(s["sensitivity"])

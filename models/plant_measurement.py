@@ -38,10 +38,16 @@ class PlantMeasurement:
     indicated_work_J: np.ndarray
     events: Events
 
-    def with_encoder(self, encoder: EncoderConfig) -> "PlantMeasurement":
+    def with_encoder(self, encoder: EncoderConfig) -> PlantMeasurement:
         """The same run seen through other sensors."""
-        events = encode_trajectory(encoder, self.t_s, self.flywheel_angle_rad, self.flywheel_speed_rad_s,
-                                   self.generator_angle_rad, self.generator_speed_rad_s)
+        events = encode_trajectory(
+            encoder,
+            self.t_s,
+            self.flywheel_angle_rad,
+            self.flywheel_speed_rad_s,
+            self.generator_angle_rad,
+            self.generator_speed_rad_s,
+        )
         return dataclasses.replace(self, events=events)
 
     def window(self, first_cycle: int, n_cycles: int, margin: float = 0.25) -> Events:
@@ -49,23 +55,33 @@ class PlantMeasurement:
         `n_cycles` whole cycles plus `margin` of a cycle."""
         cams = self.events.cam_s
         if first_cycle + n_cycles >= cams.size:
-            raise ModelError(f"first_cycle, n_cycles: {first_cycle} + {n_cycles} whole cycles need "
-                             f"{first_cycle + n_cycles + 1} cam events; the run has {cams.size}")
+            raise ModelError(
+                f"first_cycle, n_cycles: {first_cycle} + {n_cycles} whole cycles need "
+                f"{first_cycle + n_cycles + 1} cam events; the run has {cams.size}"
+            )
         period = (cams[-1] - cams[0]) / (cams.size - 1)
-        return self.events.between(cams[first_cycle], cams[first_cycle + n_cycles] + margin * period)
+        return self.events.between(
+            cams[first_cycle], cams[first_cycle + n_cycles] + margin * period
+        )
 
-    def true_torque_orders(self, t_start_s: float, n_cycles: int, max_harmonic: int,
-                           points_per_cycle: int = 2048) -> np.ndarray:
+    def true_torque_orders(
+        self, t_start_s: float, n_cycles: int, max_harmonic: int, points_per_cycle: int = 2048
+    ) -> np.ndarray:
         """M_hat(k) of the true flywheel torque over the cycles starting at the TDC tick at
         t_start_s (resampled on a uniform angle grid by a cubic spline in angle)."""
-        phi0 = 4.0 * np.pi * np.round(np.interp(t_start_s, self.t_s, self.flywheel_angle_rad) / (4.0 * np.pi))
+        phi0 = (
+            4.0
+            * np.pi
+            * np.round(np.interp(t_start_s, self.t_s, self.flywheel_angle_rad) / (4.0 * np.pi))
+        )
         phi = phi0 + 4.0 * np.pi * np.arange(n_cycles * points_per_cycle) / points_per_cycle
         m = CubicSpline(self.flywheel_angle_rad, self.flywheel_torque_Nm)(phi)
         return fourier_orders(m.reshape(n_cycles, points_per_cycle).mean(axis=0), max_harmonic)
 
 
-def measure_plant(plant, u_s, duration_s: float, step_s: float = 2e-3,
-                  encoder: EncoderConfig | None = None) -> PlantMeasurement:
+def measure_plant(
+    plant, u_s, duration_s: float, step_s: float = 2e-3, encoder: EncoderConfig | None = None
+) -> PlantMeasurement:
     """Advance `plant` by `duration_s` in steps of `step_s` with injections `u_s` and encode it."""
     engine = plant.engine
     n = int(np.ceil(duration_s / step_s - 1e-9))
@@ -73,8 +89,14 @@ def measure_plant(plant, u_s, duration_s: float, step_s: float = 2e-3,
     k_fw = engine.flywheel_index - 1  # segment gear -> flywheel
 
     def sample(i):
-        rows[i] = (plant.t, plant.flywheel_angle, plant.flywheel_speed, plant.generator_angle,
-                   plant.generator_speed, plant.shaft_torque_Nm[k_fw])
+        rows[i] = (
+            plant.t,
+            plant.flywheel_angle,
+            plant.flywheel_speed,
+            plant.generator_angle,
+            plant.generator_speed,
+            plant.shaft_torque_Nm[k_fw],
+        )
 
     sample(0)
     for i in range(n):
@@ -82,4 +104,6 @@ def measure_plant(plant, u_s, duration_s: float, step_s: float = 2e-3,
         sample(i + 1)
     t, pf, wf, pg, wg, m = rows.T
     events = encode_trajectory(EncoderConfig() if encoder is None else encoder, t, pf, wf, pg, wg)
-    return PlantMeasurement(t, pf, wf, pg, wg, m, np.array(plant.indicated_work_J, dtype=float), events)
+    return PlantMeasurement(
+        t, pf, wf, pg, wg, m, np.array(plant.indicated_work_J, dtype=float), events
+    )

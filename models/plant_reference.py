@@ -14,7 +14,9 @@ from scipy.integrate import solve_ivp
 from models.errors import SimulationError
 
 
-def reference_speeds(plant, t_eval, rtol: float = 1e-10, atol: float = 1e-12, method: str = "DOP853"):
+def reference_speeds(
+    plant, t_eval, rtol: float = 1e-10, atol: float = 1e-12, method: str = "DOP853"
+):
     """Speeds of every mass [rad/s] at `t_eval` (absolute times > plant.t), from the plant's current state.
 
     The fuel of every cylinder is held at `plant.fuel_kg`: valid for constant injection
@@ -42,8 +44,15 @@ def reference_speeds(plant, t_eval, rtol: float = 1e-10, atol: float = 1e-12, me
     x0 = plant.angles - w_s * plant.t - plant._phi0
     v0 = plant.speeds - w_s
     t_eval = np.asarray(t_eval, dtype=float)
-    sol = solve_ivp(rhs, (plant.t, t_eval[-1]), np.concatenate([x0, v0]), method=method,
-                    t_eval=t_eval, rtol=rtol, atol=atol)
+    sol = solve_ivp(
+        rhs,
+        (plant.t, t_eval[-1]),
+        np.concatenate([x0, v0]),
+        method=method,
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+    )
     if not sol.success:
         raise SimulationError(f"t = {sol.t[-1]:.6f} s: reference integration failed: {sol.message}")
     return w_s + sol.y[n:]

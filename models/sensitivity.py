@@ -12,8 +12,8 @@ perturbation the engine-data notes ask for.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -56,10 +56,12 @@ class SensitivityStructure:
 
     def summary(self, scale: float = 1.0, unit: str = "J/s") -> str:
         d, o = self.diagonal * scale, self.overlap * scale
-        return (f"diagonal A_nn {d.mean():.4g} (min {d.min():.4g}, max {d.max():.4g}) {unit}; "
-                f"overlap A_n,n-1 {o.mean():.4g} (min {o.min():.4g}, max {o.max():.4g}); "
-                f"rest max |.| {self.rest_max_abs * scale:.3g}, rms {self.rest_rms * scale:.3g}; "
-                f"row dominance {self.dominance:.2f}")
+        return (
+            f"diagonal A_nn {d.mean():.4g} (min {d.min():.4g}, max {d.max():.4g}) {unit}; "
+            f"overlap A_n,n-1 {o.mean():.4g} (min {o.min():.4g}, max {o.max():.4g}); "
+            f"rest max |.| {self.rest_max_abs * scale:.3g}, rms {self.rest_rms * scale:.3g}; "
+            f"row dominance {self.dominance:.2f}"
+        )
 
 
 def previous_in_firing_order(firing_order) -> np.ndarray:
@@ -67,7 +69,9 @@ def previous_in_firing_order(firing_order) -> np.ndarray:
     fo = [int(c) - 1 for c in firing_order]
     n = len(fo)
     if sorted(fo) != list(range(n)):
-        raise ModelError(f"firing_order: must be a permutation of 1..{n}, got {tuple(firing_order)}")
+        raise ModelError(
+            f"firing_order: must be a permutation of 1..{n}, got {tuple(firing_order)}"
+        )
     prev = np.empty(n, dtype=int)
     for i, c in enumerate(fo):
         prev[c] = fo[i - 1]
@@ -79,7 +83,9 @@ def sensitivity_structure(A, firing_order) -> SensitivityStructure:
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     if A.shape != (n, n) or len(firing_order) != n:
-        raise ModelError(f"A: has shape {A.shape}; expected ({len(firing_order)}, {len(firing_order)})")
+        raise ModelError(
+            f"A: has shape {A.shape}; expected ({len(firing_order)}, {len(firing_order)})"
+        )
     prev = previous_in_firing_order(firing_order)
     rows = np.arange(n)
     mask = np.ones((n, n), dtype=bool)
@@ -94,13 +100,14 @@ def sensitivity_structure(A, firing_order) -> SensitivityStructure:
         diagonal=np.diag(A).copy(),
         overlap=A[rows, prev].copy() if n > 1 else np.zeros(1),
         rest_max_abs=float(np.max(np.abs(rest))) if rest.size else 0.0,
-        rest_rms=float(np.sqrt(np.mean(rest ** 2))) if rest.size else 0.0,
+        rest_rms=float(np.sqrt(np.mean(rest**2))) if rest.size else 0.0,
         dominance=dom,
     )
 
 
-def identify_by_perturbation(measure: Callable, u0_s, rel_step: float = 0.05,
-                             central: bool = True) -> Sensitivity:
+def identify_by_perturbation(
+    measure: Callable, u0_s, rel_step: float = 0.05, central: bool = True
+) -> Sensitivity:
     """A, the order sensitivity and the true-work sensitivity by perturbing one cylinder at a time.
 
     Parameters
@@ -138,9 +145,16 @@ def identify_by_perturbation(measure: Callable, u0_s, rel_step: float = 0.05,
     return Sensitivity(np.column_stack(cols_E), np.column_stack(cols_M), A_true, u0.copy(), du)
 
 
-def identify_on_plant(plant, encoder_config, estimator_config=None, rel_step: float = 0.05,
-                      settle_cycles: int = 12, average_cycles: int = 2, central: bool = False,
-                      h_s: float | None = None) -> Sensitivity:
+def identify_on_plant(
+    plant,
+    encoder_config,
+    estimator_config=None,
+    rel_step: float = 0.05,
+    settle_cycles: int = 12,
+    average_cycles: int = 2,
+    central: bool = False,
+    h_s: float | None = None,
+) -> Sensitivity:
     """A by perturbation experiments on the plant, one cylinder at a time.
 
     Each experiment starts from the same settled plant state (get_state/set_state),
@@ -156,8 +170,9 @@ def identify_on_plant(plant, encoder_config, estimator_config=None, rel_step: fl
 
     def measure(u):
         plant.set_state(entry)
-        return measure_steady(plant, u, encoder_config, estimator_config, settle_cycles,
-                              average_cycles, h)
+        return measure_steady(
+            plant, u, encoder_config, estimator_config, settle_cycles, average_cycles, h
+        )
 
     try:
         return identify_by_perturbation(measure, u0, rel_step, central)
@@ -165,8 +180,9 @@ def identify_on_plant(plant, encoder_config, estimator_config=None, rel_step: fl
         plant.set_state(entry)
 
 
-def model_sensitivity(engine, load: float, estimator_config=None, injector_gain=None,
-                      n_grid: int = 14401) -> Sensitivity:
+def model_sensitivity(
+    engine, load: float, estimator_config=None, injector_gain=None, n_grid: int = 14401
+) -> Sensitivity:
     """A and the order sensitivity from the model: gas-torque data and the linear shaft, eq. (1).
 
     The combustion torque per kg of fuel of one cylinder (models.cylinder tables, motored
@@ -191,25 +207,26 @@ def model_sensitivity(engine, load: float, estimator_config=None, injector_gain=
     theta = np.arange(P) * CYCLE / P
     # combustion torque per kg of fuel [N m/kg] at crank angle theta (periodic table)
     tau = np.interp(theta, tab.theta, tab.torque_comb_Nm_per_kg, period=CYCLE)
-    tau_hat = fourier_orders(tau, K_rep)               # in the cylinder's own crank angle
+    tau_hat = fourier_orders(tau, K_rep)  # in the cylinder's own crank angle
     sm = shaft_matrices(e)
     J, Kmat, Cmat = np.diag(sm.J), sm.K, sm.C
     f, g = e.flywheel_index, e.generator_index
     k = np.arange(K_rep + 1)
     w = k * e.omega_rad_s / 2.0
-    S = np.zeros((K_rep + 1, n), dtype=complex)        # dM_hat(k)/dm_f [N m/kg]
+    S = np.zeros((K_rep + 1, n), dtype=complex)  # dM_hat(k)/dm_f [N m/kg]
     for i, wk in enumerate(w):
         H = np.linalg.inv(Kmat - wk**2 * J + 1j * wk * Cmat)
         for c in range(n):
             x = H[:, e.crank_index[c]] * tau_hat[i] * np.exp(-0.5j * k[i] * e.tdc_rad[c])
-            S[i, c] = (-wk**2 * e.flywheel_inertia_kg_m2 * x[f]
-                       + (1j * wk * e.coupling_damping_Nms_rad + e.coupling_stiffness_Nm_rad)
-                       * (x[f] - x[g]))
+            S[i, c] = -(wk**2) * e.flywheel_inertia_kg_m2 * x[f] + (
+                1j * wk * e.coupling_damping_Nms_rad + e.coupling_stiffness_Nm_rad
+            ) * (x[f] - x[g])
     dm_du = gain * e.injector_rate_kg_s
     S = S * dm_du
     start, stop = tdc_intervals(e)
-    A = np.column_stack([interval_work(S[: cfg.cutoff_harmonic + 1, c], start, stop)
-                         for c in range(n)])
+    A = np.column_stack(
+        [interval_work(S[: cfg.cutoff_harmonic + 1, c], start, stop) for c in range(n)]
+    )
     A_true = np.diag(tab.work_comb_J_per_kg * dm_du)
     u0 = np.full(n, np.nan)
     return Sensitivity(A, S, A_true, u0, np.zeros(n))

@@ -14,9 +14,8 @@ quantised down to the timer's count (floor), unless the sensors are ideal.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,7 +23,7 @@ from models.errors import ModelError, SimulationError
 
 CHANNELS = ("flywheel_s", "generator_s", "cam_s", "generator_index_s")
 _NEWTON_ITERATIONS = 6
-_NEWTON_STEPS = range(_NEWTON_ITERATIONS)   # iterated per event on the streaming path
+_NEWTON_STEPS = range(_NEWTON_ITERATIONS)  # iterated per event on the streaming path
 
 
 @dataclass(frozen=True)
@@ -37,13 +36,17 @@ class Events:
     generator_index_s: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @classmethod
-    def concatenate(cls, parts) -> "Events":
+    def concatenate(cls, parts) -> Events:
         """Join the events of consecutive steps into one window."""
         parts = list(parts)
-        return cls(*(np.concatenate([np.empty(0)] + [np.asarray(getattr(p, c), float) for p in parts])
-                     for c in CHANNELS))
+        return cls(
+            *(
+                np.concatenate([np.empty(0)] + [np.asarray(getattr(p, c), float) for p in parts])
+                for c in CHANNELS
+            )
+        )
 
-    def between(self, t_lo: float, t_hi: float) -> "Events":
+    def between(self, t_lo: float, t_hi: float) -> Events:
         """The events with t_lo <= t <= t_hi [s]."""
         return Events(*(x[(x >= t_lo) & (x <= t_hi)] for x in (getattr(self, c) for c in CHANNELS)))
 
@@ -58,7 +61,9 @@ def _check_errors(name, errors, n):
         return None
     e = np.asarray(errors, dtype=float)
     if e.shape != (n,) or not np.all(np.isfinite(e)):
-        raise ModelError(f"{name}: must hold {n} finite angle errors [rad] (one per mark), got shape {e.shape}")
+        raise ModelError(
+            f"{name}: must hold {n} finite angle errors [rad] (one per mark), got shape {e.shape}"
+        )
     return e
 
 
@@ -114,7 +119,9 @@ class EncoderConfig:
         _check_int("generator_pulses", self.generator_pulses, 1)
         _check_int("downsample", self.downsample, 1)
         if self.holes % self.every:
-            raise ModelError(f"every: {self.every} must divide holes = {self.holes} (whole ticks per revolution)")
+            raise ModelError(
+                f"every: {self.every} must divide holes = {self.holes} (whole ticks per revolution)"
+            )
         if self.generator_pulses % self.downsample:
             raise ModelError(
                 f"downsample: {self.downsample} must divide generator_pulses = {self.generator_pulses}"
@@ -122,28 +129,48 @@ class EncoderConfig:
         if not (np.isfinite(self.timer_hz) and self.timer_hz > 0):
             raise ModelError(f"timer_hz: must be a positive frequency [Hz], got {self.timer_hz!r}")
         if not (np.isfinite(self.timer_error_ppm) and abs(self.timer_error_ppm) < 1e4):
-            raise ModelError(f"timer_error_ppm: must be finite and below 1e4 ppm in size, got {self.timer_error_ppm!r}")
+            raise ModelError(
+                f"timer_error_ppm: must be finite and below 1e4 ppm in size, got {self.timer_error_ppm!r}"
+            )
         if not (np.isfinite(self.timer_phase) and 0.0 <= self.timer_phase < 1.0):
             raise ModelError(f"timer_phase: must lie in [0, 1) counts, got {self.timer_phase!r}")
         if not (np.isfinite(self.jitter_s) and self.jitter_s >= 0):
             raise ModelError(f"jitter_s: must be >= 0 [s], got {self.jitter_s!r}")
         if self.ideal and self.jitter_s > 0:
-            raise ModelError(f"jitter_s: ideal sensors have no jitter, got jitter_s = {self.jitter_s}")
+            raise ModelError(
+                f"jitter_s: ideal sensors have no jitter, got jitter_s = {self.jitter_s}"
+            )
         if self.slots is not None:
             _check_int("slots", self.slots, 1)
         if not self.min_counts_per_event > 0:
-            raise ModelError(f"min_counts_per_event: must be > 0, got {self.min_counts_per_event!r}")
-        object.__setattr__(self, "flywheel_mark_error_rad",
-                           _check_errors("flywheel_mark_error_rad", self.flywheel_mark_error_rad,
-                                         self.flywheel_ticks_per_rev))
-        object.__setattr__(self, "generator_mark_error_rad",
-                           _check_errors("generator_mark_error_rad", self.generator_mark_error_rad,
-                                         self.generator_ticks_per_rev))
-        for name, e, pitch in (("flywheel_mark_error_rad", self.flywheel_mark_error_rad, self.dphi_f),
-                               ("generator_mark_error_rad", self.generator_mark_error_rad, self.dphi_g)):
+            raise ModelError(
+                f"min_counts_per_event: must be > 0, got {self.min_counts_per_event!r}"
+            )
+        object.__setattr__(
+            self,
+            "flywheel_mark_error_rad",
+            _check_errors(
+                "flywheel_mark_error_rad", self.flywheel_mark_error_rad, self.flywheel_ticks_per_rev
+            ),
+        )
+        object.__setattr__(
+            self,
+            "generator_mark_error_rad",
+            _check_errors(
+                "generator_mark_error_rad",
+                self.generator_mark_error_rad,
+                self.generator_ticks_per_rev,
+            ),
+        )
+        for name, e, pitch in (
+            ("flywheel_mark_error_rad", self.flywheel_mark_error_rad, self.dphi_f),
+            ("generator_mark_error_rad", self.generator_mark_error_rad, self.dphi_g),
+        ):
             if e is not None and np.max(np.abs(e)) >= pitch / 4:
-                raise ModelError(f"{name}: errors up to {np.max(np.abs(e)):.3g} rad; must stay below a "
-                                 f"quarter of the mark pitch, {pitch / 4:.3g} rad")
+                raise ModelError(
+                    f"{name}: errors up to {np.max(np.abs(e)):.3g} rad; must stay below a "
+                    f"quarter of the mark pitch, {pitch / 4:.3g} rad"
+                )
 
     @property
     def flywheel_ticks_per_rev(self) -> int:
@@ -165,12 +192,19 @@ class EncoderConfig:
 
     def channel_pitch_rad(self) -> dict[str, float]:
         """Angle between consecutive events of each channel [rad]."""
-        return {"flywheel_s": self.dphi_f, "generator_s": self.dphi_g,
-                "cam_s": 4.0 * np.pi, "generator_index_s": 2.0 * np.pi}
+        return {
+            "flywheel_s": self.dphi_f,
+            "generator_s": self.dphi_g,
+            "cam_s": 4.0 * np.pi,
+            "generator_index_s": 2.0 * np.pi,
+        }
 
     def max_events_per_step(self, step_s: float, speed_rad_s: float) -> dict[str, int]:
         """Most events per channel in one step of `step_s` [s] at shaft speeds up to `speed_rad_s`."""
-        spread = {"flywheel_s": self.flywheel_mark_error_rad, "generator_s": self.generator_mark_error_rad}
+        spread = {
+            "flywheel_s": self.flywheel_mark_error_rad,
+            "generator_s": self.generator_mark_error_rad,
+        }
         out = {}
         for c, p in self.channel_pitch_rad().items():
             e = spread.get(c)
@@ -198,7 +232,7 @@ def random_mark_errors(n_marks: int, rms_rad: float, seed: int = 0) -> np.ndarra
     """Zero-mean random mark (tooth spacing) errors [rad] with the given RMS."""
     e = np.random.default_rng(seed).normal(size=n_marks)
     e -= e.mean()
-    return e * (rms_rad / np.sqrt(np.mean(e ** 2))) if rms_rad > 0 else np.zeros(n_marks)
+    return e * (rms_rad / np.sqrt(np.mean(e**2))) if rms_rad > 0 else np.zeros(n_marks)
 
 
 def _all(x) -> bool:
@@ -263,7 +297,9 @@ def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets, timer):
     iteration's residual, so the times are bit for bit those of the batch path; errors is
     a tuple of floats here.
     """
-    if not (t1 > t0 and w0 > 0 and w1 > 0 and p1 > p0 and abs(p1) < math.inf and abs(w1) < math.inf):
+    if not (
+        t1 > t0 and w0 > 0 and w1 > 0 and p1 > p0 and abs(p1) < math.inf and abs(w1) < math.inf
+    ):
         return None
     dp, h = p1 - p0, t1 - t0
     alpha, beta = w0 * h / dp, w1 * h / dp
@@ -275,7 +311,10 @@ def _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets, timer):
     out = []
     for pitch, offset, errors, emax in targets:
         times = []
-        j, j_end = math.floor((p0 - offset - emax) / pitch), math.floor((p1 - offset + emax) / pitch)
+        j, j_end = (
+            math.floor((p0 - offset - emax) / pitch),
+            math.floor((p1 - offset + emax) / pitch),
+        )
         while j <= j_end:
             target = offset + j * pitch
             if errors is not None:
@@ -355,8 +394,10 @@ class _Channels:
         self._timer_true_hz = config.timer_hz * (1.0 + 1e-6 * config.timer_error_ppm)
         # for step_times: per shaft its channels' (pitch, offset, errors as floats, emax);
         # the timer quantises in the crossing loop unless jitter comes first
-        fw, gen, cam, idx = ((pitch, offset, None if errors is None else tuple(errors.tolist()), emax)
-                             for _, pitch, offset, errors, emax in self.spec.values())
+        fw, gen, cam, idx = (
+            (pitch, offset, None if errors is None else tuple(errors.tolist()), emax)
+            for _, pitch, offset, errors, emax in self.spec.values()
+        )
         self._targets_f, self._targets_g = (fw, cam), (gen, idx)
         self._timer = (self._timer_true_hz, config.timer_phase, config.timer_hz)
         self._jitter = not config.ideal and config.jitter_s > 0
@@ -376,13 +417,18 @@ class _Channels:
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
-                times = np.floor(times * self._timer_true_hz + self.config.timer_phase) / self.config.timer_hz
+                times = (
+                    np.floor(times * self._timer_true_hz + self.config.timer_phase)
+                    / self.config.timer_hz
+                )
             out.append(times)
         return Events(*out)
 
     def encode_step(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> Events:
         """`encode` for one sample interval of floats (bit-identical to the batch path)."""
-        return Events(*(np.array(x) for x in self.step_times(t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1)))
+        return Events(
+            *(np.array(x) for x in self.step_times(t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1))
+        )
 
     def step_times(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> list:
         """The event times of one sample interval as four lists of floats (CHANNELS order):
@@ -396,7 +442,10 @@ class _Channels:
         if self._jitter:
             true_hz, phase, hz = self._timer
             for i, c in enumerate(CHANNELS):
-                x = (np.array(out[i]) + self.rng[c].normal(0.0, self.config.jitter_s, size=len(out[i]))).tolist()
+                x = (
+                    np.array(out[i])
+                    + self.rng[c].normal(0.0, self.config.jitter_s, size=len(out[i]))
+                ).tolist()
                 out[i] = [math.floor(v * true_hz + phase) / hz for v in x]
         return out
 
@@ -416,14 +465,27 @@ class Encoder:
     (last sample and noise generators) for FMU rollback.
     """
 
-    def __init__(self, config: EncoderConfig, t0: float, phi_f0: float, w_f0: float,
-                 phi_g0: float, w_g0: float):
+    def __init__(
+        self,
+        config: EncoderConfig,
+        t0: float,
+        phi_f0: float,
+        w_f0: float,
+        phi_g0: float,
+        w_g0: float,
+    ):
         self.config = config
         config.check_timer(max(w_f0, w_g0), t0)
         self._channels = _Channels(config)
         # speeds below this pass check_timer with a margin of 1e-9 (inf for ideal sensors)
-        self._timer_speed_ok = (math.inf if config.ideal else (1.0 - 1e-9) * min(config.dphi_f, config.dphi_g)
-                                * config.timer_hz / config.min_counts_per_event)
+        self._timer_speed_ok = (
+            math.inf
+            if config.ideal
+            else (1.0 - 1e-9)
+            * min(config.dphi_f, config.dphi_g)
+            * config.timer_hz
+            / config.min_counts_per_event
+        )
         self._last = (float(t0), float(phi_f0), float(w_f0), float(phi_g0), float(w_g0))
 
     def update(self, t: float, phi_f: float, w_f: float, phi_g: float, w_g: float) -> Events:
@@ -436,7 +498,7 @@ class Encoder:
         t0, f0, wf0, g0, wg0 = self._last
         t, phi_f, w_f, phi_g, w_g = float(t), float(phi_f), float(w_f), float(phi_g), float(w_g)
         speed = max(w_f, w_g, wf0, wg0)
-        if not speed < self._timer_speed_ok:        # near or past the limit: the exact check
+        if not speed < self._timer_speed_ok:  # near or past the limit: the exact check
             self.config.check_timer(speed, t)
         times = self._channels.step_times(t0, t, f0, phi_f, wf0, w_f, g0, phi_g, wg0, w_g)
         slots = self.config.slots
@@ -458,7 +520,9 @@ class Encoder:
         self._channels.set_state(state["rng"])
 
 
-def encode_trajectory(config: EncoderConfig, t_s, phi_f_rad, w_f_rad_s, phi_g_rad, w_g_rad_s) -> Events:
+def encode_trajectory(
+    config: EncoderConfig, t_s, phi_f_rad, w_f_rad_s, phi_g_rad, w_g_rad_s
+) -> Events:
     """Events of a whole sampled trajectory in (t[0], t[-1]] (no slot limit).
 
     Gives the same events as an ``Encoder`` fed the same samples one by one.
@@ -466,9 +530,12 @@ def encode_trajectory(config: EncoderConfig, t_s, phi_f_rad, w_f_rad_s, phi_g_ra
     arrays = [np.asarray(x, dtype=float) for x in (t_s, phi_f_rad, w_f_rad_s, phi_g_rad, w_g_rad_s)]
     n = arrays[0].size
     if n < 2 or any(x.shape != (n,) for x in arrays):
-        raise ModelError(f"t_s, phi_f_rad, ...: need five 1-D arrays of the same length >= 2, "
-                         f"got shapes {[x.shape for x in arrays]}")
+        raise ModelError(
+            f"t_s, phi_f_rad, ...: need five 1-D arrays of the same length >= 2, "
+            f"got shapes {[x.shape for x in arrays]}"
+        )
     config.check_timer(float(max(np.max(arrays[2]), np.max(arrays[4]))))
     t, f, wf, g, wg = arrays
-    return _Channels(config).encode(t[:-1], t[1:], f[:-1], f[1:], wf[:-1], wf[1:],
-                                    g[:-1], g[1:], wg[:-1], wg[1:])
+    return _Channels(config).encode(
+        t[:-1], t[1:], f[:-1], f[1:], wf[:-1], wf[1:], g[:-1], g[1:], wg[:-1], wg[1:]
+    )

@@ -119,15 +119,21 @@ class CampbellTable:
 
     def format(self) -> str:
         """Plain-text table: one row per mode with the orders just below and above it."""
-        lines = [f"speed {self.speed_rpm:.0f} rpm, order o at o * {self.speed_rpm / 60:.3f} Hz",
-                 "mode  f [Hz]   order  nearest  margin"]
+        lines = [
+            f"speed {self.speed_rpm:.0f} rpm, order o at o * {self.speed_rpm / 60:.3f} Hz",
+            "mode  f [Hz]   order  nearest  margin",
+        ]
         for k, f in enumerate(self.natural_frequency_Hz):
-            lines.append(f"{k + 1:4d} {f:8.2f} {f / (self.speed_rpm / 60):7.2f} {self.nearest_order[k]:8.1f}"
-                         f" {100 * self.margin[k]:+6.1f} %")
+            lines.append(
+                f"{k + 1:4d} {f:8.2f} {f / (self.speed_rpm / 60):7.2f} {self.nearest_order[k]:8.1f}"
+                f" {100 * self.margin[k]:+6.1f} %"
+            )
         return "\n".join(lines)
 
 
-def campbell_table(e: EngineData, orders=None, speed_rpm: float | None = None, grid: bool = True) -> CampbellTable:
+def campbell_table(
+    e: EngineData, orders=None, speed_rpm: float | None = None, grid: bool = True
+) -> CampbellTable:
     """Campbell-style table of the natural frequencies beside engine orders 0.5..12 (engine-data.md)."""
     orders = np.arange(0.5, 12.01, 0.5) if orders is None else np.asarray(orders, dtype=float)
     speed = e.speed_rpm if speed_rpm is None else float(speed_rpm)

@@ -3,6 +3,7 @@
 Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 130 / 143 interrupted by SIGINT / SIGTERM (FMUs terminated, results so far kept).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -10,15 +11,22 @@ import faulthandler
 import sys
 from pathlib import Path
 
+from orchestrator.cosim.signals import (
+    Terminated,
+    exit_status,
+    interrupted_by,
+    signals_as_exceptions,
+)
 from orchestrator.errors import CosimError, InputError
-from orchestrator.signals import Terminated, exit_status, interrupted_by, signals_as_exceptions
 from orchestrator.sweep import add_sweep_subcommand, sweep_main
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 
-EPILOG = "Exit status: 0 success, 2 usage or input error, 1 simulation failure,\n" \
-    "130 / 143 interrupted by SIGINT / SIGTERM.\n" \
+EPILOG = (
+    "Exit status: 0 success, 2 usage or input error, 1 simulation failure,\n"
+    "130 / 143 interrupted by SIGINT / SIGTERM.\n"
     "`powerbalance COMMAND --help` describes each command."
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,51 +43,94 @@ class _UsageError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="powerbalance", description=__doc__.splitlines()[0], epilog=EPILOG,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(
+        prog="powerbalance",
+        description=__doc__.splitlines()[0],
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    run = sub.add_parser("run", help="simulate a scenario and write its results",
-                         description="Simulate a scenario: build the FMUs if needed, run the "
-                         "balancing loop in the chosen master, write summary.json, "
-                         "timeseries.csv, system.ssp and the figures.")
-    run.add_argument("scenario", nargs="?", default="paper",
-                     help="shipped scenario name or path to a .toml file (default: paper)")
-    run.add_argument("--out", type=Path, metavar="DIR",
-                     help="results folder (default: results/SCENARIO/)")
-    run.add_argument("--master", choices=MASTERS, default="fmpy",
-                     help="fmpy: the project's FMI master (default); libcosim: DNV's "
-                     "libcosim on the same SSP; monolithic: the models without FMI")
-    run.add_argument("--fmu-cache", type=Path, metavar="DIR",
-                     help="cache folder of the built FMUs (default: ~/.cache/powerbalance/fmus)")
+    run = sub.add_parser(
+        "run",
+        help="simulate a scenario and write its results",
+        description="Simulate a scenario: build the FMUs if needed, run the "
+        "balancing loop in the chosen master, write summary.json, "
+        "timeseries.csv, system.ssp and the figures.",
+    )
+    run.add_argument(
+        "scenario",
+        nargs="?",
+        default="paper",
+        help="shipped scenario name or path to a .toml file (default: paper)",
+    )
+    run.add_argument(
+        "--out", type=Path, metavar="DIR", help="results folder (default: results/SCENARIO/)"
+    )
+    run.add_argument(
+        "--master",
+        choices=MASTERS,
+        default="fmpy",
+        help="fmpy: the project's FMI master (default); libcosim: DNV's "
+        "libcosim on the same SSP; monolithic: the models without FMI",
+    )
+    run.add_argument(
+        "--fmu-cache",
+        type=Path,
+        metavar="DIR",
+        help="cache folder of the built FMUs (default: ~/.cache/powerbalance/fmus)",
+    )
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
 
-    scen = sub.add_parser("scenarios", help="list the shipped scenarios",
-                          description="List the shipped scenarios, one line each.")
-    scen.add_argument("--show", metavar="SCENARIO",
-                      help="print every key of a scenario (name or path) as TOML")
+    scen = sub.add_parser(
+        "scenarios",
+        help="list the shipped scenarios",
+        description="List the shipped scenarios, one line each.",
+    )
+    scen.add_argument(
+        "--show", metavar="SCENARIO", help="print every key of a scenario (name or path) as TOML"
+    )
 
-    build = sub.add_parser("build", help="build the FMUs",
-                           description="Build the plant, encoder and balancer FMUs "
-                           "(cached: unchanged sources are not rebuilt).")
-    build.add_argument("--out", type=Path, metavar="DIR",
-                       help="folder to copy the .fmu files into (default: only the cache)")
-    build.add_argument("--engine", default="w7l32",
-                       help="engine name or engine TOML path the FMUs are built for")
+    build = sub.add_parser(
+        "build",
+        help="build the FMUs",
+        description="Build the plant, encoder and balancer FMUs "
+        "(cached: unchanged sources are not rebuilt).",
+    )
+    build.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="folder to copy the .fmu files into (default: only the cache)",
+    )
+    build.add_argument(
+        "--engine", default="w7l32", help="engine name or engine TOML path the FMUs are built for"
+    )
 
-    val = sub.add_parser("validate", help="validate FMUs",
-                         description="Check FMUs with fmpy's validation; for a plant FMU also "
-                         "the project's port contract (u[1..N] inputs; flywheel_angle, "
-                         "flywheel_speed, generator_angle, generator_speed outputs).")
+    val = sub.add_parser(
+        "validate",
+        help="validate FMUs",
+        description="Check FMUs with fmpy's validation; for a plant FMU also "
+        "the project's port contract (u[1..N] inputs; flywheel_angle, "
+        "flywheel_speed, generator_angle, generator_speed outputs).",
+    )
     val.add_argument("fmus", nargs="+", type=Path, metavar="FMU")
 
-    cmp = sub.add_parser("compare", help="compare results folders",
-                         description="Side-by-side table of several results folders and a "
-                         "figure of their normalised unbalance per iteration.")
+    cmp = sub.add_parser(
+        "compare",
+        help="compare results folders",
+        description="Side-by-side table of several results folders and a "
+        "figure of their normalised unbalance per iteration.",
+    )
     cmp.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
-    cmp.add_argument("--out", type=Path, metavar="PNG", default=Path("compare.png"),
-                     help="figure file (default: compare.png)")
+    cmp.add_argument(
+        "--out",
+        type=Path,
+        metavar="PNG",
+        default=Path("compare.png"),
+        help="figure file (default: compare.png)",
+    )
     add_sweep_subcommand(sub)
     return parser
 
@@ -108,7 +159,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CosimError as exc:
-        signum = interrupted_by()          # a second signal stopped a hanging FMU
+        signum = interrupted_by()  # a second signal stopped a hanging FMU
         if signum is not None:
             print(f"interrupted ({Terminated(signum)}): {exc}", file=sys.stderr)
             return exit_status(Terminated(signum))
@@ -124,6 +175,7 @@ def main(argv=None) -> int:
 
 def cmd_scenarios(args) -> int:
     from orchestrator.scenario import describe, list_scenarios, load_scenario, scenario_to_toml
+
     if args.show:
         print(scenario_to_toml(load_scenario(args.show)), end="")
         return 0
@@ -135,19 +187,29 @@ def cmd_scenarios(args) -> int:
 def cmd_run(args) -> int:
     from orchestrator.run import print_table, run_scenario
     from orchestrator.scenario import load_scenario
+
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else Path("results") / scenario.name
-    result = run_scenario(scenario, out, master=args.master, fmu_cache=args.fmu_cache,
-                          figures=not args.no_figures, progress=not args.quiet)
+    result = run_scenario(
+        scenario,
+        out,
+        master=args.master,
+        fmu_cache=args.fmu_cache,
+        figures=not args.no_figures,
+        progress=not args.quiet,
+    )
     if not args.quiet:
         print_table(result)
-        print(f"results in {out}/: " + ", ".join(sorted(p.name for p in out.iterdir()
-                                                          if not p.name.startswith("."))))
+        print(
+            f"results in {out}/: "
+            + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith(".")))
+        )
     return 0
 
 
 def cmd_build(args) -> int:
     from orchestrator.run import build_fmus
+
     for path in build_fmus(args.out, args.engine):
         print(path)
     return 0
@@ -155,6 +217,7 @@ def cmd_build(args) -> int:
 
 def cmd_validate(args) -> int:
     from orchestrator.validate import validate_fmu_file
+
     failed = 0
     for path in args.fmus:
         problems = validate_fmu_file(path)
@@ -167,13 +230,20 @@ def cmd_validate(args) -> int:
 
 def cmd_compare(args) -> int:
     from orchestrator.compare import compare
+
     print(compare(args.dirs, args.out))
     print(f"figure: {args.out}")
     return 0
 
 
-COMMANDS = {"run": cmd_run, "scenarios": cmd_scenarios, "build": cmd_build,
-            "validate": cmd_validate, "compare": cmd_compare, "sweep": sweep_main}
+COMMANDS = {
+    "run": cmd_run,
+    "scenarios": cmd_scenarios,
+    "build": cmd_build,
+    "validate": cmd_validate,
+    "compare": cmd_compare,
+    "sweep": sweep_main,
+}
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
 """`powerbalance compare`: several results folders side by side (table and figure)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,8 +7,21 @@ from pathlib import Path
 from orchestrator.figures import compare_figure
 from orchestrator.results import read_summary
 
-COLUMNS = ("run", "scenario", "master", "method", "mu", "k", "std0 [J]", "std [J]",
-           "reduction", "orders after/before", "dE_tot", "wall [s]", "RTF")
+COLUMNS = (
+    "run",
+    "scenario",
+    "master",
+    "method",
+    "mu",
+    "k",
+    "std0 [J]",
+    "std [J]",
+    "reduction",
+    "orders after/before",
+    "dE_tot",
+    "wall [s]",
+    "RTF",
+)
 
 
 def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ...]]:
@@ -17,21 +31,42 @@ def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ..
     for label, s in zip(labels, summaries):
         first, last = s["iterations"][0], s["iterations"][-1]
         o = s["orders"]
-        ratio = "-" if not o else "{:.2f}..{:.2f}".format(
-            *(lambda r: (min(r), max(r)))([a / b for a, b in zip(o["after_Nm"], o["before_Nm"])]))
-        rows.append((label, s["scenario"], s["master"], s["controller"]["method"],
-                     f"{s['controller']['mu']:g}", str(last["k"]),
-                     f"{first['std_unbalance_J']:.0f}", f"{last['std_unbalance_J']:.0f}",
-                     f"{s['std_reduction']:.1%}", ratio,
-                     f"{last['total_work_J'] / first['total_work_J'] - 1:+.2%}",
-                     f"{s['wall_time_s']:.1f}", f"{s['real_time_factor']:.2f}"))
+        ratio = (
+            "-"
+            if not o
+            else "{:.2f}..{:.2f}".format(
+                *(lambda r: (min(r), max(r)))(
+                    [a / b for a, b in zip(o["after_Nm"], o["before_Nm"])]
+                )
+            )
+        )
+        rows.append(
+            (
+                label,
+                s["scenario"],
+                s["master"],
+                s["controller"]["method"],
+                f"{s['controller']['mu']:g}",
+                str(last["k"]),
+                f"{first['std_unbalance_J']:.0f}",
+                f"{last['std_unbalance_J']:.0f}",
+                f"{s['std_reduction']:.1%}",
+                ratio,
+                f"{last['total_work_J'] / first['total_work_J'] - 1:+.2%}",
+                f"{s['wall_time_s']:.1f}",
+                f"{s['real_time_factor']:.2f}",
+            )
+        )
     return rows
 
 
 def format_table(header, rows) -> str:
     """Plain text table with columns padded to their widest cell."""
     widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
-    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
+
+    def line(cells):
+        return "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
+
     return "\n".join([line(header), line("-" * w for w in widths)] + [line(r) for r in rows])
 
 

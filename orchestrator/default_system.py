@@ -14,15 +14,22 @@ contract name -> the plant's variable name. Units are converted on the connectio
 to the encoder's ``rad/s``, the balancer's ``s`` to the plant's ``ms``); a plant that
 declares no units can be given them in the map.
 """
+
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
-from orchestrator.ssp import write_ssp
-from orchestrator.system import (Component, Connection, SystemError, build_system, read_fmu_info,
-                                 unit_conversion)
+from orchestrator.cosim.ssp import write_ssp
+from orchestrator.cosim.system import (
+    Component,
+    Connection,
+    SystemError,
+    build_system,
+    read_fmu_info,
+    unit_conversion,
+)
 
 ROLES = ("plant", "encoders", "balancer")
 
@@ -69,9 +76,15 @@ def _transformed(start, end, start_var, end_var, port_map, start_is_plant) -> Co
     return Connection(start, end, factor, offset)
 
 
-def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
-                   step_size: float = DEFAULT_STEP_S, port_map: PortMap | None = None,
-                   name: str = "powerbalance", algorithm: str = "gauss-seidel"):
+def default_system(
+    fmus: Mapping[str, Path],
+    stop_time: float,
+    parameters=None,
+    step_size: float = DEFAULT_STEP_S,
+    port_map: PortMap | None = None,
+    name: str = "powerbalance",
+    algorithm: str = "gauss-seidel",
+):
     """Build and validate the default system.
 
     Parameters
@@ -100,8 +113,11 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
     """
     port_map = PortMap(dict(port_map)) if isinstance(port_map, Mapping) else port_map or PortMap()
     parameters = dict(parameters or {})
-    problems = [f"role {r!r} is unknown; roles: {', '.join(ROLES)}"
-                for r in set(fmus) | set(parameters) if r not in ROLES]
+    problems = [
+        f"role {r!r} is unknown; roles: {', '.join(ROLES)}"
+        for r in set(fmus) | set(parameters)
+        if r not in ROLES
+    ]
     problems += [f"role {r!r}: no FMU given" for r in ROLES if r not in fmus]
     if problems:
         raise SystemError(name, problems)
@@ -114,10 +130,14 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
     if problems:
         raise SystemError(name, problems)
     plant, enc, bal = (infos[r].variables for r in ROLES)
-    contract = ({v.name for v in enc.values() if v.causality == "input"}
-                | {v.name for v in bal.values() if v.causality == "output"})
-    problems += [f"port map: {k!r} is not a contract port; contract ports: {', '.join(sorted(contract))}"
-                 for k in port_map.names if k not in contract]
+    contract = {v.name for v in enc.values() if v.causality == "input"} | {
+        v.name for v in bal.values() if v.causality == "output"
+    }
+    problems += [
+        f"port map: {k!r} is not a contract port; contract ports: {', '.join(sorted(contract))}"
+        for k in port_map.names
+        if k not in contract
+    ]
     connections = []
     for var in enc.values():
         if var.causality == "input":
@@ -125,19 +145,33 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
             if source not in plant:
                 problems.append(f"plant has no output {source!r} for encoders.{var.name}")
                 continue
-            connections.append(_transformed(("plant", source), ("encoders", var.name),
-                                            plant[source], var, port_map, True))
+            connections.append(
+                _transformed(
+                    ("plant", source), ("encoders", var.name), plant[source], var, port_map, True
+                )
+            )
     for var in bal.values():
         if var.causality == "input":
             connections.append(Connection(("encoders", var.name), ("balancer", var.name)))
         elif var.causality == "output" and port_map.plant_name(var.name) in plant:
             target = port_map.plant_name(var.name)
             if plant[target].causality == "input":
-                connections.append(_transformed(("balancer", var.name), ("plant", target),
-                                                var, plant[target], port_map, False))
+                connections.append(
+                    _transformed(
+                        ("balancer", var.name),
+                        ("plant", target),
+                        var,
+                        plant[target],
+                        port_map,
+                        False,
+                    )
+                )
     driven = {c.end[1] for c in connections if c.end[0] == "plant"}
-    problems += [f"plant input {v.name!r} is not driven by the balancer (no port map entry?)"
-                 for v in plant.values() if v.causality == "input" and v.name not in driven]
+    problems += [
+        f"plant input {v.name!r} is not driven by the balancer (no port map entry?)"
+        for v in plant.values()
+        if v.causality == "input" and v.name not in driven
+    ]
     if problems:
         raise SystemError(name, problems)
     components = []
@@ -146,12 +180,19 @@ def default_system(fmus: Mapping[str, Path], stop_time: float, parameters=None,
         if TIMING_PARAMETER in infos[role].variables:
             values.setdefault(TIMING_PARAMETER, algorithm == "gauss-seidel")
         components.append(Component(role, Path(fmus[role]), values))
-    return build_system(name, components, connections, step_size, stop_time,
-                        algorithm=algorithm)
+    return build_system(name, components, connections, step_size, stop_time, algorithm=algorithm)
 
 
-def write_default_ssp(path, fmus, stop_time, parameters=None, step_size=DEFAULT_STEP_S,
-                      port_map=None, algorithm: str = "gauss-seidel") -> Path:
+def write_default_ssp(
+    path,
+    fmus,
+    stop_time,
+    parameters=None,
+    step_size=DEFAULT_STEP_S,
+    port_map=None,
+    algorithm: str = "gauss-seidel",
+) -> Path:
     """Build the default system and write it as an SSP 1.0 archive at ``path``."""
-    return write_ssp(default_system(fmus, stop_time, parameters, step_size, port_map,
-                                    algorithm=algorithm), path)
+    return write_ssp(
+        default_system(fmus, stop_time, parameters, step_size, port_map, algorithm=algorithm), path
+    )

@@ -1,9 +1,5 @@
-"""Exceptions of the orchestrator package."""
+"""Exceptions of the orchestrator package: those of the master (`orchestrator.cosim.errors`)."""
 
+from orchestrator.cosim.errors import CosimError, InputError
 
-class InputError(ValueError):
-    """A user input (scenario, system, command line) is invalid: exit status 2."""
-
-
-class CosimError(RuntimeError):
-    """A co-simulation failed (FMU status, NaN, exception): exit status 1."""
+__all__ = ["CosimError", "InputError"]

@@ -6,6 +6,7 @@
 ``work_estimate.png``  estimated against the plant's true work per cylinder
 ``compare.png``        (``powerbalance compare``) the normalised std of several runs
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,18 +15,20 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
-from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from orchestrator.atomic import atomic_write  # noqa: E402
+from orchestrator.cosim.atomic import atomic_write  # noqa: E402
 
 FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
 
 
 def _title(summary: dict, what: str) -> str:
-    return f"{what}\n{summary['scenario']}: {summary['engine']['name']}, " \
-           f"{summary['controller']['method']} (mu = {summary['controller']['mu']:g}), " \
-           f"{summary['master']}"
+    return (
+        f"{what}\n{summary['scenario']}: {summary['engine']['name']}, "
+        f"{summary['controller']['method']} (mu = {summary['controller']['mu']:g}), "
+        f"{summary['master']}"
+    )
 
 
 def save_png(fig, path: Path, dpi: int = 110) -> Path:
@@ -53,8 +56,12 @@ def fig2_work(summary: dict, path: Path) -> Path:
     for n in range(E.shape[1]):
         ax.plot(k, E[:, n] / E.mean(axis=1), marker="o", label=f"cyl {n + 1}")
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.set(xlabel="iteration k [-]", ylabel="E_n / E_bar [-]", xticks=k,
-           title=_title(summary, "Normalised cylinder work at the flywheel (Fig. 2)"))
+    ax.set(
+        xlabel="iteration k [-]",
+        ylabel="E_n / E_bar [-]",
+        xticks=k,
+        title=_title(summary, "Normalised cylinder work at the flywheel (Fig. 2)"),
+    )
     ax.legend(ncol=4, fontsize=8)
     ax.grid(alpha=0.3)
     return save_png(fig, path)
@@ -69,10 +76,18 @@ def fig3_orders(summary: dict, path: Path) -> Path | None:
     width = 0.2
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.bar(o - width / 2, np.asarray(orders["before_Nm"]) / 1e3, width, label="before (k = 0)")
-    ax.bar(o + width / 2, np.asarray(orders["after_Nm"]) / 1e3, width,
-           label=f"after (k = {summary['iterations'][-1]['k']})")
-    ax.set(xlabel="order [-]", ylabel="torque order magnitude [kN m]", xticks=o,
-           title=_title(summary, "Torque orders below ignition frequency (Fig. 3)"))
+    ax.bar(
+        o + width / 2,
+        np.asarray(orders["after_Nm"]) / 1e3,
+        width,
+        label=f"after (k = {summary['iterations'][-1]['k']})",
+    )
+    ax.set(
+        xlabel="order [-]",
+        ylabel="torque order magnitude [kN m]",
+        xticks=o,
+        title=_title(summary, "Torque orders below ignition frequency (Fig. 3)"),
+    )
     ax.legend()
     ax.grid(alpha=0.3, axis="y")
     return save_png(fig, path)
@@ -83,10 +98,18 @@ def fig5_std(summary: dict, path: Path) -> Path:
     k = [it["k"] for it in summary["iterations"]]
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(k, normalised_std(summary), marker="o")
-    ax.set(xlabel="iteration k [-]", ylabel="std(E_n - E_bar) / initial [-]", xticks=k,
-           ylim=(0, None), title=_title(summary, "Normalised standard deviation of the "
-                                        f"unbalance (Fig. 5): reduction "
-                                        f"{summary['std_reduction']:.0%}"))
+    ax.set(
+        xlabel="iteration k [-]",
+        ylabel="std(E_n - E_bar) / initial [-]",
+        xticks=k,
+        ylim=(0, None),
+        title=_title(
+            summary,
+            "Normalised standard deviation of the "
+            f"unbalance (Fig. 5): reduction "
+            f"{summary['std_reduction']:.0%}",
+        ),
+    )
     ax.grid(alpha=0.3)
     return save_png(fig, path)
 
@@ -98,12 +121,19 @@ def work_estimate(summary: dict, path: Path) -> Path | None:
         return None
     fig, ax = plt.subplots(figsize=(5.5, 5))
     for it in its:
-        ax.plot(np.asarray(it["E_true_J"]) / 1e3, np.asarray(it["E_J"]) / 1e3, "o",
-                label=f"k = {it['k']}")
+        ax.plot(
+            np.asarray(it["E_true_J"]) / 1e3,
+            np.asarray(it["E_J"]) / 1e3,
+            "o",
+            label=f"k = {it['k']}",
+        )
     lo, hi = ax.get_xlim()
     ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="E = E_true")
-    ax.set(xlabel="true indicated work E_true,n [kJ]", ylabel="estimated work E_n [kJ]",
-           title=_title(summary, "Estimated against true cylinder work"))
+    ax.set(
+        xlabel="true indicated work E_true,n [kJ]",
+        ylabel="estimated work E_n [kJ]",
+        title=_title(summary, "Estimated against true cylinder work"),
+    )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return save_png(fig, path)
@@ -130,20 +160,35 @@ def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path
     width = 0.8 / max(len(summaries), 1)
     for i, (summary, label) in enumerate(zip(summaries, labels)):
         k = [it["k"] for it in summary["iterations"]]
-        ax.plot(k, normalised_std(summary), marker="o",
-                label=f"{label} ({summary['std_reduction']:.0%})")
+        ax.plot(
+            k,
+            normalised_std(summary),
+            marker="o",
+            label=f"{label} ({summary['std_reduction']:.0%})",
+        )
         o = summary.get("orders")
         if o and o["order"]:
             order = np.asarray(o["order"])
             ratio = np.asarray(o["after_Nm"]) / np.asarray(o["before_Nm"])
-            bx.bar(order + (i - (len(summaries) - 1) / 2) * width * 0.5, ratio, width * 0.5,
-                   label=label)
-    ax.set(xlabel="iteration k [-]", ylabel="std(E_n - E_bar) / initial [-]", ylim=(0, None),
-           title="Normalised standard deviation of the unbalance\n(reduction in brackets)")
+            bx.bar(
+                order + (i - (len(summaries) - 1) / 2) * width * 0.5,
+                ratio,
+                width * 0.5,
+                label=label,
+            )
+    ax.set(
+        xlabel="iteration k [-]",
+        ylabel="std(E_n - E_bar) / initial [-]",
+        ylim=(0, None),
+        title="Normalised standard deviation of the unbalance\n(reduction in brackets)",
+    )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     bx.axhline(1.0, color="k", lw=0.8)
-    bx.set(xlabel="order [-]", ylabel="order magnitude after / before [-]",
-           title="Torque orders below ignition: last / first measurement")
+    bx.set(
+        xlabel="order [-]",
+        ylabel="order magnitude after / before [-]",
+        title="Torque orders below ignition: last / first measurement",
+    )
     for a in (ax, bx):
         a.legend(fontsize=8)
         a.grid(alpha=0.3)

@@ -12,6 +12,7 @@ next to whatever a previous run left there (which it does not touch):
 
 Both are written under a temporary name and renamed. A later successful run removes them.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,33 +20,47 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.atomic import atomic_write
+from orchestrator.cosim.atomic import atomic_write
 from orchestrator.results import write_timeseries_csv
 
 FAILURE = "failure.json"
 PARTIAL = "timeseries.partial.csv"
 
 
-def write_partial(out_dir: Path, scenario: str, master: str, exc: BaseException,
-                  rows: np.ndarray | None) -> list[Path]:
+def write_partial(
+    out_dir: Path, scenario: str, master: str, exc: BaseException, rows: np.ndarray | None
+) -> list[Path]:
     """Write failure.json and (if there are rows) timeseries.partial.csv; the paths written."""
-    from orchestrator.signals import exit_status
+    from orchestrator.cosim.signals import exit_status
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     interrupted = isinstance(exc, KeyboardInterrupt)
-    info = {"scenario": scenario, "master": master, "error": str(exc) or type(exc).__name__,
-            "kind": "interrupted" if interrupted else "failed",
-            "exit_status": exit_status(exc) if interrupted else 1,
-            "rows": 0 if rows is None else int(len(rows))}
-    for key, attr in (("component", "component"), ("call", "call"), ("status", "status"),
-                      ("time_s", "time")):
+    info = {
+        "scenario": scenario,
+        "master": master,
+        "error": str(exc) or type(exc).__name__,
+        "kind": "interrupted" if interrupted else "failed",
+        "exit_status": exit_status(exc) if interrupted else 1,
+        "rows": 0 if rows is None else int(len(rows)),
+    }
+    for key, attr in (
+        ("component", "component"),
+        ("call", "call"),
+        ("status", "status"),
+        ("time_s", "time"),
+    ):
         if getattr(exc, attr, None) is not None:
             info[key] = getattr(exc, attr)
     written = []
     if rows is not None and len(rows):
         written.append(atomic_write(out_dir / PARTIAL, lambda p: write_timeseries_csv(p, rows)))
-    written.append(atomic_write(out_dir / FAILURE, lambda p: p.write_text(
-        json.dumps(info, indent=2) + "\n", encoding="utf-8")))
+    written.append(
+        atomic_write(
+            out_dir / FAILURE,
+            lambda p: p.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8"),
+        )
+    )
     return written
 
 

@@ -17,6 +17,7 @@ summary.json::
             saturated_from_update, std_unbalance_unsaturated_J}
                                        (fault scenarios only, orchestrator.run.fault_report)
 """
+
 from __future__ import annotations
 
 import json
@@ -27,14 +28,24 @@ from pathlib import Path
 import numpy as np
 
 from models.balancing import unbalance_std
-from orchestrator.atomic import atomic_write
+from orchestrator.cosim.atomic import atomic_write
 from orchestrator.errors import InputError
 
 SUMMARY = "summary.json"
 TIMESERIES = "timeseries.csv"
 SYSTEM = "system.ssp"
-SUMMARY_FIELDS = ("scenario", "engine", "controller", "master", "iterations", "std_reduction",
-                  "orders", "simulated_time_s", "wall_time_s", "real_time_factor")
+SUMMARY_FIELDS = (
+    "scenario",
+    "engine",
+    "controller",
+    "master",
+    "iterations",
+    "std_reduction",
+    "orders",
+    "simulated_time_s",
+    "wall_time_s",
+    "real_time_factor",
+)
 
 
 @dataclass(frozen=True)
@@ -109,22 +120,33 @@ class RunResult:
         """The content of summary.json."""
         return {
             "scenario": self.scenario,
-            "engine": {"name": self.engine_name, "cylinders": self.n_cyl,
-                       "firing_order": list(self.firing_order), "speed_rpm": self.speed_rpm},
+            "engine": {
+                "name": self.engine_name,
+                "cylinders": self.n_cyl,
+                "firing_order": list(self.firing_order),
+                "speed_rpm": self.speed_rpm,
+            },
             "controller": {"method": self.method, "mu": self.mu},
             "master": self.master,
-            "iterations": [{
-                "k": it.k,
-                "E_J": _list(it.E_J),
-                "E_true_J": None if it.E_true_J is None else _list(it.E_true_J),
-                "u": _list(it.u_s),
-                "std_unbalance_J": it.std_unbalance_J,
-                "total_work_J": it.total_work_J,
-            } for it in self.iterations],
+            "iterations": [
+                {
+                    "k": it.k,
+                    "E_J": _list(it.E_J),
+                    "E_true_J": None if it.E_true_J is None else _list(it.E_true_J),
+                    "u": _list(it.u_s),
+                    "std_unbalance_J": it.std_unbalance_J,
+                    "total_work_J": it.total_work_J,
+                }
+                for it in self.iterations
+            ],
             "std_reduction": self.std_reduction,
-            "orders": None if self.orders is None else {
-                "order": _list(self.orders.order), "before_Nm": _list(self.orders.before_Nm),
-                "after_Nm": _list(self.orders.after_Nm)},
+            "orders": None
+            if self.orders is None
+            else {
+                "order": _list(self.orders.order),
+                "before_Nm": _list(self.orders.before_Nm),
+                "after_Nm": _list(self.orders.after_Nm),
+            },
             "simulated_time_s": self.simulated_time_s,
             "wall_time_s": self.wall_time_s,
             "real_time_factor": self.real_time_factor,
@@ -139,14 +161,20 @@ def write_results(result: RunResult, out_dir: Path) -> list[Path]:
     """Write summary.json, timeseries.csv and system.ssp into `out_dir`; the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [atomic_write(out_dir / SUMMARY, lambda p: p.write_text(
-        json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"))]
+    written = [
+        atomic_write(
+            out_dir / SUMMARY,
+            lambda p: p.write_text(json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"),
+        )
+    ]
     if result.timeseries is not None:
-        written.append(atomic_write(out_dir / TIMESERIES,
-                                    lambda p: write_timeseries_csv(p, result.timeseries)))
+        written.append(
+            atomic_write(out_dir / TIMESERIES, lambda p: write_timeseries_csv(p, result.timeseries))
+        )
     if result.system_ssp is not None:
-        written.append(atomic_write(out_dir / SYSTEM,
-                                    lambda p: shutil.copyfile(result.system_ssp, p)))
+        written.append(
+            atomic_write(out_dir / SYSTEM, lambda p: shutil.copyfile(result.system_ssp, p))
+        )
     return written
 
 
@@ -173,6 +201,8 @@ def read_summary(folder: str | Path) -> dict:
         raise InputError(f"{path}: cannot read: {exc}") from None
     missing = [k for k in SUMMARY_FIELDS if not isinstance(summary, dict) or k not in summary]
     if missing or not summary["iterations"]:
-        raise InputError(f"{path}: not a powerbalance summary (missing {', '.join(missing)}"
-                         f"{'' if missing else 'iterations'})")
+        raise InputError(
+            f"{path}: not a powerbalance summary (missing {', '.join(missing)}"
+            f"{'' if missing else 'iterations'})"
+        )
     return summary

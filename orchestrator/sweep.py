@@ -30,6 +30,7 @@ Distributions: ``uniform`` (low, high), ``normal`` (mean, std), ``integers`` (lo
 both included), ``choice`` (values). Runs = grid points x draws (each grid point sees the
 same draws, so grid values are compared on the same random cases).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,7 +57,7 @@ import numpy as np
 from fmus.exit_guard import is_pythonfmu_resources
 from orchestrator import scenario as scn
 from orchestrator import sweep_results
-from orchestrator.atomic import atomic_write
+from orchestrator.cosim.atomic import atomic_write
 from orchestrator.errors import InputError
 
 SWEEP_DIR = Path(str(resources.files("orchestrator") / "sweeps"))
@@ -81,8 +82,12 @@ class Distribution:
     kind: str
     params: dict
 
-    REQUIRED = {"uniform": ("low", "high"), "normal": ("mean", "std"),
-                "integers": ("low", "high"), "choice": ("values",)}
+    REQUIRED = {
+        "uniform": ("low", "high"),
+        "normal": ("mean", "std"),
+        "integers": ("low", "high"),
+        "choice": ("values",),
+    }
 
     def sample(self, rng: np.random.Generator, n: int) -> list:
         """n draws as plain Python values (float, int or the chosen values)."""
@@ -127,11 +132,11 @@ class Run:
 
     index: int
     key: str
-    params: dict          # varied key path -> value (plus "draw" for Monte Carlo)
-    scenario: dict        # the base scenario's table with every override applied
+    params: dict  # varied key path -> value (plus "draw" for Monte Carlo)
+    scenario: dict  # the base scenario's table with every override applied
     master: str
     name: str
-    base_dir: str         # relative paths in `scenario` resolve against this folder
+    base_dir: str  # relative paths in `scenario` resolve against this folder
 
     def task(self) -> dict:
         """What a worker needs (plain data, picklable)."""
@@ -139,6 +144,7 @@ class Run:
 
 
 # ----------------------------------------------------------------------------- loading
+
 
 def sweep_names() -> list[str]:
     """Names of the shipped sweeps, sorted."""
@@ -155,8 +161,10 @@ def resolve_sweep_path(name_or_path: str | Path) -> Path:
         return path
     if text in sweep_names():
         return SWEEP_DIR / f"{text}.toml"
-    raise InputError(f"unknown sweep {text!r}{_did_you_mean(text, sweep_names())} "
-                     f"(shipped: {', '.join(sweep_names())}; or give a path to a .toml file)")
+    raise InputError(
+        f"unknown sweep {text!r}{_did_you_mean(text, sweep_names())} "
+        f"(shipped: {', '.join(sweep_names())}; or give a path to a .toml file)"
+    )
 
 
 def load_sweep(name_or_path: str | Path) -> Sweep:
@@ -175,26 +183,37 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
     problems: list[str] = []
     for key in data:
         if key not in SECTIONS:
-            problems.append(f"{key}: unknown section{_did_you_mean(key, SECTIONS)} "
-                            f"(allowed: {', '.join(f'[{s}]' for s in SECTIONS)})")
+            problems.append(
+                f"{key}: unknown section{_did_you_mean(key, SECTIONS)} "
+                f"(allowed: {', '.join(f'[{s}]' for s in SECTIONS)})"
+            )
     head = _table(data, "sweep", problems)
     for key in head:
         if key not in HEAD_KEYS:
-            problems.append(f"sweep.{key}: unknown key{_did_you_mean(key, HEAD_KEYS)} "
-                            f"(allowed: {', '.join(HEAD_KEYS)})")
+            problems.append(
+                f"sweep.{key}: unknown key{_did_you_mean(key, HEAD_KEYS)} "
+                f"(allowed: {', '.join(HEAD_KEYS)})"
+            )
     base_path, base = _base_scenario(head, path.parent, problems)
     master = head.get("master", DEFAULT_MASTER)
     if master not in MASTERS:
-        problems.append(f"sweep.master: must be one of {', '.join(map(repr, MASTERS))}, "
-                        f"got {master!r}")
+        problems.append(
+            f"sweep.master: must be one of {', '.join(map(repr, MASTERS))}, got {master!r}"
+        )
     name = head.get("name", path.stem)
     if not isinstance(name, str) or not re.fullmatch(r"[\w.-]+", name):
-        problems.append(f"sweep.name: must be a non-empty string of letters, digits, '_', "
-                        f"'-', '.', got {name!r}")
+        problems.append(
+            f"sweep.name: must be a non-empty string of letters, digits, '_', "
+            f"'-', '.', got {name!r}"
+        )
     fixed = _leaves(_table(data, "set", problems), "set", problems)
     grid = _leaves(_table(data, "grid", problems), "grid", problems)
-    random_raw = _leaves(_table(data, "random", problems), "random", problems,
-                         stop=lambda v: isinstance(v, dict) and "distribution" in v)
+    random_raw = _leaves(
+        _table(data, "random", problems),
+        "random",
+        problems,
+        stop=lambda v: isinstance(v, dict) and "distribution" in v,
+    )
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             problems.append(f"grid.{key}: must be a non-empty list of values, got {values!r}")
@@ -215,18 +234,32 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
         if not (isinstance(draws, int) and not isinstance(draws, bool) and draws >= 1):
             problems.append(f"sweep.draws: must be an integer >= 1 with [random], got {draws!r}")
         if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
-            problems.append(f"sweep.seed: must be an integer >= 0 with [random] (the draws "
-                            f"must be reproducible), got {seed!r}")
+            problems.append(
+                f"sweep.seed: must be an integer >= 0 with [random] (the draws "
+                f"must be reproducible), got {seed!r}"
+            )
     else:
         for key, value in (("draws", draws), ("seed", seed)):
             if value is not None:
                 problems.append(f"sweep.{key}: only meaningful with a [random] section")
         draws, seed = 1, None
     if problems:
-        raise InputError(f"{path}: {len(problems)} problem{'s' * (len(problems) > 1)}:\n"
-                         + "\n".join(f"  {p}" for p in problems))
-    return Sweep(name=name, source=str(path), scenario=str(base_path), base=base,
-                 master=master, fixed=fixed, grid=grid, random=random, draws=draws, seed=seed)
+        raise InputError(
+            f"{path}: {len(problems)} problem{'s' * (len(problems) > 1)}:\n"
+            + "\n".join(f"  {p}" for p in problems)
+        )
+    return Sweep(
+        name=name,
+        source=str(path),
+        scenario=str(base_path),
+        base=base,
+        master=master,
+        fixed=fixed,
+        grid=grid,
+        random=random,
+        draws=draws,
+        seed=seed,
+    )
 
 
 def _did_you_mean(word: str, candidates) -> str:
@@ -262,8 +295,10 @@ def _leaves(table: dict, prefix: str, problems: list[str], stop=lambda v: False)
 
 def _base_scenario(head: dict, folder: Path, problems: list[str]) -> tuple[Path | None, dict]:
     if "scenario" not in head:
-        problems.append("sweep.scenario: missing; name a shipped scenario "
-                        f"({', '.join(scn.scenario_names())}) or a path to a .toml file")
+        problems.append(
+            "sweep.scenario: missing; name a shipped scenario "
+            f"({', '.join(scn.scenario_names())}) or a path to a .toml file"
+        )
         return None, {}
     value = head["scenario"]
     if not isinstance(value, str) or not value:
@@ -284,8 +319,10 @@ def _check_scenario_key(where: str, key: str, problems: list[str]) -> None:
     known = [f"{s}.{f.name}" for s, cls in scn.SECTIONS.items() for f in dataclasses.fields(cls)]
     if len(parts) == 2 and parts[0] in scn.SECTIONS and key in known:
         return
-    problems.append(f"{where}: unknown scenario key {key!r}{_did_you_mean(key, known)} "
-                    "(a sweep varies keys of the form section.key, e.g. controller.mu)")
+    problems.append(
+        f"{where}: unknown scenario key {key!r}{_did_you_mean(key, known)} "
+        "(a sweep varies keys of the form section.key, e.g. controller.mu)"
+    )
 
 
 def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
@@ -294,20 +331,24 @@ def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
         return None
     kind = spec.get("distribution")
     if kind not in Distribution.REQUIRED:
-        problems.append(f"{where}.distribution: must be one of "
-                        f"{', '.join(map(repr, Distribution.REQUIRED))}, got {kind!r}")
+        problems.append(
+            f"{where}.distribution: must be one of "
+            f"{', '.join(map(repr, Distribution.REQUIRED))}, got {kind!r}"
+        )
         return None
     required = Distribution.REQUIRED[kind]
     params = {k: v for k, v in spec.items() if k != "distribution"}
     bad = len(problems)
     for k in params:
         if k not in required:
-            problems.append(f"{where}.{k}: not a parameter of {kind!r} "
-                            f"(it takes {', '.join(required)})")
+            problems.append(
+                f"{where}.{k}: not a parameter of {kind!r} (it takes {', '.join(required)})"
+            )
     for k in required:
         if k not in params:
-            problems.append(f"{where}.{k}: missing (distribution {kind!r} takes "
-                            f"{', '.join(required)})")
+            problems.append(
+                f"{where}.{k}: missing (distribution {kind!r} takes {', '.join(required)})"
+            )
     if len(problems) > bad:
         return None
     if kind == "choice":
@@ -332,10 +373,12 @@ def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
 
 # ----------------------------------------------------------------------------- expansion
 
+
 def expand(sweep: Sweep) -> list[Run]:
     """The sweep's runs: every grid combination x every Monte Carlo draw, in file order."""
-    grid_points = [dict(zip(sweep.grid, values))
-                   for values in itertools.product(*sweep.grid.values())]
+    grid_points = [
+        dict(zip(sweep.grid, values)) for values in itertools.product(*sweep.grid.values())
+    ]
     if sweep.random:
         rng = np.random.default_rng(sweep.seed)
         columns = {key: dist.sample(rng, sweep.draws) for key, dist in sweep.random.items()}
@@ -347,12 +390,22 @@ def expand(sweep: Sweep) -> list[Run]:
     for index, (point, draw) in enumerate(itertools.product(grid_points, draws)):
         params = {**point, **draw}
         table = copy.deepcopy(sweep.base)
-        for key, value in itertools.chain(sweep.fixed.items(), point.items(),
-                                          ((k, v) for k, v in draw.items() if k != "draw")):
+        for key, value in itertools.chain(
+            sweep.fixed.items(), point.items(), ((k, v) for k, v in draw.items() if k != "draw")
+        ):
             _set_path(table, key, value)
         key = run_key(table, sweep.master, base_dir)
-        runs.append(Run(index=index, key=key, params=params, scenario=table,
-                        master=sweep.master, name=f"{sweep.name}-{key}", base_dir=base_dir))
+        runs.append(
+            Run(
+                index=index,
+                key=key,
+                params=params,
+                scenario=table,
+                master=sweep.master,
+                name=f"{sweep.name}-{key}",
+                base_dir=base_dir,
+            )
+        )
     return runs
 
 
@@ -362,7 +415,7 @@ def _set_path(table: dict, path: str, value) -> None:
     for p in parents:
         node = node.setdefault(p, {})
     if leaf == "spread" and parents == ["injectors"]:
-        node.pop("gain", None)    # a random spread replaces explicit gains
+        node.pop("gain", None)  # a random spread replaces explicit gains
     node[leaf] = value
 
 
@@ -385,12 +438,14 @@ def run_key(table: dict, master: str, base_dir: str | Path) -> str:
         params = resolved_parameters(table, base_dir)
     except InputError:
         params = {"unvalidated": table, "base_dir": str(base_dir)}
-    text = json.dumps({"scenario": params, "master": master}, sort_keys=True,
-                      separators=(",", ":"), default=str)
+    text = json.dumps(
+        {"scenario": params, "master": master}, sort_keys=True, separators=(",", ":"), default=str
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 # ----------------------------------------------------------------------------- one run
+
 
 def execute_run(task: dict) -> dict:
     """Run one sweep run on whatever process calls it (a dask worker); never raises.
@@ -408,11 +463,16 @@ def execute_run(task: dict) -> dict:
     try:
         from orchestrator import run as runner
 
-        scenario = scn.scenario_from_dict(task["scenario"], name=task["name"],
-                                          source=task["name"], base_dir=Path(task["base_dir"]))
+        scenario = scn.scenario_from_dict(
+            task["scenario"],
+            name=task["name"],
+            source=task["name"],
+            base_dir=Path(task["base_dir"]),
+        )
         with tempfile.TemporaryDirectory(prefix="powerbalance-sweep-") as tmp:
-            runner.run_scenario(scenario, Path(tmp), master=task["master"], progress=False,
-                                figures=False)
+            runner.run_scenario(
+                scenario, Path(tmp), master=task["master"], progress=False, figures=False
+            )
             summary = json.loads((Path(tmp) / "summary.json").read_text(encoding="utf-8"))
         row = sweep_results.ok_row(task, summary)
     except Exception as exc:  # a failed run is a result, not a crash of the sweep
@@ -425,6 +485,7 @@ def execute_run(task: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- the sweep
+
 
 @dataclass
 class SweepOutcome:
@@ -480,7 +541,7 @@ def _row_of(out: Path, run: Run) -> dict:
 
 
 def _write_json(path: Path, obj) -> None:
-    """Write `obj` as indented JSON to `path` atomically (orchestrator.atomic)."""
+    """Write `obj` as indented JSON to `path` atomically (orchestrator.cosim.atomic)."""
     text = json.dumps(obj, indent=2, default=str) + "\n"
     atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
 
@@ -511,19 +572,28 @@ def _without_fmu_resources_on_sys_path():
 #: cluster's widget repr; workers forked from a forkserver that has imported what a run
 #: needs (:data:`WORKER_IMPORTS`) once, instead of each worker spawning a fresh interpreter
 #: and importing it again.
-LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
-                       "distributed.admin.system-monitor.interval": "5s",
-                       "distributed.admin.tick.interval": "1s",
-                       "distributed.worker.memory.monitor-interval": "1s",
-                       "distributed.deploy.cluster-repr-interval": "10s",
-                       "distributed.worker.multiprocessing-method": "forkserver"}
+LOCAL_WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+    "distributed.worker.multiprocessing-method": "forkserver",
+}
 
 #: Modules the forkserver of local workers imports before forking them: dask's worker and
 #: everything a run imports (scipy's interpolate and linalg alone take ~0.4 s, about 0.9
 #: CPU-s in all per worker otherwise, paid in its first run).
-WORKER_IMPORTS = ("distributed", "numpy", "orchestrator.sweep", "orchestrator.run",
-                  "orchestrator.execution", "orchestrator.libcosim_master", "fmus.build",
-                  "fmus.adapter")
+WORKER_IMPORTS = (
+    "distributed",
+    "numpy",
+    "orchestrator.sweep",
+    "orchestrator.run",
+    "orchestrator.cosim.execution",
+    "orchestrator.cosim.libcosim",
+    "fmus.build",
+    "fmus.adapter",
+)
 
 
 #: Environment of the forkserver, hence of every local worker: one thread per numerical
@@ -566,18 +636,28 @@ class DaskClient:
     Context manager: the client and the cluster it started are closed on every path.
     """
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None,
-                 connect_timeout_s: float = CONNECT_TIMEOUT_S):
+    def __init__(
+        self,
+        workers: int | None = None,
+        scheduler: str | None = None,
+        connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    ):
         if scheduler is not None and workers is not None:
-            raise InputError("--workers: applies to the local cluster only; with --scheduler "
-                             "the cluster's own workers run the sweep")
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                    or workers < 1):
+            raise InputError(
+                "--workers: applies to the local cluster only; with --scheduler "
+                "the cluster's own workers run the sweep"
+            )
+        if workers is not None and (
+            isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+        ):
             raise InputError(f"--workers: must be an integer >= 1, got {workers!r}")
         if scheduler is not None and not re.fullmatch(
-                r"(tcp|tls|ws|wss|ucx)://\S+|[\w.-]+:\d+", str(scheduler)):
-            raise InputError(f"--scheduler: must be a dask scheduler address such as "
-                             f"tcp://host:8786, got {scheduler!r}")
+            r"(tcp|tls|ws|wss|ucx)://\S+|[\w.-]+:\d+", str(scheduler)
+        ):
+            raise InputError(
+                f"--scheduler: must be a dask scheduler address such as "
+                f"tcp://host:8786, got {scheduler!r}"
+            )
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
         self.connect_timeout_s = connect_timeout_s
@@ -592,8 +672,12 @@ class DaskClient:
         try:
             if self.scheduler is None:
                 with _without_fmu_resources_on_sys_path(), dask.config.set(LOCAL_WORKER_CONFIG):
-                    self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                                processes=True, dashboard_address=None)
+                    self.cluster = LocalCluster(
+                        n_workers=self.workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                    )
                 self.client = Client(self.cluster)
             else:
                 try:
@@ -603,7 +687,8 @@ class DaskClient:
                         f"--scheduler: cannot reach a dask scheduler at {self.scheduler!r} "
                         f"within {self.connect_timeout_s:g} s ({type(exc).__name__}: {exc}); "
                         "start one with `dask scheduler` and workers with `dask worker "
-                        "ADDRESS`, or omit --scheduler for a local cluster") from None
+                        "ADDRESS`, or omit --scheduler for a local cluster"
+                    ) from None
         except BaseException:
             self.__exit__(None, None, None)
             raise
@@ -622,8 +707,10 @@ def _on_dask(client, todo: list[Run]):
     threads, a core is idle: the table and figure writers are imported meanwhile."""
     from dask.distributed import as_completed
 
-    by_future = {client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}",
-                               pure=False): r for r in todo}
+    by_future = {
+        client.submit(execute_run, r.task(), key=f"run-{r.key}-{time.time_ns()}", pure=False): r
+        for r in todo
+    }
     threads = sum(client.nthreads().values())
     writers = threading.Thread(target=sweep_results.import_writers, daemon=True)
     for done, future in enumerate(as_completed(by_future), 1):
@@ -631,8 +718,10 @@ def _on_dask(client, todo: list[Run]):
         try:
             result = future.result()
         except Exception as exc:  # the worker died (KilledWorker) or was lost
-            result = {"row": sweep_results.failed_row(
-                run.task(), f"{type(exc).__name__}: {exc}"), "summary": None}
+            result = {
+                "row": sweep_results.failed_row(run.task(), f"{type(exc).__name__}: {exc}"),
+                "summary": None,
+            }
         if writers.ident is None and len(todo) - done < threads:
             writers.start()
         yield run, result
@@ -640,9 +729,14 @@ def _on_dask(client, todo: list[Run]):
         writers.join()
 
 
-def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
-              scheduler: str | None = None, progress: bool = True,
-              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> SweepOutcome:
+def run_sweep(
+    sweep: Sweep,
+    out: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+) -> SweepOutcome:
     """Run the sweep's missing and failed runs on dask (or, `workers` = 0, one after another
     in this process); write the table and figures.
 
@@ -659,17 +753,21 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     """
     from tqdm import tqdm
 
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 0):
-        raise InputError(f"--workers: must be an integer >= 0 (0: the runs one after another "
-                         f"in this process), got {workers!r}")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 0
+    ):
+        raise InputError(
+            f"--workers: must be an integer >= 0 (0: the runs one after another "
+            f"in this process), got {workers!r}"
+        )
     if workers == 0 and scheduler is not None:
-        raise InputError("--workers 0: runs one after another in this process; it does not "
-                         "go with --scheduler")
+        raise InputError(
+            "--workers 0: runs one after another in this process; it does not go with --scheduler"
+        )
     started = time.perf_counter()
     out = Path(out)
     runs = expand(sweep)
-    unique = list({r.key: r for r in reversed(runs)}.values())[::-1]   # identical runs once
+    unique = list({r.key: r for r in reversed(runs)}.values())[::-1]  # identical runs once
     todo = [r for r in unique if not is_complete(out, r.key)]
     skipped = [r.key for r in unique if is_complete(out, r.key)]
     out.mkdir(parents=True, exist_ok=True)
@@ -682,8 +780,16 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
                 client = stack.enter_context(DaskClient(workers, scheduler, connect_timeout_s))
                 cluster_s = time.perf_counter() - started
                 results = _on_dask(client, todo)
-            bar = stack.enter_context(tqdm(total=len(unique), initial=len(skipped), unit="run",
-                                           desc=sweep.name, disable=not progress, file=sys.stderr))
+            bar = stack.enter_context(
+                tqdm(
+                    total=len(unique),
+                    initial=len(skipped),
+                    unit="run",
+                    desc=sweep.name,
+                    disable=not progress,
+                    file=sys.stderr,
+                )
+            )
             failed = 0
             for run, result in results:
                 row = _store(out, result)
@@ -693,11 +799,18 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
                 bar.update(1)
     rows = [_row_of(out, r) for r in runs]
     files = sweep_results.write_results(rows, sweep.varied, out)
-    return SweepOutcome(rows=rows, executed=executed, skipped=skipped, files=files,
-                        wall_s=time.perf_counter() - started, cluster_s=cluster_s)
+    return SweepOutcome(
+        rows=rows,
+        executed=executed,
+        skipped=skipped,
+        files=files,
+        wall_s=time.perf_counter() - started,
+        cluster_s=cluster_s,
+    )
 
 
 # ----------------------------------------------------------------------------- command line
+
 
 def add_sweep_subcommand(subparsers) -> argparse.ArgumentParser:
     """Add ``sweep SWEEP [--out DIR] [--workers N] [--scheduler ADDRESS]`` to a CLI.
@@ -706,19 +819,33 @@ def add_sweep_subcommand(subparsers) -> argparse.ArgumentParser:
     sets ``func = sweep_main`` as its default.
     """
     p = subparsers.add_parser(
-        "sweep", help="run a scenario sweep on dask (local cluster or existing scheduler)",
+        "sweep",
+        help="run a scenario sweep on dask (local cluster or existing scheduler)",
         description="Run every scenario of a sweep file (grid and/or Monte Carlo) on "
-                    "dask.distributed; resumable: complete runs in DIR are skipped.")
-    p.add_argument("sweep", metavar="SWEEP",
-                   help=f"shipped sweep name ({', '.join(sweep_names())}) or path to a .toml file")
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="results folder (default: results/sweeps/NAME/)")
-    p.add_argument("--workers", metavar="N", type=int, default=None,
-                   help="worker processes of the local cluster (default: one per core); 0: "
-                        "the runs one after another in this process, without dask")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="existing dask scheduler, e.g. tcp://host:8786 (instead of a local "
-                        "cluster)")
+        "dask.distributed; resumable: complete runs in DIR are skipped.",
+    )
+    p.add_argument(
+        "sweep",
+        metavar="SWEEP",
+        help=f"shipped sweep name ({', '.join(sweep_names())}) or path to a .toml file",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", default=None, help="results folder (default: results/sweeps/NAME/)"
+    )
+    p.add_argument(
+        "--workers",
+        metavar="N",
+        type=int,
+        default=None,
+        help="worker processes of the local cluster (default: one per core); 0: "
+        "the runs one after another in this process, without dask",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="existing dask scheduler, e.g. tcp://host:8786 (instead of a local cluster)",
+    )
     p.set_defaults(func=sweep_main)
     return p
 

@@ -9,6 +9,7 @@ of each torque order magnitude below ignition frequency), ``real_time_factor`` a
 and where it ran: ``worker`` (host:pid), ``run_wall_s`` and ``run_cpu_s`` (the whole run on
 the worker, validation and FMU set-up included) [s].
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -18,19 +19,36 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.atomic import atomic_write
+from orchestrator.cosim.atomic import atomic_write
 
 LEAD = ["index", "run_key"]
-METRICS = ["status", "error", "std_reduction", "initial_std_unbalance_J",
-           "final_std_unbalance_J", "final_unbalance_rel", "iterations", "real_time_factor",
-           "simulated_time_s", "wall_time_s", "master", "worker", "run_wall_s", "run_cpu_s"]
+METRICS = [
+    "status",
+    "error",
+    "std_reduction",
+    "initial_std_unbalance_J",
+    "final_std_unbalance_J",
+    "final_unbalance_rel",
+    "iterations",
+    "real_time_factor",
+    "simulated_time_s",
+    "wall_time_s",
+    "master",
+    "worker",
+    "run_wall_s",
+    "run_cpu_s",
+]
 #: The paper's simulated reduction of the unbalance std (section 5.1), drawn for reference.
 PAPER_REDUCTION = 0.82
 
 
 def _base(task: dict) -> dict:
-    return {"index": task["index"], "run_key": task["key"], **task["params"],
-            "master": task["master"]}
+    return {
+        "index": task["index"],
+        "run_key": task["key"],
+        **task["params"],
+        "master": task["master"],
+    }
 
 
 def failed_row(task: dict, error: str) -> dict:
@@ -42,15 +60,19 @@ def ok_row(task: dict, summary: dict) -> dict:
     """The row of a completed run, from its summary.json contents."""
     iterations = summary["iterations"]
     first, last = iterations[0], iterations[-1]
-    row = {**_base(task), "status": "ok", "error": None,
-           "std_reduction": float(summary["std_reduction"]),
-           "initial_std_unbalance_J": float(first["std_unbalance_J"]),
-           "final_std_unbalance_J": float(last["std_unbalance_J"]),
-           "final_unbalance_rel": float(last["std_unbalance_J"]) / float(np.mean(last["E_J"])),
-           "iterations": len(iterations) - 1,
-           "real_time_factor": float(summary["real_time_factor"]),
-           "simulated_time_s": float(summary["simulated_time_s"]),
-           "wall_time_s": float(summary["wall_time_s"])}
+    row = {
+        **_base(task),
+        "status": "ok",
+        "error": None,
+        "std_reduction": float(summary["std_reduction"]),
+        "initial_std_unbalance_J": float(first["std_unbalance_J"]),
+        "final_std_unbalance_J": float(last["std_unbalance_J"]),
+        "final_unbalance_rel": float(last["std_unbalance_J"]) / float(np.mean(last["E_J"])),
+        "iterations": len(iterations) - 1,
+        "real_time_factor": float(summary["real_time_factor"]),
+        "simulated_time_s": float(summary["simulated_time_s"]),
+        "wall_time_s": float(summary["wall_time_s"]),
+    }
     orders = summary.get("orders") or {"order": [], "before_Nm": [], "after_Nm": []}
     for order, before, after in zip(orders["order"], orders["before_Nm"], orders["after_Nm"]):
         row[order_column(order)] = 1.0 - after / before if before > 0 else math.nan
@@ -66,8 +88,10 @@ def columns(rows: list[dict], varied: list[str]) -> list[str]:
     """Column order: index and key, varied parameters, metrics, order reductions, rest."""
     present = {k for r in rows for k in r}
     params = [k for k in varied if k in present] + (["draw"] if "draw" in present else [])
-    orders = sorted((k for k in present if k.startswith("order_") and k.endswith("_reduction")),
-                    key=lambda k: float(k[len("order_"):-len("_reduction")]))
+    orders = sorted(
+        (k for k in present if k.startswith("order_") and k.endswith("_reduction")),
+        key=lambda k: float(k[len("order_") : -len("_reduction")]),
+    )
     head = LEAD + params + METRICS + orders
     return head + sorted(present - set(head))
 
@@ -106,8 +130,10 @@ def write_results(rows: list[dict], varied: list[str], out: Path) -> list[Path]:
 
     out = Path(out)
     t = table(rows, varied)
-    files = [atomic_write(out / "results.parquet", lambda p: pyarrow.parquet.write_table(t, p)),
-             atomic_write(out / "results.csv", lambda p: pyarrow.csv.write_csv(t, p))]
+    files = [
+        atomic_write(out / "results.parquet", lambda p: pyarrow.parquet.write_table(t, p)),
+        atomic_write(out / "results.csv", lambda p: pyarrow.csv.write_csv(t, p)),
+    ]
     return files + plot_figures(rows, varied, out / "figures")
 
 
@@ -124,12 +150,17 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
     reduction = np.array([r["std_reduction"] for r in ok])
     files = []
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(reduction, bins=min(30, max(5, len(ok) // 3)), color="tab:blue", alpha=0.8,
-            edgecolor="white")
-    ax.axvline(np.median(reduction), color="k", ls="--",
-               label=f"median {np.median(reduction):.3f}")
-    ax.axvline(PAPER_REDUCTION, color="tab:red", ls=":",
-               label=f"paper, section 5.1: {PAPER_REDUCTION}")
+    ax.hist(
+        reduction,
+        bins=min(30, max(5, len(ok) // 3)),
+        color="tab:blue",
+        alpha=0.8,
+        edgecolor="white",
+    )
+    ax.axvline(np.median(reduction), color="k", ls="--", label=f"median {np.median(reduction):.3f}")
+    ax.axvline(
+        PAPER_REDUCTION, color="tab:red", ls=":", label=f"paper, section 5.1: {PAPER_REDUCTION}"
+    )
     ax.set_xlabel("std reduction of the unbalance E_n - E_bar [-]")
     ax.set_ylabel("runs [-]")
     ax.set_title(f"Achieved reduction over {len(ok)} runs ({len(rows) - len(ok)} failed)")
@@ -143,14 +174,20 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
             labels = sorted({_label(r.get(group)) for r in ok}) if group else [None]
             for lab in labels:
                 pick = [group is None or _label(r.get(group)) == lab for r in ok]
-                ax.plot(np.array(values)[pick], reduction[pick], "o", alpha=0.7,
-                        label=None if group is None else f"{group} = {lab}")
+                ax.plot(
+                    np.array(values)[pick],
+                    reduction[pick],
+                    "o",
+                    alpha=0.7,
+                    label=None if group is None else f"{group} = {lab}",
+                )
             if group is not None:
                 ax.legend(fontsize="small")
         else:
             labels = sorted({_label(v) for v in values})
-            groups = [[red for v, red in zip(values, reduction) if _label(v) == lab]
-                      for lab in labels]
+            groups = [
+                [red for v, red in zip(values, reduction) if _label(v) == lab] for lab in labels
+            ]
             ax.boxplot(groups)
             ax.set_xticks(range(1, len(labels) + 1), labels, rotation=15)
         ax.set_xlabel(_describe(key))
@@ -168,8 +205,11 @@ def _describe(key: str) -> str:
     from orchestrator.scenario import SECTIONS
 
     section, _, name = key.partition(".")
-    docs = {f.name: f.metadata.get("doc") for f in dataclasses.fields(SECTIONS[section])} \
-        if section in SECTIONS else {}
+    docs = (
+        {f.name: f.metadata.get("doc") for f in dataclasses.fields(SECTIONS[section])}
+        if section in SECTIONS
+        else {}
+    )
     return f"{key}: {docs[name]}" if docs.get(name) else key
 
 
@@ -185,21 +225,27 @@ def _group_key(rows: list[dict], varied: list[str], x: str, most: int = 6) -> st
     return None
 
 
-def report(rows: list[dict], executed: list[str], skipped: list[str], out: Path,
-           max_errors: int = 5) -> str:
+def report(
+    rows: list[dict], executed: list[str], skipped: list[str], out: Path, max_errors: int = 5
+) -> str:
     """A short text summary of a sweep for the terminal."""
     ok = [r for r in rows if r["status"] == "ok"]
     failed = [r for r in rows if r["status"] != "ok"]
-    lines = [f"{len(rows)} runs: {len(executed)} run now, {len(skipped)} already complete; "
-             f"{len(ok)} ok, {len(failed)} failed"]
+    lines = [
+        f"{len(rows)} runs: {len(executed)} run now, {len(skipped)} already complete; "
+        f"{len(ok)} ok, {len(failed)} failed"
+    ]
     if ok:
         red = np.array([r["std_reduction"] for r in ok])
-        lines.append(f"std_reduction: median {np.median(red):.3f}, min {red.min():.3f}, "
-                     f"max {red.max():.3f}")
+        lines.append(
+            f"std_reduction: median {np.median(red):.3f}, min {red.min():.3f}, max {red.max():.3f}"
+        )
     for r in failed[:max_errors]:
         lines.append(f"  failed run {r['index']} ({r['run_key']}): {r['error']}")
     if len(failed) > max_errors:
         lines.append(f"  ... and {len(failed) - max_errors} more (see results.csv)")
-    lines.append(f"results: {Path(out) / 'results.parquet'}, {Path(out) / 'results.csv'}, "
-                 f"{Path(out) / 'figures'}/")
+    lines.append(
+        f"results: {Path(out) / 'results.parquet'}, {Path(out) / 'results.csv'}, "
+        f"{Path(out) / 'figures'}/"
+    )
     return "\n".join(lines)

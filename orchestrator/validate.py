@@ -1,4 +1,5 @@
 """`powerbalance validate`: fmpy's FMU validation plus the project's plant port contract."""
+
 from __future__ import annotations
 
 import re
@@ -17,8 +18,7 @@ def contract_problems(model_description) -> list[str]:
     `fmus.ports.plant_contract(N)` (u[1..N] inputs [s], the four shaft outputs).
     """
     variables = model_description.modelVariables
-    n = sum(1 for v in variables
-            if v.causality == "input" and re.fullmatch(r"u\[\d+\]", v.name))
+    n = sum(1 for v in variables if v.causality == "input" and re.fullmatch(r"u\[\d+\]", v.name))
     if not n:
         return []
     return [f"plant contract: {p}" for p in check_ports(plant_contract(n), variables)]

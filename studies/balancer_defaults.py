@@ -11,11 +11,11 @@
 
     python studies/balancer_defaults.py [--iterations 4]
 """
+
 from __future__ import annotations
 
 import argparse
 import time
-
 
 from models.balancer import BalancerConfig
 from models.closed_loop import default_encoder, default_plant, run_closed_loop
@@ -24,8 +24,14 @@ from models.sensitivity import model_sensitivity
 
 
 def run(engine, A, encoder, settle, average, iterations):
-    cfg = BalancerConfig(law="diagonal", mu=1.0, A=A, n_iterations=iterations,
-                         settle_cycles=settle, average_cycles=average)
+    cfg = BalancerConfig(
+        law="diagonal",
+        mu=1.0,
+        A=A,
+        n_iterations=iterations,
+        settle_cycles=settle,
+        average_cycles=average,
+    )
     t0 = time.perf_counter()
     r = run_closed_loop(default_plant(engine), encoder, cfg)
     return r, time.perf_counter() - t0
@@ -40,8 +46,10 @@ def row(label, r, wall):
 
 def header(title, n):
     ks = " ".join(f"{'k=' + str(k):>5}" for k in range(n + 1))
-    print(f"\n{title}\n{'':<26} std(E_n - E_bar) / E_bar [%], estimate {ks} | ideal-sensor "
-          f"estimate, same windows | reduction, wall [s]")
+    print(
+        f"\n{title}\n{'':<26} std(E_n - E_bar) / E_bar [%], estimate {ks} | ideal-sensor "
+        f"estimate, same windows | reduction, wall [s]"
+    )
 
 
 def main(argv=None):
@@ -60,7 +68,9 @@ def main(argv=None):
     average = BalancerConfig.average_cycles
     header(f"3. timer frequency error, settle 5, average {average}", n)
     for ppm in (0.0, 13.7, 23.1, 30.0):
-        row(f"167 kHz {ppm:+g} ppm", *run(e, A, default_encoder(timer_error_ppm=ppm), 5, average, n))
+        row(
+            f"167 kHz {ppm:+g} ppm", *run(e, A, default_encoder(timer_error_ppm=ppm), 5, average, n)
+        )
 
 
 if __name__ == "__main__":

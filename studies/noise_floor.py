@@ -23,6 +23,7 @@
 
     python studies/noise_floor.py [--seeds 6] [--quick]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,42 +56,69 @@ def unbalance_error(E, E_ref, E_bar=None):
 
 def stationary_run(seed, n_cycles):
     plant = default_plant(ENGINE, seed=seed)
-    return measure_plant(plant, plant.u_nominal_s, (n_cycles + 1.3) * ENGINE.cycle_s, 2e-3,
-                         EncoderConfig(ideal=True))
+    return measure_plant(
+        plant, plant.u_nominal_s, (n_cycles + 1.3) * ENGINE.cycle_s, 2e-3, EncoderConfig(ideal=True)
+    )
 
 
 def windows(events, n_cycles, count):
     cams = events.cam_s
     period = (cams[-1] - cams[0]) / (cams.size - 1)
-    return [events.between(cams[i * n_cycles], cams[(i + 1) * n_cycles] + 0.25 * period)
-            for i in range(count)]
+    return [
+        events.between(cams[i * n_cycles], cams[(i + 1) * n_cycles] + 0.25 * period)
+        for i in range(count)
+    ]
 
 
-def work_from_speeds(speeds, J=ENGINE.flywheel_inertia_kg_m2, K=ENGINE.coupling_stiffness_Nm_rad,
-                     C=ENGINE.coupling_damping_Nms_rad):
+def work_from_speeds(
+    speeds,
+    J=ENGINE.flywheel_inertia_kg_m2,
+    K=ENGINE.coupling_stiffness_Nm_rad,
+    C=ENGINE.coupling_damping_Nms_rad,
+):
     m = torque_orders_eq2(speeds, J, K, C, CONFIG.cutoff_harmonic)
     return interval_work(m, *tdc_intervals(ENGINE))
 
 
 def term_works(events):
     s = cycle_speeds(events, CONFIG.encoder, None)
-    return np.array([work_from_speeds(s), work_from_speeds(s, K=0, C=0),
-                     work_from_speeds(s, J=0, K=0), work_from_speeds(s, J=0, C=0)])
+    return np.array(
+        [
+            work_from_speeds(s),
+            work_from_speeds(s, K=0, C=0),
+            work_from_speeds(s, J=0, K=0),
+            work_from_speeds(s, J=0, C=0),
+        ]
+    )
 
 
 def where_the_noise_is(run, quantised, n_win=2):
-    print("\n1. Error of E_n - E_bar against ideal sensors [% of E_bar], 40-cycle windows, "
-          f"RMS over {n_win} windows; terms of eq. (2)")
+    print(
+        "\n1. Error of E_n - E_bar against ideal sensors [% of E_bar], 40-cycle windows, "
+        f"RMS over {n_win} windows; terms of eq. (2)"
+    )
     print(f"{'quantised channels':<22} {'E_n':>7} {'J phi_f':>8} {'C dw':>7} {'K dphi':>7}")
     ideal, q = run.events, quantised.events
-    cases = (("both", q),
-             ("flywheel only", Events(q.flywheel_s, ideal.generator_s, q.cam_s, ideal.generator_index_s)),
-             ("generator only", Events(ideal.flywheel_s, q.generator_s, ideal.cam_s, q.generator_index_s)))
+    cases = (
+        ("both", q),
+        (
+            "flywheel only",
+            Events(q.flywheel_s, ideal.generator_s, q.cam_s, ideal.generator_index_s),
+        ),
+        (
+            "generator only",
+            Events(ideal.flywheel_s, q.generator_s, ideal.cam_s, q.generator_index_s),
+        ),
+    )
     ref = [term_works(w) for w in windows(ideal, 40, n_win)]
     for label, ev in cases:
-        err = np.array([[unbalance_error(a, b, r[0].mean()) for a, b in zip(term_works(w), r)]
-                        for w, r in zip(windows(ev, 40, n_win), ref)])
-        rms = np.sqrt(np.mean(err ** 2, axis=0))
+        err = np.array(
+            [
+                [unbalance_error(a, b, r[0].mean()) for a, b in zip(term_works(w), r)]
+                for w, r in zip(windows(ev, 40, n_win), ref)
+            ]
+        )
+        rms = np.sqrt(np.mean(err**2, axis=0))
         print(f"{label:<22} " + " ".join(f"{x:7.3%}" for x in rms))
 
 
@@ -108,30 +136,38 @@ def fitted_speeds(events, method, harmonics=24, degree=3):
     s = cycle_speeds(events, CONFIG.encoder, None)
     p = 2 * CONFIG.encoder.flywheel_ticks_per_rev
     first = np.searchsorted(events.flywheel_s, s.t_start_s)
-    t = events.flywheel_s[first: first + s.cycles * p + 1]
+    t = events.flywheel_s[first : first + s.cycles * p + 1]
     D = _tick_design(t.size, p, harmonics, degree)
-    c = (t - t[0]) / COUNT_S                                   # counts
+    c = (t - t[0]) / COUNT_S  # counts
     x = np.linalg.lstsq(D, c, rcond=None)[0]
     if method == "chebyshev":
-        r = c - D @ x                                          # truth in [r, r + 1) counts
+        r = c - D @ x  # truth in [r, r + 1) counts
         n, m = D.shape
         norm = np.linalg.norm(D, axis=1)[:, None]
-        res = linprog(np.r_[np.zeros(m), -1.0], A_ub=np.block([[D, norm], [-D, norm]]),
-                      b_ub=np.r_[r + 1.0, -r], bounds=[(None, None)] * m + [(0, None)],
-                      method="highs")
+        res = linprog(
+            np.r_[np.zeros(m), -1.0],
+            A_ub=np.block([[D, norm], [-D, norm]]),
+            b_ub=np.r_[r + 1.0, -r],
+            bounds=[(None, None)] * m + [(0, None)],
+            method="highs",
+        )
         x = x + res.x[:m]
-    a, b = x[degree + 1::2], x[degree + 2::2]
+    a, b = x[degree + 1 :: 2], x[degree + 2 :: 2]
     orders = np.zeros_like(s.time_orders_s)
-    orders[1: harmonics + 1] = (a - 1j * b) / 2 * COUNT_S
+    orders[1 : harmonics + 1] = (a - 1j * b) / 2 * COUNT_S
     return dataclasses.replace(s, time_orders_s=orders)
 
 
 def estimator_variants(run, ppms, n_win=4):
-    print(f"\n2. RMS error of E_n - E_bar [% of E_bar], {n_win} windows of 40 cycles, both channels "
-          "quantised, flywheel series from:")
-    methods = (("cycle average (estimator)", lambda w: cycle_speeds(w, CONFIG.encoder, None)),
-               ("LS fit, all ticks", lambda w: fitted_speeds(w, "lsq")),
-               ("set membership", lambda w: fitted_speeds(w, "chebyshev")))
+    print(
+        f"\n2. RMS error of E_n - E_bar [% of E_bar], {n_win} windows of 40 cycles, both channels "
+        "quantised, flywheel series from:"
+    )
+    methods = (
+        ("cycle average (estimator)", lambda w: cycle_speeds(w, CONFIG.encoder, None)),
+        ("LS fit, all ticks", lambda w: fitted_speeds(w, "lsq")),
+        ("set membership", lambda w: fitted_speeds(w, "chebyshev")),
+    )
     print(f"{'timer error':>12} " + " ".join(f"{label:>26}" for label, _ in methods))
     ref = [estimate_work(w, ENGINE).E_J for w in windows(run.events, 40, n_win)]
     for ppm in ppms:
@@ -145,44 +181,67 @@ def estimator_variants(run, ppms, n_win=4):
 
 def noise_vs_timer(run, ppms, lengths):
     counts = ENGINE.cycle_s * default_encoder().timer_hz
-    print(f"\n3. RMS error of E_n - E_bar [% of E_bar] against the ideal-sensor estimate, windows "
-          f"of C cycles from {run.events.cam_s.size - 1} cycles; alpha = frac(counts per cycle)")
+    print(
+        f"\n3. RMS error of E_n - E_bar [% of E_bar] against the ideal-sensor estimate, windows "
+        f"of C cycles from {run.events.cam_s.size - 1} cycles; alpha = frac(counts per cycle)"
+    )
     print(f"{'timer error':>12} {'alpha':>6} " + " ".join(f"{'C=' + str(c):>7}" for c in lengths))
     n_run = run.events.cam_s.size - 1
-    ref = {c: [estimate_work(w, ENGINE).E_J for w in windows(run.events, c, n_run // c)] for c in lengths}
+    ref = {
+        c: [estimate_work(w, ENGINE).E_J for w in windows(run.events, c, n_run // c)]
+        for c in lengths
+    }
     for ppm in ppms:
         q = run.with_encoder(EncoderConfig(timer_error_ppm=ppm)).events
         row = []
         for c in lengths:
-            err = [unbalance_error(estimate_work(w, ENGINE).E_J, r) for w, r in zip(windows(q, c, n_run // c), ref[c])]
+            err = [
+                unbalance_error(estimate_work(w, ENGINE).E_J, r)
+                for w, r in zip(windows(q, c, n_run // c), ref[c])
+            ]
             row.append(np.sqrt(np.mean(np.square(err))))
         alpha = (counts * (1 + 1e-6 * ppm)) % 1.0
         print(f"{ppm:>8g} ppm {alpha:6.3f} " + " ".join(f"{x:7.3%}" for x in row), flush=True)
 
 
 def closed_loop_seeds(seeds, lengths):
-    print(f"\n4. Closed loop, default case (w7l32, 50 % load, 30 ppm, settle 3), reduction of "
-          f"std(E_n - E_bar) after 4 iterations; A identified on each plant (ideal sensors)")
-    print(f"{'injector seed':>13} {'sensor seed':>11} {'phase':>6} {'std(0)':>7} "
-          + " ".join(f"{law[:4] + ' C=' + str(c):>11}" for c in lengths for law in ("diagonal", "full")))
+    print(
+        "\n4. Closed loop, default case (w7l32, 50 % load, 30 ppm, settle 3), reduction of "
+        "std(E_n - E_bar) after 4 iterations; A identified on each plant (ideal sensors)"
+    )
+    print(
+        f"{'injector seed':>13} {'sensor seed':>11} {'phase':>6} {'std(0)':>7} "
+        + " ".join(
+            f"{law[:4] + ' C=' + str(c):>11}" for c in lengths for law in ("diagonal", "full")
+        )
+    )
     table = []
     for i, seed in enumerate(seeds):
         sensor_seed = i
         phase = float(np.random.default_rng(sensor_seed).uniform())
         enc = default_encoder(timer_phase=phase)
-        A = identify_on_plant(default_plant(ENGINE, seed=seed), default_encoder(ideal=True), rel_step=0.05,
-                              settle_cycles=20, average_cycles=2).A_J_per_s
+        A = identify_on_plant(
+            default_plant(ENGINE, seed=seed),
+            default_encoder(ideal=True),
+            rel_step=0.05,
+            settle_cycles=20,
+            average_cycles=2,
+        ).A_J_per_s
         row, std0 = [], np.nan
         for c in lengths:
             for law in ("diagonal", "full"):
-                cfg = BalancerConfig(law=law, A=A, average_cycles=c, u_min_s=ENGINE.u_min_s,
-                                     u_max_s=ENGINE.u_max_s)
+                cfg = BalancerConfig(
+                    law=law, A=A, average_cycles=c, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s
+                )
                 r = run_closed_loop(default_plant(ENGINE, seed=seed), enc, cfg, reference=False)
                 std0 = r.std_J[0] / r.E_J[0].mean()
                 row.append(1 - r.reduction[-1])
         table.append(row)
-        print(f"{seed:>13} {sensor_seed:>11} {phase:6.3f} {std0:7.2%} " + " ".join(f"{x:11.1%}" for x in row),
-              flush=True)
+        print(
+            f"{seed:>13} {sensor_seed:>11} {phase:6.3f} {std0:7.2%} "
+            + " ".join(f"{x:11.1%}" for x in row),
+            flush=True,
+        )
     t = np.array(table)
     for name, f in (("min", np.min), ("median", np.median), ("max", np.max)):
         print(f"{name:>40} " + " ".join(f"{x:11.1%}" for x in f(t, axis=0)))
@@ -190,18 +249,29 @@ def closed_loop_seeds(seeds, lengths):
 
 def closed_loop_timers(ppms, seed=7):
     average = BalancerConfig.average_cycles
-    print(f"\n5. Closed loop, injector seed {seed}, other timer errors, {average}-cycle windows: "
-          "reduction after 4 iterations")
+    print(
+        f"\n5. Closed loop, injector seed {seed}, other timer errors, {average}-cycle windows: "
+        "reduction after 4 iterations"
+    )
     print(f"{'timer error':>12} {'alpha':>6} {'diagonal':>9} {'full':>9}")
-    A = identify_on_plant(default_plant(ENGINE, seed=seed), default_encoder(ideal=True), rel_step=0.05,
-                          settle_cycles=20, average_cycles=2).A_J_per_s
+    A = identify_on_plant(
+        default_plant(ENGINE, seed=seed),
+        default_encoder(ideal=True),
+        rel_step=0.05,
+        settle_cycles=20,
+        average_cycles=2,
+    ).A_J_per_s
     counts = ENGINE.cycle_s * default_encoder().timer_hz
     for ppm in ppms:
         row = []
         for law in ("diagonal", "full"):
             cfg = BalancerConfig(law=law, A=A, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s)
-            r = run_closed_loop(default_plant(ENGINE, seed=seed), default_encoder(timer_error_ppm=ppm),
-                                cfg, reference=False)
+            r = run_closed_loop(
+                default_plant(ENGINE, seed=seed),
+                default_encoder(timer_error_ppm=ppm),
+                cfg,
+                reference=False,
+            )
             row.append(1 - r.reduction[-1])
         alpha = (counts * (1 + 1e-6 * ppm)) % 1.0
         print(f"{ppm:>8g} ppm {alpha:6.3f} " + " ".join(f"{x:9.1%}" for x in row), flush=True)
@@ -210,15 +280,20 @@ def closed_loop_timers(ppms, seed=7):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=6, help="closed-loop seed pairs")
-    ap.add_argument("--quick", action="store_true", help="parts 1 to 3 on shorter runs, 3 seed pairs")
+    ap.add_argument(
+        "--quick", action="store_true", help="parts 1 to 3 on shorter runs, 3 seed pairs"
+    )
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     default_c = BalancerConfig.average_cycles
     run = stationary_run(7, 120 if a.quick else 240)
     where_the_noise_is(run, run.with_encoder(default_encoder()))
     estimator_variants(run, (30, 28, 23.1, 50), 2 if a.quick else 4)
-    noise_vs_timer(run, (0, 7.5, 12.5, 23.1, 25, 28, 30, 32, 37.5, 50),
-                   (40, 120) if a.quick else (40, 80, 120, 240))
+    noise_vs_timer(
+        run,
+        (0, 7.5, 12.5, 23.1, 25, 28, 30, 32, 37.5, 50),
+        (40, 120) if a.quick else (40, 80, 120, 240),
+    )
     closed_loop_seeds((7, 1, 2, 3, 4, 5, 8, 9)[: 3 if a.quick else a.seeds], (40, default_c))
     closed_loop_timers((23.1,) if a.quick else (23.1, 26, 28, 32, 34, 25, 12.5))
     print(f"\n({time.perf_counter() - t0:.0f} s)")

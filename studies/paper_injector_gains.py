@@ -11,6 +11,7 @@ checks the result by measuring the estimate with those gains.
 
     python studies/paper_injector_gains.py
 """
+
 import tempfile
 from pathlib import Path
 
@@ -27,24 +28,27 @@ TARGET = np.array([0.05, -0.035, 0.05, -0.035, -0.035, 0.04, -0.035])
 
 def measure(gains) -> np.ndarray:
     """E(0) of the paper case with these injector gains [J]."""
-    sc = scenario_from_dict({"injectors": {"gain": [float(g) for g in gains]},
-                             "controller": {"iterations": 0}})
+    sc = scenario_from_dict(
+        {"injectors": {"gain": [float(g) for g in gains]}, "controller": {"iterations": 0}}
+    )
     case = build_case(sc, Path(tempfile.mkdtemp()))
     plant = Plant(case.engine, sc.engine.load, injector_gain=case.gains)
-    return run_closed_loop(plant, case.encoder, case.balancer, h_s=sc.cosim.step_s,
-                           u0_s=case.u0_s).E_J[0]
+    return run_closed_loop(
+        plant, case.encoder, case.balancer, h_s=sc.cosim.step_s, u0_s=case.u0_s
+    ).E_J[0]
 
 
 def main():
     from models.sensitivity import model_sensitivity
+
     sc = scenario_from_dict({})
     case = build_case(sc, Path(tempfile.mkdtemp()))
     e = case.engine
     A = model_sensitivity(e, sc.engine.load, case.balancer.estimator).A_J_per_s
-    A_g = A * (case.u0_s - e.injector_dead_time_s)            # dE/dg [J]
+    A_g = A * (case.u0_s - e.injector_dead_time_s)  # dE/dg [J]
     g = np.ones(e.n_cyl)
     best = (np.inf, g)
-    for it in range(4):                                       # Newton on the measured E
+    for it in range(4):  # Newton on the measured E
         E = measure(g)
         dev = E / E.mean() - 1.0
         miss = np.max(np.abs(dev - TARGET))
@@ -53,8 +57,10 @@ def main():
         # zero-mean correction with A_g dg = E_bar (TARGET - dev)
         M = np.vstack([A_g, np.ones(e.n_cyl)])
         g = g + np.linalg.lstsq(M, np.append(E.mean() * (TARGET - dev), 0.0), rcond=None)[0]
-    print("gain = [" + ", ".join(f"{x:.4f}" for x in best[1]) + "]"
-          f"  (largest miss {100 * best[0]:.2f} % of E_bar)")
+    print(
+        "gain = [" + ", ".join(f"{x:.4f}" for x in best[1]) + "]"
+        f"  (largest miss {100 * best[0]:.2f} % of E_bar)"
+    )
 
 
 if __name__ == "__main__":

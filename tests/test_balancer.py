@@ -10,7 +10,7 @@ from models.balancing import unbalance_std
 from models.errors import ModelError
 
 N = 7
-T_CYCLE = 0.16            # 750 rpm four-stroke [s]
+T_CYCLE = 0.16  # 750 rpm four-stroke [s]
 H = 2e-3
 
 
@@ -28,7 +28,7 @@ class SyntheticPlant:
 
     def __init__(self, A, E0, u0):
         self.A, self.E0, self.u0 = A, E0, np.asarray(u0, float)
-        self.changes = [(0.0, self.u0.copy())]         # (time of change, u)
+        self.changes = [(0.0, self.u0.copy())]  # (time of change, u)
         self.windows = []
 
     def events(self, t0, t1):
@@ -36,6 +36,7 @@ class SyntheticPlant:
             j0 = np.floor((t0 - phase) / period) + 1
             j1 = np.floor((t1 - phase) / period)
             return phase + period * np.arange(j0, j1 + 1)
+
         return SimpleNamespace(
             flywheel_s=between(T_CYCLE / 80, 0.0),
             generator_s=between(T_CYCLE / 240, 0.0),
@@ -52,10 +53,18 @@ class SyntheticPlant:
         last_change = max(tc for tc, _ in self.changes if tc <= start)
         in_force = [u for tc, u in self.changes if tc <= start][-1]
         assert all(tc <= start for tc, _ in self.changes), "u changed during a window"
-        self.windows.append(dict(start=start, end=end, last_change=last_change,
-                                 cycles=len(ev.cam_s), fw=len(ev.flywheel_s)))
-        return SimpleNamespace(E_J=self.E0 + self.A @ (in_force - self.u0),
-                               torque_orders=np.zeros(8, complex))
+        self.windows.append(
+            dict(
+                start=start,
+                end=end,
+                last_change=last_change,
+                cycles=len(ev.cam_s),
+                fw=len(ev.flywheel_s),
+            )
+        )
+        return SimpleNamespace(
+            E_J=self.E0 + self.A @ (in_force - self.u0), torque_orders=np.zeros(8, complex)
+        )
 
 
 def run(cfg, plant, t_end=30.0, stop_when_done=True):
@@ -81,20 +90,23 @@ def initial_E(seed=0):
 def test_state_sequence_settle_and_window_lengths(settle, avg):
     A = overlap_A()
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
-    cfg = BalancerConfig(law="full", mu=1.0, A=A, n_iterations=3, settle_cycles=settle,
-                         average_cycles=avg)
+    cfg = BalancerConfig(
+        law="full", mu=1.0, A=A, n_iterations=3, settle_cycles=settle, average_cycles=avg
+    )
     bal, states = run(cfg, plant)
     assert bal.state == "done" and bal.iteration == 3
     # compressed sequence of states
     seq = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
     assert seq == ["settling", "measuring", "updating"] * 3 + ["settling", "measuring", "done"]
-    assert states.count("updating") == 3                   # one step each
+    assert states.count("updating") == 3  # one step each
     assert len(plant.windows) == 4
     for w in plant.windows:
         # window spans avg whole cycles (avg + 1 cam events) and reaches past the closing
         # cam event to the TDC tick after it, by at most the close margin
         assert w["cycles"] == avg + 1
-        assert avg * T_CYCLE + T_CYCLE / 160 - 1e-9 <= w["end"] - w["start"] <= (avg + 0.25) * T_CYCLE
+        assert (
+            avg * T_CYCLE + T_CYCLE / 160 - 1e-9 <= w["end"] - w["start"] <= (avg + 0.25) * T_CYCLE
+        )
         # settle whole cycles between the change of u and the window
         assert w["start"] - w["last_change"] >= settle * T_CYCLE - 1e-9
         if w["last_change"] > 0:
@@ -102,12 +114,18 @@ def test_state_sequence_settle_and_window_lengths(settle, avg):
 
 
 def test_full_law_closed_loop_follows_one_minus_mu():
-    A = overlap_A() * (1 + 0.05 * np.random.default_rng(2).standard_normal((N, N))) * (overlap_A() != 0)
+    A = (
+        overlap_A()
+        * (1 + 0.05 * np.random.default_rng(2).standard_normal((N, N)))
+        * (overlap_A() != 0)
+    )
     E0 = initial_E(1)
     mu = 0.7
     plant = SyntheticPlant(A, E0, np.full(N, 1e-3))
-    bal, _ = run(BalancerConfig(law="full", mu=mu, A=A, n_iterations=4, settle_cycles=1,
-                                average_cycles=2), plant)
+    bal, _ = run(
+        BalancerConfig(law="full", mu=mu, A=A, n_iterations=4, settle_cycles=1, average_cycles=2),
+        plant,
+    )
     s = np.array([unbalance_std(E) for E in bal.E_history_J])
     np.testing.assert_allclose(s, s[0] * (1 - mu) ** np.arange(5), rtol=1e-9)
     np.testing.assert_allclose(bal.E_history_J.sum(axis=1), E0.sum(), rtol=1e-12)
@@ -118,8 +136,12 @@ def test_full_law_closed_loop_follows_one_minus_mu():
 def test_diagonal_law_reduces_unbalance():
     A = overlap_A()
     plant = SyntheticPlant(A, initial_E(3), np.full(N, 1e-3))
-    bal, _ = run(BalancerConfig(law="diagonal", mu=1.0, A=A, n_iterations=4, settle_cycles=1,
-                                average_cycles=1), plant)
+    bal, _ = run(
+        BalancerConfig(
+            law="diagonal", mu=1.0, A=A, n_iterations=4, settle_cycles=1, average_cycles=1
+        ),
+        plant,
+    )
     s = [unbalance_std(E) for E in bal.E_history_J]
     assert s[4] < 0.05 * s[0]
 
@@ -127,8 +149,12 @@ def test_diagonal_law_reduces_unbalance():
 def test_done_holds_u_and_state():
     A = overlap_A()
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
-    bal, _ = run(BalancerConfig(law="full", A=A, n_iterations=1, settle_cycles=0,
-                                average_cycles=1), plant, t_end=3.0, stop_when_done=False)
+    bal, _ = run(
+        BalancerConfig(law="full", A=A, n_iterations=1, settle_cycles=0, average_cycles=1),
+        plant,
+        t_end=3.0,
+        stop_when_done=False,
+    )
     assert bal.state == "done"
     u_end = bal.u.copy()
     for i in range(200):
@@ -141,12 +167,11 @@ def test_done_holds_u_and_state():
 
 def test_get_set_state_reproduces_the_run():
     A = overlap_A()
-    cfg = BalancerConfig(law="full", mu=0.8, A=A, n_iterations=2, settle_cycles=1,
-                         average_cycles=2)
+    cfg = BalancerConfig(law="full", mu=0.8, A=A, n_iterations=2, settle_cycles=1, average_cycles=2)
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     bal = Balancer(SimpleNamespace(n_cyl=N), cfg, plant.u0, estimate=plant.estimate)
     t = 0.0
-    for _ in range(300):                                   # part way into a window
+    for _ in range(300):  # part way into a window
         bal.update(t + H, plant.events(t, t + H))
         t += H
     snap, t_snap = bal.get_state(), t
@@ -156,8 +181,9 @@ def test_get_set_state_reproduces_the_run():
         t += H
     bal.set_state(snap)
     t = t_snap
-    out_b = [bal.update(t + H * (i + 1), plant.events(t + H * i, t + H * (i + 1)))
-             for i in range(800)]
+    out_b = [
+        bal.update(t + H * (i + 1), plant.events(t + H * i, t + H * (i + 1))) for i in range(800)
+    ]
     np.testing.assert_array_equal(np.array(out_a), np.array(out_b))
     # the snapshot is a copy, not a view of the live arrays
     assert snap["u"] is not bal.u
@@ -168,9 +194,16 @@ def test_limits_bind_and_are_reported():
     E0 = initial_E(4)
     u0 = np.full(N, 1e-3)
     plant = SyntheticPlant(A, E0, u0)
-    worst = int(np.argmin(E0))                     # the weakest cylinder wants the most fuel
-    cfg = BalancerConfig(law="full", A=A, n_iterations=2, settle_cycles=0, average_cycles=1,
-                         u_min_s=0.9e-3, u_max_s=1.0e-3 + 5e-6)
+    worst = int(np.argmin(E0))  # the weakest cylinder wants the most fuel
+    cfg = BalancerConfig(
+        law="full",
+        A=A,
+        n_iterations=2,
+        settle_cycles=0,
+        average_cycles=1,
+        u_min_s=0.9e-3,
+        u_max_s=1.0e-3 + 5e-6,
+    )
     bal, _ = run(cfg, plant)
     assert bal.bound_history[1, worst]
     assert np.all(bal.u <= 1.0e-3 + 5e-6 + 1e-15)
@@ -193,11 +226,19 @@ def test_config_errors():
     with pytest.raises(ModelError, match="S_orders"):
         BalancerConfig(law="orders", A=np.eye(N))
     with pytest.raises(ModelError, match="u0"):
-        Balancer(SimpleNamespace(n_cyl=N), BalancerConfig(a_J_per_s=5e7), np.ones(3),
-                 estimate=lambda *a: None)
+        Balancer(
+            SimpleNamespace(n_cyl=N),
+            BalancerConfig(a_J_per_s=5e7),
+            np.ones(3),
+            estimate=lambda *a: None,
+        )
     with pytest.raises(ModelError, match="injection range"):
-        Balancer(SimpleNamespace(n_cyl=N), BalancerConfig(a_J_per_s=5e7, u_max_s=1e-3),
-                 np.full(N, 2e-3), estimate=lambda *a: None)
+        Balancer(
+            SimpleNamespace(n_cyl=N),
+            BalancerConfig(a_J_per_s=5e7, u_max_s=1e-3),
+            np.full(N, 2e-3),
+            estimate=lambda *a: None,
+        )
 
 
 def test_orders_law_drives_orders_down_decoupled():
@@ -218,8 +259,16 @@ def test_orders_law_drives_orders_down_decoupled():
 
     plant = OrderPlant(A, initial_E(6), u0)
     orders = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
-    cfg = BalancerConfig(law="orders", mu=1.0, A=A, S_orders=S[1:7], orders=orders,
-                         n_iterations=2, settle_cycles=1, average_cycles=1)
+    cfg = BalancerConfig(
+        law="orders",
+        mu=1.0,
+        A=A,
+        S_orders=S[1:7],
+        orders=orders,
+        n_iterations=2,
+        settle_cycles=1,
+        average_cycles=1,
+    )
     bal, _ = run(cfg, plant)
     M_end = M0 + S @ (bal.u - u0)
     # least squares on the decoupled subspace: the orders fall, the total work stays

@@ -2,11 +2,23 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from models.balancing import (
-    DECOUPLING_TOLERANCE, P_bal, P_ub, check_mu, diagonal_convergence_factor, diagonal_mu_limit, gain_diagonal,
-    gain_full, limit_step, order_step, total_work_change, unbalance_std, update_step,
+    DECOUPLING_TOLERANCE,
+    P_bal,
+    P_ub,
+    check_mu,
+    diagonal_convergence_factor,
+    diagonal_mu_limit,
+    gain_diagonal,
+    gain_full,
+    limit_step,
+    order_step,
+    total_work_change,
+    unbalance_std,
+    update_step,
 )
 from models.errors import ModelError
 
@@ -55,7 +67,7 @@ def test_full_law_gives_exactly_one_minus_mu_power_k(mu, seed):
     for k in range(1, 6):
         du = update_step(E, K)
         u += du
-        E_next = E + A @ du                          # eq. (15)
+        E_next = E + A @ du  # eq. (15)
         # decoupling: total work unchanged
         assert abs(E_next.sum() - E.sum()) < 1e-9 * E.sum()
         E = E_next
@@ -81,7 +93,7 @@ def test_diagonal_law_converges_for_diagonally_dominant_A_with_overlap():
     # four steps contract at least as fast as the spectral radius predicts (with margin for
     # non-normality)
     assert unbalance_std(E) < 0.5 * s0
-    assert unbalance_std(E) < 3 * rho ** 4 * s0
+    assert unbalance_std(E) < 3 * rho**4 * s0
 
 
 def test_diagonal_law_on_circulant_A_is_exactly_decoupled():
@@ -114,7 +126,7 @@ def test_limits_hold_range_and_keep_decoupling():
     g = A.sum(axis=0)
     u0 = np.full(n, 1.0e-3)
     du = np.array([3e-4, -1e-4, -1e-4, 0.5e-4, -0.5e-4, -1e-4, -1e-4])
-    du -= g * (g @ du) / (g @ g)                     # make it decoupled
+    du -= g * (g @ du) / (g @ g)  # make it decoupled
     res = limit_step(u0, du, 0.8e-3, 1.1e-3, g)
     new = u0 + res.du
     assert res.binds and res.bound[0]
@@ -135,7 +147,7 @@ def test_limits_scale_back_when_correction_cannot_fit():
     g = np.ones(3)
     u0 = np.array([1.0, 1.0, 1.0])
     du = np.array([0.5, -0.25, -0.25])
-    res = limit_step(u0, du, 0.9, 1.2, g)            # everyone near their limits
+    res = limit_step(u0, du, 0.9, 1.2, g)  # everyone near their limits
     new = u0 + res.du
     assert res.binds
     assert np.all(new <= 1.2 + 1e-12) and np.all(new >= 0.9 - 1e-12)
@@ -156,7 +168,7 @@ def test_order_step_cancels_orders_on_linear_model_with_decoupling():
     g = 58e3 + 1e3 * rng.standard_normal(n)
     du_true = rng.standard_normal(n)
     du_true -= g * (g @ du_true) / (g @ g)
-    M0 = -S @ du_true                                # orders reachable by a decoupled change
+    M0 = -S @ du_true  # orders reachable by a decoupled change
     du = order_step(M0, S, g, 1.0)
     assert abs(g @ du) < 1e-9 * np.abs(g) @ np.abs(du)
     np.testing.assert_allclose(M0 + S @ du, 0, atol=1e-9)
@@ -164,7 +176,7 @@ def test_order_step_cancels_orders_on_linear_model_with_decoupling():
     M = M0.copy()
     for _ in range(3):
         M = M + S @ order_step(M, S, g, 0.6)
-    np.testing.assert_allclose(np.abs(M), 0.4 ** 3 * np.abs(M0), rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(np.abs(M), 0.4**3 * np.abs(M0), rtol=1e-8, atol=1e-12)
 
 
 def test_diagonal_mu_limit_matches_spectral_radius():

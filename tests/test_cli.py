@@ -1,4 +1,5 @@
 """The `powerbalance` command line: exit codes, messages, and a short run end to end."""
+
 import json
 import subprocess
 import sys
@@ -27,15 +28,25 @@ def run_cli(args, capsys):
     return code, out, err
 
 
-@pytest.mark.parametrize("command", [[], ["run"], ["scenarios"], ["build"], ["validate"],
-                                     ["compare"]])
+@pytest.mark.parametrize(
+    "command", [[], ["run"], ["scenarios"], ["build"], ["validate"], ["compare"]]
+)
 def test_help_everywhere(command, capsys):
     code, out, _ = run_cli(command + ["--help"], capsys)
     assert code == 0 and "usage: powerbalance" in out
 
 
-@pytest.mark.parametrize("args", [[], ["frobnicate"], ["run", "--master", "simulink"],
-                                  ["run", "--bogus"], ["validate"], ["compare"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        [],
+        ["frobnicate"],
+        ["run", "--master", "simulink"],
+        ["run", "--bogus"],
+        ["validate"],
+        ["compare"],
+    ],
+)
 def test_usage_errors_exit_2(args, capsys):
     code, _, err = run_cli(args, capsys)
     assert code == 2 and "usage:" in err
@@ -45,8 +56,14 @@ def test_scenarios_lists_one_line_each(capsys):
     code, out, _ = run_cli(["scenarios"], capsys)
     names = [line.split()[0] for line in out.splitlines()]
     assert code == 0
-    assert {"paper", "paper-full-A", "frequency-domain", "rigid-shaft", "ideal-sensors",
-            "w6l32"} <= set(names)
+    assert {
+        "paper",
+        "paper-full-A",
+        "frequency-domain",
+        "rigid-shaft",
+        "ideal-sensors",
+        "w6l32",
+    } <= set(names)
     code, out, _ = run_cli(["scenarios", "--show", "paper"], capsys)
     assert code == 0 and 'method = "diagonal"' in out
 
@@ -54,8 +71,12 @@ def test_scenarios_lists_one_line_each(capsys):
 def test_bad_scenario_is_exit_2_with_every_problem_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nmu = 2.5\nmethd = 'full-A'\n")
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(bad)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert "controller.mu: must be in (0, 2), got 2.5" in proc.stderr
     assert "controller.methd: unknown key; did you mean 'method'?" in proc.stderr
@@ -79,7 +100,10 @@ def test_build_then_validate_the_fmus(tmp_path, capsys):
     code, out, _ = run_cli(["build", "--out", tmp_path], capsys)
     fmus = sorted(tmp_path.glob("*.fmu"))
     assert code == 0 and [p.name for p in fmus] == [
-        "PowerBalanceBalancer.fmu", "PowerBalanceEncoders.fmu", "PowerBalancePlant.fmu"]
+        "PowerBalanceBalancer.fmu",
+        "PowerBalanceEncoders.fmu",
+        "PowerBalancePlant.fmu",
+    ]
     code, out, _ = run_cli(["validate", *fmus], capsys)
     assert code == 0 and out.count(": ok") == 3
 
@@ -108,7 +132,7 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
     # one update with mu = 1 must reduce the unbalance
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
     T0, T1 = (np.array(it["E_true_J"]) for it in s["iterations"])
-    assert np.std(T1) < np.std(T0)          # the true unbalance falls too
+    assert np.std(T1) < np.std(T0)  # the true unbalance falls too
     u0, u1 = (np.array(it["u"]) for it in s["iterations"])
     assert not np.allclose(u0, u1)
     assert s["simulated_time_s"] > 0 and s["real_time_factor"] > 0
@@ -129,8 +153,18 @@ def test_every_master_gives_the_fmpy_result(master, short_run, tmp_path):
     _, fmu_out = short_run
     scenario = tmp_path / "short.toml"
     scenario.write_text(SHORT)
-    code = main(["run", str(scenario), "--out", str(tmp_path / master), "--master", master,
-                 "--quiet", "--no-figures"])
+    code = main(
+        [
+            "run",
+            str(scenario),
+            "--out",
+            str(tmp_path / master),
+            "--master",
+            master,
+            "--quiet",
+            "--no-figures",
+        ]
+    )
     assert code == 0
     other = json.loads((tmp_path / master / "summary.json").read_text())
     fmu = json.loads((fmu_out / "summary.json").read_text())
@@ -148,6 +182,7 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     from models.cylinder import cylinder_tables, injection_for_fuel_s
     from models.engine_data import load_engine
     from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
+
     if compiler() is None:
         pytest.skip("no system C compiler (cc/gcc)")
     engine = load_engine("w7l32")
@@ -160,12 +195,14 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     code = main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
     assert code == 0, capsys.readouterr().err
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert [it["E_true_J"] for it in s["iterations"]] == [None, None]   # not a contract port
+    assert [it["E_true_J"] for it in s["iterations"]] == [None, None]  # not a contract port
     assert s["orders"] is None
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
 
-    scenario.write_text(SHORT + f'[plant_fmu]\npath = "{fmu.name}"\n'
-                        f'ports = {{ {ports.replace("FW_Speed", "FW_Sped")} }}\n')
+    scenario.write_text(
+        SHORT + f'[plant_fmu]\npath = "{fmu.name}"\n'
+        f"ports = {{ {ports.replace('FW_Speed', 'FW_Sped')} }}\n"
+    )
     code, _, err = run_cli(["run", scenario, "--out", tmp_path / "bad"], capsys)
     assert code == 2 and "flywheel_speed (mapped to FW_Sped): missing" in err
 
@@ -179,6 +216,6 @@ def test_the_paper_run_reduces_the_unbalance_by_at_least_82_percent(tmp_path):
     assert s["std_reduction"] >= 0.82
     E0 = np.array(s["iterations"][0]["E_J"])
     dev = np.abs(E0 / E0.mean() - 1)
-    assert np.all((dev > 0.03) & (dev < 0.06))          # section 5.1: 3 to 6 % of E_bar
+    assert np.all((dev > 0.03) & (dev < 0.06))  # section 5.1: 3 to 6 % of E_bar
     T = [np.array(it["E_true_J"]) for it in s["iterations"]]
-    assert abs(T[-1].sum() / T[0].sum() - 1) < 0.01     # decoupling: E_tot kept
+    assert abs(T[-1].sum() / T[0].sum() - 1) < 0.01  # decoupling: E_tot kept

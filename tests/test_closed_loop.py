@@ -7,7 +7,10 @@ import pytest
 
 from models.balancer import BalancerConfig
 from models.closed_loop import (
-    default_encoder, default_plant, injector_errors, run_closed_loop,
+    default_encoder,
+    default_plant,
+    injector_errors,
+    run_closed_loop,
 )
 from models.engine_data import load_engine
 from models.errors import ModelError
@@ -28,8 +31,9 @@ def sens(engine):
 
 @pytest.fixture(scope="module")
 def default_run(engine, sens):
-    cfg = BalancerConfig(law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=2,
-                         settle_cycles=3, average_cycles=30)
+    cfg = BalancerConfig(
+        law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=2, settle_cycles=3, average_cycles=30
+    )
     return run_closed_loop(default_plant(engine), default_encoder(), cfg)
 
 
@@ -44,8 +48,8 @@ def test_injector_errors_fixed_seed_zero_mean():
 def test_default_case_initial_unbalance_and_reduction(default_run):
     r = default_run
     E_bar = r.E_J.mean(axis=1)
-    assert 0.03 <= r.std_J[0] / E_bar[0] <= 0.06          # section 5.1 initial unbalance
-    assert r.reduction[-1] < 0.3                           # two iterations, short windows
+    assert 0.03 <= r.std_J[0] / E_bar[0] <= 0.06  # section 5.1 initial unbalance
+    assert r.reduction[-1] < 0.3  # two iterations, short windows
     # decoupling: the total work moves by less than 0.5 % of E_tot
     assert np.all(np.abs(r.total_J / r.total_J[0] - 1) < 0.005)
     assert np.all(np.abs(r.total_true_J / r.total_true_J[0] - 1) < 0.005)
@@ -73,11 +77,11 @@ def test_full_law_on_linear_plant_follows_one_minus_mu(engine):
     A is identified by perturbation on that plant (forward differences)."""
     lin = dataclasses.replace(engine, oscillating_mass_kg=1e-6)
     plant = default_plant(lin)
-    A = identify_on_plant(plant, default_encoder(ideal=True), settle_cycles=6,
-                          average_cycles=1).A_J_per_s
+    A = identify_on_plant(
+        plant, default_encoder(ideal=True), settle_cycles=6, average_cycles=1
+    ).A_J_per_s
     mu = 0.5
-    cfg = BalancerConfig(law="full", mu=mu, A=A, n_iterations=3, settle_cycles=6,
-                         average_cycles=1)
+    cfg = BalancerConfig(law="full", mu=mu, A=A, n_iterations=3, settle_cycles=6, average_cycles=1)
     r = run_closed_loop(plant, default_encoder(ideal=True), cfg, reference=False)
     k = np.arange(4)
     np.testing.assert_allclose(r.reduction, (1 - mu) ** k, rtol=0.02)
@@ -87,8 +91,7 @@ def test_rigid_shaft_identical_cylinders_orders_vanish(engine):
     """Section 4: rigid crankshaft, identical cylinders: balanced work -> low orders vanish."""
     rigid = engine.with_rigid_crankshaft(100.0)
     A = model_sensitivity(rigid, 0.5).A_J_per_s
-    cfg = BalancerConfig(law="full", mu=1.0, A=A, n_iterations=2, settle_cycles=5,
-                         average_cycles=1)
+    cfg = BalancerConfig(law="full", mu=1.0, A=A, n_iterations=2, settle_cycles=5, average_cycles=1)
     r = run_closed_loop(default_plant(rigid), default_encoder(ideal=True), cfg, reference=False)
     amp = r.order_amplitude_Nm
     assert r.reduction[-1] < 0.05
@@ -100,8 +103,16 @@ def test_rigid_shaft_identical_cylinders_orders_vanish(engine):
 def test_frequency_domain_law_drives_chosen_orders_down(engine, sens):
     orders = (0.5, 1.0, 1.5)
     k = [1, 2, 3]
-    cfg = BalancerConfig(law="orders", mu=1.0, A=sens.A_J_per_s, S_orders=sens.S_orders[k],
-                         orders=orders, n_iterations=2, settle_cycles=5, average_cycles=1)
+    cfg = BalancerConfig(
+        law="orders",
+        mu=1.0,
+        A=sens.A_J_per_s,
+        S_orders=sens.S_orders[k],
+        orders=orders,
+        n_iterations=2,
+        settle_cycles=5,
+        average_cycles=1,
+    )
     r = run_closed_loop(default_plant(engine), default_encoder(ideal=True), cfg, reference=False)
     amp = r.order_amplitude_Nm[:, :3]
     assert np.all(amp[-1] < 0.1 * amp[0])
@@ -111,8 +122,16 @@ def test_frequency_domain_law_drives_chosen_orders_down(engine, sens):
 def test_limits_bind_in_closed_loop_and_keep_decoupling(engine, sens):
     plant = default_plant(engine)
     u_max = plant.u_nominal_s[0] * 1.01
-    cfg = BalancerConfig(law="full", mu=1.0, A=sens.A_J_per_s, n_iterations=1, settle_cycles=3,
-                         average_cycles=1, u_min_s=engine.u_min_s, u_max_s=u_max)
+    cfg = BalancerConfig(
+        law="full",
+        mu=1.0,
+        A=sens.A_J_per_s,
+        n_iterations=1,
+        settle_cycles=3,
+        average_cycles=1,
+        u_min_s=engine.u_min_s,
+        u_max_s=u_max,
+    )
     r = run_closed_loop(plant, default_encoder(ideal=True), cfg, reference=False)
     assert r.limits_bound and np.any(r.bound[1])
     assert np.all(r.u_s[1] <= u_max * (1 + 1e-12))
@@ -128,10 +147,15 @@ def test_bad_step_refused(engine, sens):
 
 def test_communication_step_does_not_change_the_result(engine, sens):
     """The loop is one communication step repeated: h = 1 ms and 2 ms give the same run."""
-    cfg = BalancerConfig(law="full", A=sens.A_J_per_s, n_iterations=1, settle_cycles=2,
-                         average_cycles=2)
-    runs = [run_closed_loop(default_plant(engine), default_encoder(ideal=True), cfg, h_s=h,
-                            reference=False) for h in (1e-3, 2e-3)]
+    cfg = BalancerConfig(
+        law="full", A=sens.A_J_per_s, n_iterations=1, settle_cycles=2, average_cycles=2
+    )
+    runs = [
+        run_closed_loop(
+            default_plant(engine), default_encoder(ideal=True), cfg, h_s=h, reference=False
+        )
+        for h in (1e-3, 2e-3)
+    ]
     np.testing.assert_allclose(runs[0].E_J, runs[1].E_J, rtol=0, atol=0.05)
     np.testing.assert_allclose(runs[0].u_s, runs[1].u_s, rtol=1e-7)
 
@@ -140,8 +164,9 @@ def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine
     """Issue 4's full-A criterion on the default case (quantised 30 ppm ticks), with the
     default settle and average cycles: >= 95 % after four iterations, the last estimate
     well below the 0.3 % of E_bar noise floor of 40-cycle windows (studies/noise_floor.py)."""
-    cfg = BalancerConfig(law="full", mu=1.0, A=sens.A_J_per_s, u_min_s=engine.u_min_s,
-                         u_max_s=engine.u_max_s)
+    cfg = BalancerConfig(
+        law="full", mu=1.0, A=sens.A_J_per_s, u_min_s=engine.u_min_s, u_max_s=engine.u_max_s
+    )
     assert cfg.n_iterations == 4 and cfg.average_cycles >= 120
     r = run_closed_loop(default_plant(engine), default_encoder(), cfg, reference=False)
     assert 0.03 <= r.std_J[0] / r.E_J[0].mean() <= 0.06
@@ -154,11 +179,17 @@ def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine
 def test_reference_window_is_the_balancers_cam_to_cam_window(engine, sens, average_cycles):
     # the ideal-sensor reference of a timer-quantised run averages the same cycles as the
     # balancer: at k = 0 (same u0, same cams) it equals E(0) of a run with ideal sensors
-    cfg = BalancerConfig(law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=1,
-                         settle_cycles=1, average_cycles=average_cycles)
+    cfg = BalancerConfig(
+        law="diagonal",
+        mu=1.0,
+        A=sens.A_J_per_s,
+        n_iterations=1,
+        settle_cycles=1,
+        average_cycles=average_cycles,
+    )
     real = run_closed_loop(default_plant(engine), default_encoder(), cfg)
     ideal = run_closed_loop(default_plant(engine), default_encoder(ideal=True), cfg)
     np.testing.assert_allclose(real.E_ref_J[0], ideal.E_J[0], rtol=1e-12, atol=0)
     np.testing.assert_allclose(ideal.E_ref_J, ideal.E_J, rtol=1e-12, atol=0)
     assert np.all(np.isfinite(real.E_ref_J))
-    assert not np.allclose(real.E_J[0], ideal.E_J[0], rtol=1e-9)   # the sensors do differ
+    assert not np.allclose(real.E_J[0], ideal.E_J[0], rtol=1e-9)  # the sensors do differ

@@ -1,8 +1,8 @@
 """Co-simulation faults: an FMU that discards, raises (fmi2Fatal) or produces NaN stops the
 run with a message naming the FMU, the call and the time; every FMU is terminated and
 freed; the rows recorded so far are on disk. SIGINT and SIGTERM: the same, exit 130/143."""
+
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from orchestrator.execution import Execution, FMUCallError
-from orchestrator.recorder import Recorder
-from orchestrator.system import Component, Connection, build_system
+from orchestrator.cosim.execution import Execution, FMUCallError
+from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.system import Component, Connection, build_system
 from tests.fmus_faulty import MODES, build_faulty_fmu
 from tests.fmus_master import build_test_fmus
 
@@ -33,24 +33,32 @@ def fmus(tmp_path_factory):
 
 def faulty_system(fmus, mode, trace, fail_at=FAIL_AT):
     """faulty.y -> gain -> integ: the faulty FMU first in the Gauss-Seidel order."""
-    comps = [Component("faulty", fmus["faulty"], {"mode": MODES[mode], "fail_at": fail_at,
-                                                  "trace": str(trace)}),
-             Component("gain", fmus["gain"], {"k": 2.0}),
-             Component("integ", fmus["integrator"])]
+    comps = [
+        Component(
+            "faulty", fmus["faulty"], {"mode": MODES[mode], "fail_at": fail_at, "trace": str(trace)}
+        ),
+        Component("gain", fmus["gain"], {"k": 2.0}),
+        Component("integ", fmus["integrator"]),
+    ]
     cons = [Connection(("faulty", "y"), ("gain", "u")), Connection(("gain", "y"), ("integ", "u"))]
     return build_system(f"faulty-{mode}", comps, cons, H, 1.0)
 
 
-@pytest.mark.parametrize("mode, call, status", [
-    ("discard", "fmi2DoStep(h = 0.01 s)", "Discard"),
-    ("raise", "fmi2DoStep(h = 0.01 s)", "Fatal"),
-    ("raise_in_get", "fmi2GetReal", "Fatal"),
-    ("nan", "fmi2GetReal", "NaN"),
-])
+@pytest.mark.parametrize(
+    "mode, call, status",
+    [
+        ("discard", "fmi2DoStep(h = 0.01 s)", "Discard"),
+        ("raise", "fmi2DoStep(h = 0.01 s)", "Fatal"),
+        ("raise_in_get", "fmi2GetReal", "Fatal"),
+        ("nan", "fmi2GetReal", "NaN"),
+    ],
+)
 def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, mode, call, status):
     trace, csv = tmp_path / "trace.txt", tmp_path / "partial.csv"
-    execution = Execution(faulty_system(fmus, mode, trace), recorder=Recorder(
-        [("faulty", "y"), ("integ", "x")], None, csv))
+    execution = Execution(
+        faulty_system(fmus, mode, trace),
+        recorder=Recorder([("faulty", "y"), ("integ", "x")], None, csv),
+    )
     execution.initialize()
     with pytest.raises(FMUCallError) as info:
         execution.run_until(1.0)
@@ -59,9 +67,9 @@ def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, 
     assert f"faulty: {call} returned {status} at simulated time t = {FAIL_AT:g} s" in str(err)
     if mode == "nan":
         assert "output 'y' = nan after the step to t = 0.06 s" in str(err)
-    if status == "Fatal":        # the FMU's exception text, logged by pythonfmu
+    if status == "Fatal":  # the FMU's exception text, logged by pythonfmu
         where = "do_step" if mode == "raise" else "get_real"
-        assert f"FMU log: Fatal py exception encountered:" in str(err)
+        assert "FMU log: Fatal py exception encountered:" in str(err)
         assert f"RuntimeError('injected fault in {where}" in str(err)
     # rows up to the last good communication point, in memory and on disk, identical
     np.testing.assert_allclose(err.result["time"], np.arange(6) * H, atol=1e-15)
@@ -69,10 +77,11 @@ def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, 
     back = read_csv(csv)
     for name in err.result.dtype.names:
         np.testing.assert_array_equal(back[name], err.result[name])
-    assert np.all(np.isfinite(back["faulty.y"]))             # the NaN row is not recorded
+    assert np.all(np.isfinite(back["faulty.y"]))  # the NaN row is not recorded
     # FMI 2.0: no call to an FMU after it returned fmi2Fatal, not even fmi2Terminate
-    assert trace.read_text().split() == ["exit_initialization_mode"] + \
-        ([] if status == "Fatal" else ["terminate"])
+    assert trace.read_text().split() == ["exit_initialization_mode"] + (
+        [] if status == "Fatal" else ["terminate"]
+    )
     assert execution.state == "failed"
     assert all(s.component is None for s in execution.slaves.values())
 
@@ -107,8 +116,11 @@ def test_fault_during_initialisation_frees_the_fmus_already_instantiated(fmus, t
     execution = Execution(faulty_system(fmus, "raise_in_get", trace, fail_at=-1.0))
     # get_real fails only after a failing step; at t = 0 initialisation goes through
     execution.initialize()
-    with pytest.raises(FMUCallError, match=r"faulty: fmi2GetReal returned Fatal at simulated "
-                                           r"time t = 0 s"):
+    with pytest.raises(
+        FMUCallError,
+        match=r"faulty: fmi2GetReal returned Fatal at simulated "
+        r"time t = 0 s",
+    ):
         execution.step()
     assert all(s.component is None for s in execution.slaves.values())
 
@@ -116,12 +128,16 @@ def test_fault_during_initialisation_frees_the_fmus_already_instantiated(fmus, t
 def _start_driver(fmus, tmp_path):
     csv, trace = tmp_path / "run.csv", tmp_path / "trace.txt"
     fmu_dir = Path(fmus["faulty"]).parent
-    proc = subprocess.Popen([sys.executable, "-m", "tests.fmus_faulty.driver", str(fmu_dir),
-                             str(csv), str(trace)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.fmus_faulty.driver", str(fmu_dir), str(csv), str(trace)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "running"
     deadline = time.monotonic() + 30
-    while (not csv.exists() or len(csv.read_text().splitlines()) < 20):
+    while not csv.exists() or len(csv.read_text().splitlines()) < 20:
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.05)
     return proc, csv, trace
@@ -134,7 +150,7 @@ def test_signal_terminates_fmus_keeps_results_and_sets_exit_status(fmus, tmp_pat
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == status, err
     assert "Traceback" not in err and "interrupted at t =" in err
-    res = read_csv(csv)                                      # readable, every row complete
+    res = read_csv(csv)  # readable, every row complete
     assert len(res) >= 20
     np.testing.assert_allclose(res["time"], np.arange(len(res)) * H, atol=1e-9)
     np.testing.assert_allclose(res["slow.y"], res["time"], rtol=1e-9, atol=1e-12)
@@ -149,11 +165,26 @@ LONG = "[controller]\niterations = 4\nsettle_cycles = 5\naverage_cycles = 20\n"
 
 def _powerbalance(args, tmp_path_factory, stderr):
     """Start `powerbalance run ARGS` with its stderr (the progress bar) into the file `stderr`."""
-    cache = tmp_path_factory.getbasetemp() / "fmu-cache"     # shared with tests.conftest_fmus
+    cache = (
+        tmp_path_factory.getbasetemp() / "fmu-cache"
+    )  # shared with the built_fmus fixture (tests/conftest.py)
     with open(stderr, "w") as err:
-        return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
-                                 *map(str, args), "--no-figures", "--fmu-cache", str(cache)],
-                                cwd=ROOT, text=True, stdout=subprocess.DEVNULL, stderr=err)
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "orchestrator.cli",
+                "run",
+                *map(str, args),
+                "--no-figures",
+                "--fmu-cache",
+                str(cache),
+            ],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
 
 
 def _wait_for(proc, stderr, text, timeout=120):
@@ -164,7 +195,9 @@ def _wait_for(proc, stderr, text, timeout=120):
         time.sleep(0.05)
 
 
-def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(tmp_path, tmp_path_factory):
+def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(
+    tmp_path, tmp_path_factory
+):
     out = tmp_path / "results"
     (tmp_path / "short.toml").write_text(SHORT)
     (tmp_path / "long.toml").write_text(LONG)
@@ -176,7 +209,7 @@ def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(tmp_pat
 
     for signum, status in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
         second = _powerbalance([tmp_path / "long.toml", "--out", out], tmp_path_factory, log)
-        _wait_for(second, log, "measuring")                  # stepping, past initialisation
+        _wait_for(second, log, "measuring")  # stepping, past initialisation
         second.send_signal(signum)
         assert second.wait(timeout=60) == status, log.read_text()
         err = log.read_text()
@@ -187,7 +220,7 @@ def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(tmp_pat
         partial = read_csv(out / "timeseries.partial.csv")
         assert len(partial) == failure["rows"] > 100
         assert np.all(np.diff(partial["time"]) > 0) and "balancer.u[7]" in partial.dtype.names
-        for name, data in before.items():                    # the first run's files intact
+        for name, data in before.items():  # the first run's files intact
             assert (out / name).read_bytes() == data, name
         assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
@@ -200,16 +233,23 @@ def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp
     """The first SIGTERM waits for the end of the step; an FMU sleeping 60 s in do_step is
     stopped by the second one, still with exit 143, the FMUs freed and the rows kept."""
     csv, trace = tmp_path / "run.csv", tmp_path / "trace.txt"
-    script = (f"import sys; from tests.fmus_faulty.driver import main; "
-              f"sys.exit(main({str(Path(fmus['faulty']).parent)!r}, {str(csv)!r}, "
-              f"{str(trace)!r}, sleep_s=60.0, cli=True))")
-    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    script = (
+        f"import sys; from tests.fmus_faulty.driver import main; "
+        f"sys.exit(main({str(Path(fmus['faulty']).parent)!r}, {str(csv)!r}, "
+        f"{str(trace)!r}, sleep_s=60.0, cli=True))"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "running"
-    time.sleep(1.0)                                          # inside the first do_step
+    time.sleep(1.0)  # inside the first do_step
     proc.send_signal(signal.SIGTERM)
     with pytest.raises(subprocess.TimeoutExpired):
-        proc.wait(timeout=1.0)                               # deferred: the step goes on
+        proc.wait(timeout=1.0)  # deferred: the step goes on
     start = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
@@ -217,16 +257,17 @@ def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp
     assert proc.returncode == 143, err
     assert "interrupted (received SIGTERM)" in err and "slow: fmi2DoStep" in err
     assert "Traceback" not in err
-    assert read_csv(csv)["time"].tolist() == [0.0]           # the initial row, on disk
-    assert trace.read_text().split() == ["exit_initialization_mode"]   # Fatal: not terminated
+    assert read_csv(csv)["time"].tolist() == [0.0]  # the initial row, on disk
+    assert trace.read_text().split() == ["exit_initialization_mode"]  # Fatal: not terminated
 
 
-def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(tmp_path, tmp_path_factory,
-                                                                   monkeypatch, capsys):
+def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(
+    tmp_path, tmp_path_factory, monkeypatch, capsys
+):
     """The plant FMU fails at t = 0.5 s (an Error status, injected at the master's call):
     exit 1 with the FMU, call and time; failure.json and the rows up to 0.5 s on disk."""
-    from orchestrator import execution
     from orchestrator.cli import main
+    from orchestrator.cosim import execution
 
     original = execution.Slave.do_step
 
@@ -240,16 +281,38 @@ def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(tmp_path, tmp
     (tmp_path / "short.toml").write_text(SHORT)
     out = tmp_path / "out"
     cache = tmp_path_factory.getbasetemp() / "fmu-cache"
-    assert main(["run", str(tmp_path / "short.toml"), "--out", str(out), "--quiet",
-                 "--no-figures", "--fmu-cache", str(cache)]) == 1
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path / "short.toml"),
+                "--out",
+                str(out),
+                "--quiet",
+                "--no-figures",
+                "--fmu-cache",
+                str(cache),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     from orchestrator.scenario import CosimSection
-    h = CosimSection().step_s                                 # the default step
-    assert f"simulation failed: plant: fmi2DoStep(h = {h:g} s) returned Error at simulated " \
-           "time t = 0.5 s" in err and "Traceback" not in err
+
+    h = CosimSection().step_s  # the default step
+    assert (
+        f"simulation failed: plant: fmi2DoStep(h = {h:g} s) returned Error at simulated "
+        "time t = 0.5 s"
+        in err
+        and "Traceback" not in err
+    )
     failure = json.loads((out / "failure.json").read_text())
-    assert (failure["kind"], failure["component"], failure["status"]) == ("failed", "plant", "Error")
+    assert (failure["kind"], failure["component"], failure["status"]) == (
+        "failed",
+        "plant",
+        "Error",
+    )
     assert failure["time_s"] == pytest.approx(0.5)
     rows = read_csv(out / "timeseries.partial.csv")
-    assert len(rows) == failure["rows"] == round(0.5 / h) + 1    # t = 0 .. 0.5 s every step
+    assert len(rows) == failure["rows"] == round(0.5 / h) + 1  # t = 0 .. 0.5 s every step
     assert rows["time"][-1] == pytest.approx(0.5) and not (out / "summary.json").exists()

@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 
-from models.cylinder import (cylinder_tables, delivered_fuel_kg, injection_for_fuel_s, piston_lever,
-                             piston_lever_derivative, piston_position, volume, volume_derivative, wiebe)
+from models.cylinder import (
+    cylinder_tables,
+    delivered_fuel_kg,
+    injection_for_fuel_s,
+    piston_lever,
+    piston_lever_derivative,
+    piston_position,
+    volume,
+    volume_derivative,
+    wiebe,
+)
 from models.engine_data import load_engine
 from models.errors import ModelError
 
@@ -29,7 +38,7 @@ def test_crank_slider_kinematics():
     assert np.allclose(piston_lever(th, r, lam), fd, atol=1e-8)
     fd2 = (piston_lever(th + h, r, lam) - piston_lever(th - h, r, lam)) / (2 * h)
     assert np.allclose(piston_lever_derivative(th, r, lam), fd2, atol=1e-7)
-    beta = np.arcsin(lam * np.sin(th))               # engine-data.md: r sin(theta + beta) / cos(beta)
+    beta = np.arcsin(lam * np.sin(th))  # engine-data.md: r sin(theta + beta) / cos(beta)
     assert np.allclose(piston_lever(th, r, lam), r * np.sin(th + beta) / np.cos(beta), atol=1e-14)
     assert volume(math.pi, E) - volume(0.0, E) == pytest.approx(E.displacement_m3)
     assert volume(math.pi, E) / volume(0.0, E) == pytest.approx(E.compression_ratio)
@@ -65,14 +74,23 @@ def test_fired_trace_is_the_single_zone_solution(half_load):
     def rhs(th, p):
         xb, dxb = wiebe(th, E)
         k = E.n_compression + (E.n_expansion - E.n_compression) * xb
-        return [((k - 1) * E.combustion_efficiency * E.lhv_J_kg * q * dxb - k * p[0] * volume_derivative(th, E)) / volume(th, E)]
+        return [
+            (
+                (k - 1) * E.combustion_efficiency * E.lhv_J_kg * q * dxb
+                - k * p[0] * volume_derivative(th, E)
+            )
+            / volume(th, E)
+        ]
 
     th = np.linspace(E.ivc_rad, E.evo_rad, 300)
     sol = solve_ivp(rhs, (th[0], th[-1]), [p_int], t_eval=th, rtol=1e-10, atol=1e-4, method="LSODA")
     assert np.allclose(tab.pressure_Pa(th, q), sol.y[0], rtol=2e-5)
     # motored: polytropic compression p V^n = const
-    assert np.allclose(tab.pressure_Pa(th, 0.0) * volume(th, E) ** E.n_compression,
-                       p_int * volume(E.ivc_rad, E) ** E.n_compression, rtol=1e-5)
+    assert np.allclose(
+        tab.pressure_Pa(th, 0.0) * volume(th, E) ** E.n_compression,
+        p_int * volume(E.ivc_rad, E) ** E.n_compression,
+        rtol=1e-5,
+    )
     # the combustion part vanishes outside the closed part (fuel is latched there)
     outside = (tab.theta > E.evo_rad + E.blowdown_rad) | (tab.theta < E.soc_rad)
     assert np.all(tab.p_comb_Pa_per_kg[outside] == 0)
@@ -97,7 +115,7 @@ def test_full_load_peak_pressure_plausible():
     tab = cylinder_tables(E, 1.0)
     p = tab.p_motored_Pa + tab.fuel_ref_kg * tab.p_comb_Pa_per_kg
     assert 150e5 <= p.max() <= 220e5
-    assert 0 < tab.theta[np.argmax(p)] < math.radians(20)       # peak shortly after TDC
+    assert 0 < tab.theta[np.argmax(p)] < math.radians(20)  # peak shortly after TDC
 
 
 def test_pressure_linear_in_fuel_and_torque_definition(half_load):
@@ -107,17 +125,27 @@ def test_pressure_linear_in_fuel_and_torque_definition(half_load):
     assert np.allclose(tab.pressure_Pa(th, 2e-3), 0.5 * (p1 + p2), rtol=1e-12)
     tv = tab.evaluate(tab.theta)
     lever = piston_lever(tab.theta, E.crank_radius_m, E.lambda_rod)
-    assert np.allclose(tv[:, 0], (tab.p_motored_Pa - E.crankcase_pressure_Pa) * E.piston_area_m2 * lever,
-                       atol=1e-6 * np.abs(tv[:, 0]).max())
+    assert np.allclose(
+        tv[:, 0],
+        (tab.p_motored_Pa - E.crankcase_pressure_Pa) * E.piston_area_m2 * lever,
+        atol=1e-6 * np.abs(tv[:, 0]).max(),
+    )
 
 
 def test_injector_model():
     u = np.array([0.0, E.injector_dead_time_s, 5e-3, 10e-3])
     m = delivered_fuel_kg(u, E)
-    assert np.allclose(m, [0, 0, E.injector_rate_kg_s * (5e-3 - E.injector_dead_time_s),
-                           E.injector_rate_kg_s * (10e-3 - E.injector_dead_time_s)])
+    assert np.allclose(
+        m,
+        [
+            0,
+            0,
+            E.injector_rate_kg_s * (5e-3 - E.injector_dead_time_s),
+            E.injector_rate_kg_s * (10e-3 - E.injector_dead_time_s),
+        ],
+    )
     assert delivered_fuel_kg(5e-3, E, gain=1.1, offset_kg=1e-5) == pytest.approx(1.1 * m[2] + 1e-5)
-    assert delivered_fuel_kg(0.0, E, offset_kg=-1e-4) == 0.0           # never negative
+    assert delivered_fuel_kg(0.0, E, offset_kg=-1e-4) == 0.0  # never negative
     assert injection_for_fuel_s(m[3], E) == pytest.approx(10e-3)
 
 

@@ -18,8 +18,9 @@ def test_shipped_engines_listed_and_default():
     assert load_engine(ENGINE_DIR / "w7l32.toml").n_cyl == 7
 
 
-@pytest.mark.parametrize("name, n_cyl, order", [("w7l32", 7, (1, 3, 5, 7, 6, 4, 2)),
-                                                 ("w6l32", 6, (1, 5, 3, 6, 2, 4))])
+@pytest.mark.parametrize(
+    "name, n_cyl, order", [("w7l32", 7, (1, 3, 5, 7, 6, 4, 2)), ("w6l32", 6, (1, 5, 3, 6, 2, 4))]
+)
 def test_engine_conventions(name, n_cyl, order):
     e = load_engine(name)
     assert e.n_cyl == n_cyl and e.firing_order == order
@@ -36,7 +37,7 @@ def test_engine_conventions(name, n_cyl, order):
     assert e.stiffness_Nm_rad[-1] == e.coupling_stiffness_Nm_rad
     # equivalent viscous coupling damping c = psi K / (2 pi Omega), psi = 1.13 at the 1st order
     assert math.isclose(e.coupling_damping_Nms_rad, 1.13 * 262.5e3 / (2 * math.pi * e.omega_rad_s))
-    assert math.isclose(e.displacement_m3, 32.17e-3, rel_tol=1e-3)   # engine-data.md: 32.17 L
+    assert math.isclose(e.displacement_m3, 32.17e-3, rel_tol=1e-3)  # engine-data.md: 32.17 L
 
 
 def test_arrays_are_read_only_and_variants_validate():
@@ -58,23 +59,46 @@ def _write(tmp_path, old, new, count=1):
     return path
 
 
-@pytest.mark.parametrize("old, new, field, problem", [
-    ("n_cyl = 7 ", "n_cyl = 7\nbogus = 1 ", "engine.bogus", "unknown field"),
-    ("[grid]", "[extra]\nx = 1\n[grid]", "extra", "unknown section"),
-    ("bore_m = 0.32", "", "cylinder.bore_m", "missing"),
-    ("bore_m = 0.32", 'bore_m = "0.32"', "cylinder.bore_m", "wrong type"),
-    ("n_cyl = 7 ", "n_cyl = 7.0 ", "engine.n_cyl", "wrong type"),
-    ("inertia_kg_m2 = [20.0,", "inertia_kg_m2 = [0.0,", "inertia_kg_m2", "positive"),
-    ("stiffness_Nm_rad = [150e6,", "stiffness_Nm_rad = [-150e6,", "shaft_stiffness_Nm_rad", "positive"),
-    ("stiffness_Nm_rad = 262.5e3", "stiffness_Nm_rad = 0.0", "coupling_stiffness_Nm_rad", "positive"),
-    ("[1, 3, 5, 7, 6, 4, 2]", "[1, 3, 5, 7, 6, 4, 4]", "engine.firing_order", "not a permutation"),
-    ("[1, 3, 5, 7, 6, 4, 2]", "[1, 3, 5, 7, 6, 4]", "engine.firing_order", "6 entries"),
-    ("[20.0, 34.0, 34.0,", "[20.0, 34.0,", "inertia_kg_m2", "10 entries; expected 11"),
-    ("[6500.0, 6500.0,", "[6500.0,", "shaft_damping_Nms_rad", "8 entries; expected 9"),
-    ('"crank7", "crank6",', '"crank6",', "shaft.mass_names", "missing 'crank7'"),
-    ("fraction = [0.12, 0.88]", "fraction = [0.12, 0.8]", "combustion.fraction", "summing to 1"),
-    ("shape_m = [2.0, 0.8]", "shape_m = [2.0]", "wiebe_shape", "1 entries"),
-])
+@pytest.mark.parametrize(
+    "old, new, field, problem",
+    [
+        ("n_cyl = 7 ", "n_cyl = 7\nbogus = 1 ", "engine.bogus", "unknown field"),
+        ("[grid]", "[extra]\nx = 1\n[grid]", "extra", "unknown section"),
+        ("bore_m = 0.32", "", "cylinder.bore_m", "missing"),
+        ("bore_m = 0.32", 'bore_m = "0.32"', "cylinder.bore_m", "wrong type"),
+        ("n_cyl = 7 ", "n_cyl = 7.0 ", "engine.n_cyl", "wrong type"),
+        ("inertia_kg_m2 = [20.0,", "inertia_kg_m2 = [0.0,", "inertia_kg_m2", "positive"),
+        (
+            "stiffness_Nm_rad = [150e6,",
+            "stiffness_Nm_rad = [-150e6,",
+            "shaft_stiffness_Nm_rad",
+            "positive",
+        ),
+        (
+            "stiffness_Nm_rad = 262.5e3",
+            "stiffness_Nm_rad = 0.0",
+            "coupling_stiffness_Nm_rad",
+            "positive",
+        ),
+        (
+            "[1, 3, 5, 7, 6, 4, 2]",
+            "[1, 3, 5, 7, 6, 4, 4]",
+            "engine.firing_order",
+            "not a permutation",
+        ),
+        ("[1, 3, 5, 7, 6, 4, 2]", "[1, 3, 5, 7, 6, 4]", "engine.firing_order", "6 entries"),
+        ("[20.0, 34.0, 34.0,", "[20.0, 34.0,", "inertia_kg_m2", "10 entries; expected 11"),
+        ("[6500.0, 6500.0,", "[6500.0,", "shaft_damping_Nms_rad", "8 entries; expected 9"),
+        ('"crank7", "crank6",', '"crank6",', "shaft.mass_names", "missing 'crank7'"),
+        (
+            "fraction = [0.12, 0.88]",
+            "fraction = [0.12, 0.8]",
+            "combustion.fraction",
+            "summing to 1",
+        ),
+        ("shape_m = [2.0, 0.8]", "shape_m = [2.0]", "wiebe_shape", "1 entries"),
+    ],
+)
 def test_bad_file_names_file_field_problem(tmp_path, old, new, field, problem):
     path = _write(tmp_path, old, new)
     with pytest.raises(EngineDataError) as info:

@@ -32,10 +32,10 @@ class Motion:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         nu = self.k * self.w / 2
         x = np.outer(t, nu)
-        ramp = 0.5 * self.accel * t ** 2
+        ramp = 0.5 * self.accel * t**2
         pf = self.w * t + ramp + (self.a * np.sin(x + self.al)).sum(1)
         wf = self.w + self.accel * t + (self.a * nu * np.cos(x + self.al)).sum(1)
-        af = self.accel - (self.a * nu ** 2 * np.sin(x + self.al)).sum(1)
+        af = self.accel - (self.a * nu**2 * np.sin(x + self.al)).sum(1)
         pg = self.w * t + ramp - self.twist + (self.b * np.sin(x + self.be)).sum(1)
         wg = self.w + self.accel * t + (self.b * nu * np.cos(x + self.be)).sum(1)
         return pf, wf, pg, wg, af
@@ -47,11 +47,19 @@ class Motion:
 
     def work(self, phi_a, phi_b):
         """int M dphi_f from phi_a to phi_b [J], by quadrature in time."""
-        def t_of(phi):
-            return brentq(lambda s: self(s)[0][0] - phi, phi / self.w - 0.01, phi / self.w + 0.01, xtol=1e-15)
 
-        return quad(lambda s: (self.torque(s) * self(s)[1])[0], t_of(phi_a), t_of(phi_b),
-                    epsabs=1e-9, limit=200)[0]
+        def t_of(phi):
+            return brentq(
+                lambda s: self(s)[0][0] - phi, phi / self.w - 0.01, phi / self.w + 0.01, xtol=1e-15
+            )
+
+        return quad(
+            lambda s: (self.torque(s) * self(s)[1])[0],
+            t_of(phi_a),
+            t_of(phi_b),
+            epsabs=1e-9,
+            limit=200,
+        )[0]
 
 
 def events_of(motion, n_cycles, encoder, h=2e-3, before=0.3):
@@ -84,11 +92,14 @@ def test_work_of_an_analytic_motion_with_ideal_sensors(name, twist):
     # in the ripple: the error is the ripple squared over the speed)
     nu = motion.k * motion.w / 2
     vf = motion.a * nu * np.exp(1j * motion.al) / 2
-    np.testing.assert_allclose(est.speeds.flywheel_speed_orders(8)[1:], vf, rtol=0,
-                               atol=1e-3 * np.max(np.abs(vf)))
+    np.testing.assert_allclose(
+        est.speeds.flywheel_speed_orders(8)[1:], vf, rtol=0, atol=1e-3 * np.max(np.abs(vf))
+    )
     # twist orders: (a_k exp(j alpha_k) - b_k exp(j beta_k)) / (2 j), to first order
     tw = (motion.a * np.exp(1j * motion.al) - motion.b * np.exp(1j * motion.be)) / 2j
-    np.testing.assert_allclose(est.speeds.twist_orders_rad[1:9], tw, rtol=0, atol=1e-3 * np.max(np.abs(tw)))
+    np.testing.assert_allclose(
+        est.speeds.twist_orders_rad[1:9], tw, rtol=0, atol=1e-3 * np.max(np.abs(tw))
+    )
     # the estimate is per cylinder number: cylinder n's interval starts at its TDC
     start, stop = tdc_intervals(engine)
     np.testing.assert_allclose(np.sort(stop - start), 4 * np.pi / engine.n_cyl, rtol=1e-12)
@@ -152,11 +163,17 @@ def test_bad_parameters_and_windows_are_clear_errors():
     with pytest.raises(ModelError, match="holds 0 whole cycles"):
         estimate_work(short, engine)
     window = ev.between(ev.cam_s[0], ev.cam_s[0] + 2.25 * period)
-    lost = Events(np.delete(window.flywheel_s, 30), window.generator_s, window.cam_s, window.generator_index_s)
+    lost = Events(
+        np.delete(window.flywheel_s, 30), window.generator_s, window.cam_s, window.generator_index_s
+    )
     with pytest.raises(SimulationError, match="79 ticks between the cam events"):
         estimate_work(lost, engine)
-    lost_g = Events(window.flywheel_s, np.delete(window.generator_s, 200), window.cam_s,
-                    window.generator_index_s)
+    lost_g = Events(
+        window.flywheel_s,
+        np.delete(window.generator_s, 200),
+        window.cam_s,
+        window.generator_index_s,
+    )
     with pytest.raises(SimulationError, match="119 pulses between the index events"):
         estimate_work(lost_g, engine)
 
@@ -172,11 +189,15 @@ from models.plant_measurement import measure_plant  # noqa: E402
 def test_torque_reconstruction_matches_the_plant_flywheel_torque(name):
     engine = load_engine(name)
     plant = Plant(engine, 0.5)
-    run = measure_plant(plant, plant.u_nominal_s, 4.3 * engine.cycle_s, 1e-3, EncoderConfig(ideal=True))
+    run = measure_plant(
+        plant, plant.u_nominal_s, 4.3 * engine.cycle_s, 1e-3, EncoderConfig(ideal=True)
+    )
     est = estimate_work(run.window(0, 3), engine, EstimatorConfig(report_order=6.0))
     true = run.true_torque_orders(est.speeds.t_start_s, 3, 12)
     # every order up to 6 (the firing order and the crankshaft modes included)
-    np.testing.assert_allclose(est.torque_orders, true, rtol=0, atol=5e-4 * np.max(np.abs(true[1:])))
+    np.testing.assert_allclose(
+        est.torque_orders, true, rtol=0, atol=5e-4 * np.max(np.abs(true[1:]))
+    )
     assert est.torque_orders[0].real == pytest.approx(true[0].real, rel=1e-5)
     e_true = interval_work(true[:7], *tdc_intervals(engine))
     np.testing.assert_allclose(est.E_J, e_true, rtol=0, atol=1e-5 * np.mean(e_true))
@@ -196,8 +217,13 @@ def test_a_5_percent_fuel_step_raises_that_cylinder_most(name, stepped):
     measure_plant(plant, u, 5 * engine.cycle_s, encoder=sensors)  # settle
     after = measure_plant(plant, u, 11.3 * engine.cycle_s, encoder=sensors)
     d_true = plant.indicated_work_J - w0
-    assert np.argmax(d_true) == stepped - 1 and np.sum(np.abs(d_true)) == pytest.approx(d_true[stepped - 1])
-    d_est = (estimate_work(after.window(0, 10), engine).E_J - estimate_work(before.window(0, 10), engine).E_J)
+    assert np.argmax(d_true) == stepped - 1 and np.sum(np.abs(d_true)) == pytest.approx(
+        d_true[stepped - 1]
+    )
+    d_est = (
+        estimate_work(after.window(0, 10), engine).E_J
+        - estimate_work(before.window(0, 10), engine).E_J
+    )
     others = np.delete(d_est, stepped - 1)
     assert np.argmax(d_est) == stepped - 1
     assert d_est[stepped - 1] > 3.0 * np.max(np.abs(others))
@@ -210,11 +236,16 @@ def test_mark_errors_touch_only_the_integer_orders():
     engine = load_engine("w7l32")
     motion = Motion(engine, 0.08, seed=7)
     exact, period = events_of(motion, 3, EncoderConfig(ideal=True))
-    marked, _ = events_of(motion, 3, EncoderConfig(ideal=True,
-                                                   flywheel_mark_error_rad=random_mark_errors(40, 2e-4, seed=1)))
+    marked, _ = events_of(
+        motion,
+        3,
+        EncoderConfig(ideal=True, flywheel_mark_error_rad=random_mark_errors(40, 2e-4, seed=1)),
+    )
     config = EstimatorConfig(cutoff_order=6.0)
     a = estimate_work(exact.between(exact.cam_s[0], exact.cam_s[0] + 2.25 * period), engine, config)
-    b = estimate_work(marked.between(marked.cam_s[0], marked.cam_s[0] + 2.25 * period), engine, config)
+    b = estimate_work(
+        marked.between(marked.cam_s[0], marked.cam_s[0] + 2.25 * period), engine, config
+    )
     d = np.abs(b.torque_orders - a.torque_orders)
     assert np.max(d[1::2]) < 1e-3 * np.max(d[2::2])  # half orders (odd k) stay clean
     assert np.max(d[2::2]) > 10.0  # [N m]
@@ -227,8 +258,9 @@ def stationary_run():
     from models.closed_loop import default_plant
 
     plant = default_plant("w7l32")
-    return measure_plant(plant, plant.u_nominal_s, 121.3 * plant.engine.cycle_s, 2e-3,
-                         EncoderConfig(ideal=True))
+    return measure_plant(
+        plant, plant.u_nominal_s, 121.3 * plant.engine.cycle_s, 2e-3, EncoderConfig(ideal=True)
+    )
 
 
 def _unbalance_noise(run, encoder, n_cycles):
@@ -251,6 +283,8 @@ def test_commensurate_timer_freezes_the_quantisation_error(stationary_run):
     """An exact 167 kHz timer counts 26720 per cycle: the same error every cycle, whatever
     the averaging; a timer drifting by 0.617 counts per cycle (23.1 ppm, near the golden
     ratio) spreads the phases evenly and averages well."""
-    exact = [_unbalance_noise(stationary_run, EncoderConfig(timer_error_ppm=0.0), c) for c in (10, 40)]
+    exact = [
+        _unbalance_noise(stationary_run, EncoderConfig(timer_error_ppm=0.0), c) for c in (10, 40)
+    ]
     assert exact[0] > 0.01 and exact[1] == pytest.approx(exact[0], rel=0.02)
     assert _unbalance_noise(stationary_run, EncoderConfig(timer_error_ppm=23.1), 40) < 0.001

@@ -1,6 +1,7 @@
 """A process that ran one of these FMUs exits without touching freed memory (fmus.exit_guard):
 pythonfmu 0.7.0's library destructor releases its interpreter state a second time after the
 C++ static destructors freed it, which now and then aborted finished runs in CI."""
+
 import shutil
 import subprocess
 import sys
@@ -9,11 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest_fmus import built_fmus  # noqa: F401 (fixture)
-
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
-def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):  # noqa: F811
+def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):
     script = textwrap.dedent(f"""
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
@@ -29,18 +28,23 @@ def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):  # n
         fmu.freeInstance()
         print("ran")
     """)
-    run = subprocess.run(["valgrind", "--num-callers=8", sys.executable, "-c", script],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=600,
-                         env={"PYTHONMALLOC": "malloc", "PATH": "/usr/bin:/bin"})
+    run = subprocess.run(
+        ["valgrind", "--num-callers=8", sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=600,
+        env={"PYTHONMALLOC": "malloc", "PATH": "/usr/bin:/bin"},
+    )
     assert run.returncode == 0 and run.stdout.strip() == "ran", run.stderr[-3000:]
     freed = [block for block in run.stderr.split("\n==") if "finalizePythonInterpreter" in block]
     assert not freed, "\n".join(freed)
 
 
-def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):  # noqa: F811
+def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):
     from fmus import exit_guard
-    from orchestrator.execution import Slave
-    from orchestrator.system import read_fmu_info
+    from orchestrator.cosim.execution import Slave
+    from orchestrator.cosim.system import read_fmu_info
 
     for name in ("PowerBalanceBalancer", "PowerBalanceEncoders"):
         info, problems = read_fmu_info(built_fmus[name])
@@ -50,8 +54,8 @@ def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):  # noqa: F811
         for s in slaves:
             s.instantiate(0.0, 1.0)
         binary = str(Path(slaves[0].fmu.dll._name).resolve())
-        assert binary in exit_guard._guarded                 # the library the host loaded
-        assert len(exit_guard._guarded - before) <= 1        # two instances, one registration
+        assert binary in exit_guard._guarded  # the library the host loaded
+        assert len(exit_guard._guarded - before) <= 1  # two instances, one registration
         for s in slaves:
             s.release()
 
@@ -59,8 +63,8 @@ def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):  # noqa: F811
 def test_the_master_guards_any_python_fmu_it_loads(tmp_path):
     """Also a pythonfmu FMU that is not built on fmus.adapter (the tests' toy FMUs)."""
     from fmus import exit_guard
-    from orchestrator.execution import Slave
-    from orchestrator.system import read_fmu_info
+    from orchestrator.cosim.execution import Slave
+    from orchestrator.cosim.system import read_fmu_info
     from tests.fmus_master import build_test_fmus
 
     built = build_test_fmus(tmp_path)

@@ -1,15 +1,16 @@
 """The FMU adapters constructed directly (no build): ports, glue, errors, state, XML."""
+
 import numpy as np
 import pytest
 
+from fmus.ports import CHANNELS, check_ports, event_ports, plant_contract, slot_times
 from fmus.PowerBalanceBalancer import PowerBalanceBalancer
 from fmus.PowerBalanceEncoders import PowerBalanceEncoders
 from fmus.PowerBalancePlant import PowerBalancePlant
-from fmus.ports import CHANNELS, check_ports, event_ports, plant_contract, slot_times
 from models.errors import ModelError, SimulationError
 from models.plant import Plant
 from models.sensors import Encoder, EncoderConfig
-from tests.conftest_fmus import shaft_trajectory
+from tests.fmu_helpers import shaft_trajectory
 
 SHAFT = ["flywheel_angle", "flywheel_speed", "generator_angle", "generator_speed"]
 
@@ -47,15 +48,20 @@ def test_ports_follow_the_contract_and_the_engine():
 
 def test_adapter_construction_is_cheap_and_builds_no_model():
     import time
+
     t0 = time.perf_counter()
-    adapters = [cls(instance_name="dummyInstance")
-                for cls in (PowerBalancePlant, PowerBalanceEncoders, PowerBalanceBalancer)]
+    adapters = [
+        cls(instance_name="dummyInstance")
+        for cls in (PowerBalancePlant, PowerBalanceEncoders, PowerBalanceBalancer)
+    ]
     assert time.perf_counter() - t0 < 0.5
     assert [a.plant if hasattr(a, "plant") else None for a in adapters[:1]] == [None]
 
 
 def test_plant_step_is_plant_advance():
-    plant = initialised(PowerBalancePlant(instance_name="p"), {"load": 0.5, "injector_gain[3]": 1.05})
+    plant = initialised(
+        PowerBalancePlant(instance_name="p"), {"load": 0.5, "injector_gain[3]": 1.05}
+    )
     ref = Plant("w7l32", 0.5, injector_gain=[1, 1, 1.05, 1, 1, 1, 1])
     u = ref.u_nominal_s * np.linspace(0.98, 1.02, 7)
     t = 0.0
@@ -65,8 +71,13 @@ def test_plant_step_is_plant_advance():
         ref.advance(0.002, u)
         t += 0.002
     got = plant.get_real(vrs(plant, SHAFT + ["mean_power"]))
-    assert got == [ref.flywheel_angle, ref.flywheel_speed, ref.generator_angle, ref.generator_speed,
-                   ref.mean_power_W]
+    assert got == [
+        ref.flywheel_angle,
+        ref.flywheel_speed,
+        ref.generator_angle,
+        ref.generator_speed,
+        ref.mean_power_W,
+    ]
     assert plant.get_real(vrs(plant, ["u_nominal[1]"])) == [ref.u_nominal_s[0]]
 
 
@@ -86,7 +97,7 @@ def test_encoder_reports_the_events_of_the_previous_sample_interval():
                 assert times[n:] == [0.0] * (8 - n)
                 total += n
         t += h
-    assert 780 < total < 830     # 5 revolutions: 200 ticks, 600 pulses, 2-3 cam, 5 index events
+    assert 780 < total < 830  # 5 revolutions: 200 ticks, 600 pulses, 2-3 cam, 5 index events
 
 
 def test_encoder_inputs_at_step_end_take_the_sample_time_t_plus_h():
@@ -94,7 +105,7 @@ def test_encoder_inputs_at_step_end_take_the_sample_time_t_plus_h():
     enc.setup_experiment(0.0)
     enc.vars[enc._by_name["inputs_at_step_end"]].setter(True)
     enc.enter_initialization_mode()
-    enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))        # the plant's initial outputs
+    enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))  # the plant's initial outputs
     enc.exit_initialization_mode()
     ref = Encoder(EncoderConfig(), 0.0, *shaft_trajectory(0.0))
     for t in np.arange(50) * 0.002:
@@ -110,7 +121,9 @@ def test_encoder_slot_overflow_names_the_channel():
     enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))
     enc.do_step(0.0, 0.02)
     enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.02))
-    with pytest.raises(SimulationError, match=r"fw_n/fw_t \(flywheel_s\): 10 events .* only 8 slots"):
+    with pytest.raises(
+        SimulationError, match=r"fw_n/fw_t \(flywheel_s\): 10 events .* only 8 slots"
+    ):
         enc.do_step(0.02, 0.02)
 
 
@@ -121,13 +134,25 @@ def test_balancer_event_count_beyond_the_slots_names_the_port():
         bal.do_step(0.0, 0.002)
 
 
-@pytest.mark.parametrize("params, message", [
-    ({"strings": {"method": "newton"}}, r"method: must be one of \('diagonal', 'full', 'orders'\)"),
-    ({"strings": {"engine": "w6l32"}}, r"engine: 'w6l32' has 6 cylinders but this FMU was built with 7"),
-    ({"reals": {"a": 0.0}}, r"a: the diagonal sensitivity must be > 0"),
-    ({"reals": {"a": 1e7, "mu": 2.5}}, r"mu: .*2.5"),
-    ({"reals": {"a": 1e7}, "ints": {"average_cycles": 0}}, r"average_cycles: must be an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        (
+            {"strings": {"method": "newton"}},
+            r"method: must be one of \('diagonal', 'full', 'orders'\)",
+        ),
+        (
+            {"strings": {"engine": "w6l32"}},
+            r"engine: 'w6l32' has 6 cylinders but this FMU was built with 7",
+        ),
+        ({"reals": {"a": 0.0}}, r"a: the diagonal sensitivity must be > 0"),
+        ({"reals": {"a": 1e7, "mu": 2.5}}, r"mu: .*2.5"),
+        (
+            {"reals": {"a": 1e7}, "ints": {"average_cycles": 0}},
+            r"average_cycles: must be an integer >= 1",
+        ),
+    ],
+)
 def test_bad_balancer_parameters_name_the_variable(params, message):
     with pytest.raises(ModelError, match=message):
         initialised(PowerBalanceBalancer(instance_name="b"), **params)
@@ -135,6 +160,7 @@ def test_bad_balancer_parameters_name_the_variable(params, message):
 
 def test_bad_engine_file_names_the_parameter_and_the_field(tmp_path):
     from models.engine_data import ENGINE_DIR
+
     text = (ENGINE_DIR / "w7l32.toml").read_text()
     bad = tmp_path / "bad.toml"
     start = text.index("inertia_kg_m2")
@@ -158,13 +184,16 @@ def test_fast_path_keeps_every_check_and_the_values():
     the checked path, and a list that is not cached is still checked."""
     enc = initialised(PowerBalanceEncoders(instance_name="e"))
     shaft, slots = vrs(enc, SHAFT), vrs(enc, slot_times("gen", 8)) + vrs(enc, ["fw_t[3]"])
-    for k in range(3):                                  # the first call checks, later ones are cached
+    for k in range(3):  # the first call checks, later ones are cached
         x = [float(v) for v in shaft_trajectory(0.002 * (k + 1))]
         enc.set_real(shaft, x)
         assert enc.get_real(shaft) == x
         enc.do_step(0.002 * k, 0.002)
         assert enc.get_real(slots) == enc._reals[slots].tolist()
-        assert enc.get_integer(vrs(enc, ["gen_n", "fw_n"])) == enc._ints[vrs(enc, ["gen_n", "fw_n"])].tolist()
+        assert (
+            enc.get_integer(vrs(enc, ["gen_n", "fw_n"]))
+            == enc._ints[vrs(enc, ["gen_n", "fw_n"])].tolist()
+        )
     assert tuple(shaft) in enc._set_index["Real"] and tuple(slots) in enc._get_index["Real"]
     with pytest.raises(TypeError, match="not Real"):
         enc.get_real(shaft + vrs(enc, ["fw_n"]))
@@ -234,13 +263,21 @@ def test_balancer_reads_the_full_sensitivity_from_a_file(tmp_path):
     good, bad = tmp_path / "A.npz", tmp_path / "bad.npz"
     np.savez(good, A_J_per_s=A)
     np.savez(bad, A_J_per_s=A[:6, :6])
-    b = initialised(PowerBalanceBalancer(instance_name="b"),
-                    strings={"method": "full", "sensitivity_file": str(good)})
+    b = initialised(
+        PowerBalanceBalancer(instance_name="b"),
+        strings={"method": "full", "sensitivity_file": str(good)},
+    )
     assert b.balancer.config.law == "full"
     np.testing.assert_array_equal(b.balancer.config.A, A)
-    with pytest.raises(ModelError, match=r"sensitivity_file: .*needs A_J_per_s of shape \(7, 7\), got \(6, 6\)"):
-        initialised(PowerBalanceBalancer(instance_name="b"),
-                    strings={"method": "full", "sensitivity_file": str(bad)})
+    with pytest.raises(
+        ModelError, match=r"sensitivity_file: .*needs A_J_per_s of shape \(7, 7\), got \(6, 6\)"
+    ):
+        initialised(
+            PowerBalanceBalancer(instance_name="b"),
+            strings={"method": "full", "sensitivity_file": str(bad)},
+        )
     with pytest.raises(ModelError, match="sensitivity_file: cannot read"):
-        initialised(PowerBalanceBalancer(instance_name="b"),
-                    strings={"method": "full", "sensitivity_file": str(tmp_path / "missing.npz")})
+        initialised(
+            PowerBalanceBalancer(instance_name="b"),
+            strings={"method": "full", "sensitivity_file": str(tmp_path / "missing.npz")},
+        )

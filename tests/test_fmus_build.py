@@ -1,4 +1,5 @@
 """The FMU build: validation, reproducibility, content-keyed cache, per-engine ports, bundle."""
+
 import hashlib
 import subprocess
 import sys
@@ -11,7 +12,6 @@ from fmpy.validation import validate_fmu
 
 from fmus import build
 from fmus.build import ADAPTERS, build_fmus
-from tests.conftest_fmus import built_fmus  # noqa: F401  (session fixture)
 
 
 def digest(path):
@@ -33,7 +33,9 @@ def test_model_description_declares_state_units_and_no_false_loops(built_fmus):
     # no output depends on an input in the same step: masters see no algebraic loop
     for md in (read_model_description(str(p)) for p in built_fmus.values()):
         assert md.outputs and all(u.dependencies == [] for u in md.outputs)
-        assert {u.variable.name for u in md.initialUnknowns} >= {u.variable.name for u in md.outputs}
+        assert {u.variable.name for u in md.initialUnknowns} >= {
+            u.variable.name for u in md.outputs
+        }
 
 
 def test_build_is_reproducible_byte_for_byte(built_fmus, tmp_path):
@@ -46,8 +48,12 @@ def test_build_is_reproducible_byte_for_byte(built_fmus, tmp_path):
         assert [i.filename for i in infos] == sorted(i.filename for i in infos)
         assert {i.date_time for i in infos} == {build.ZIP_DATE}
         names = set(z.namelist())
-    assert {"resources/models/plant.py", "resources/models/data/engines/w7l32.toml",
-            "resources/fmus/adapter.py", "resources/PowerBalanceBalancer.py"} <= names
+    assert {
+        "resources/models/plant.py",
+        "resources/models/data/engines/w7l32.toml",
+        "resources/fmus/adapter.py",
+        "resources/PowerBalanceBalancer.py",
+    } <= names
     assert not any("__pycache__" in n for n in names)
 
 
@@ -56,7 +62,7 @@ def test_cache_is_reused_and_a_changed_source_rebuilds(tmp_path, monkeypatch):
     first = build_fmus(cache_dir=cache)
     stamp = first["PowerBalancePlant"].stat().st_mtime_ns
     assert build_fmus(cache_dir=cache) == first
-    assert first["PowerBalancePlant"].stat().st_mtime_ns == stamp     # not rebuilt
+    assert first["PowerBalancePlant"].stat().st_mtime_ns == stamp  # not rebuilt
     extra = tmp_path / "note.py"
     extra.write_text("A = 1\n")
     sources = build._source_files()
@@ -65,18 +71,32 @@ def test_cache_is_reused_and_a_changed_source_rebuilds(tmp_path, monkeypatch):
     assert second["PowerBalancePlant"].parent != first["PowerBalancePlant"].parent
     extra.write_text("A = 2\n")
     third = build_fmus(cache_dir=cache)
-    assert third["PowerBalancePlant"].parent not in (first["PowerBalancePlant"].parent,
-                                                     second["PowerBalancePlant"].parent)
+    assert third["PowerBalancePlant"].parent not in (
+        first["PowerBalancePlant"].parent,
+        second["PowerBalancePlant"].parent,
+    )
     assert len([p for p in cache.iterdir() if p.is_dir()]) == 3
 
 
 def test_ports_follow_the_engine_and_slots(tmp_path):
     paths = build_fmus(tmp_path / "out", engine="w6l32", slots=3, cache_dir=tmp_path / "cache")
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(f"{n}.fmu" for n in ADAPTERS)
-    names = {n: [v.name for v in read_model_description(str(p)).modelVariables] for n, p in paths.items()}
-    assert [v for v in names["PowerBalancePlant"] if v.startswith("u[")] == [f"u[{i}]" for i in range(1, 7)]
-    assert [v for v in names["PowerBalanceBalancer"] if v.startswith("E[")] == [f"E[{i}]" for i in range(1, 7)]
-    assert [v for v in names["PowerBalanceEncoders"] if v.startswith("cam_t")] == ["cam_t[1]", "cam_t[2]", "cam_t[3]"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(
+        f"{n}.fmu" for n in ADAPTERS
+    )
+    names = {
+        n: [v.name for v in read_model_description(str(p)).modelVariables] for n, p in paths.items()
+    }
+    assert [v for v in names["PowerBalancePlant"] if v.startswith("u[")] == [
+        f"u[{i}]" for i in range(1, 7)
+    ]
+    assert [v for v in names["PowerBalanceBalancer"] if v.startswith("E[")] == [
+        f"E[{i}]" for i in range(1, 7)
+    ]
+    assert [v for v in names["PowerBalanceEncoders"] if v.startswith("cam_t")] == [
+        "cam_t[1]",
+        "cam_t[2]",
+        "cam_t[3]",
+    ]
     assert validate_fmu(str(paths["PowerBalanceEncoders"])) == []
 
 
@@ -90,12 +110,26 @@ def test_bad_build_choices_are_refused_before_building(tmp_path):
 
 def test_command_line_builds_into_a_folder(tmp_path):
     out = tmp_path / "fmus"
-    run = subprocess.run([sys.executable, "-m", "fmus.build", "--out", str(out),
-                          "--cache-dir", str(tmp_path / "cache")], capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fmus.build",
+            "--out",
+            str(out),
+            "--cache-dir",
+            str(tmp_path / "cache"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == [str(out / f"{n}.fmu") for n in ADAPTERS]
-    bad = subprocess.run([sys.executable, "-m", "fmus.build", "--out", str(out), "--engine", "nope"],
-                         capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "fmus.build", "--out", str(out), "--engine", "nope"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "nope: no such engine file" in bad.stderr
 
 
@@ -113,7 +147,9 @@ def test_fmu_runs_on_its_bundled_models_only(built_fmus, tmp_path):
         print(models.__file__)
         print(len(r), r["flywheel_speed"][-1])
     """)
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    run = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path
+    )
     assert run.returncode == 0, run.stderr
     where, result = run.stdout.splitlines()[-2:]
     assert where.endswith("/resources/models/__init__.py")

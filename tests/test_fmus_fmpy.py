@@ -1,5 +1,6 @@
 """Each built FMU stepped alone in fmpy equals the models/ call bit for bit; FMU state;
 bad parameters give an error status and a logged message, and the host lives on."""
+
 import json
 import zipfile
 
@@ -13,7 +14,7 @@ from models.engine_data import load_engine
 from models.estimator import EstimatorConfig
 from models.plant import Plant
 from models.sensors import Encoder, EncoderConfig, Events
-from tests.conftest_fmus import Slave, built_fmus, names, shaft_trajectory  # noqa: F401
+from tests.fmu_helpers import Slave, names, shaft_trajectory
 
 H = 0.002
 SHAFT = ["flywheel_angle", "flywheel_speed", "generator_angle", "generator_speed"]
@@ -27,20 +28,29 @@ def build_config(path):
 def test_plant_equals_plant_advance(built_fmus):
     gain = [1.0, 1.03, 1.0, 0.97, 1.0, 1.0, 1.02]
     s = Slave(built_fmus["PowerBalancePlant"], "plant")
-    s.initialise({"load": 0.5, **dict(zip(names("injector_gain", 7), gain)),
-                  "injector_offset[2]": 1e-6})
-    ref = Plant(load_engine("w7l32"), 0.5, injector_gain=gain,
-                injector_offset_kg=[0, 1e-6, 0, 0, 0, 0, 0])
+    s.initialise(
+        {"load": 0.5, **dict(zip(names("injector_gain", 7), gain)), "injector_offset[2]": 1e-6}
+    )
+    ref = Plant(
+        load_engine("w7l32"), 0.5, injector_gain=gain, injector_offset_kg=[0, 1e-6, 0, 0, 0, 0, 0]
+    )
     np.testing.assert_array_equal(s.real(names("u_nominal", 7)), ref.u_nominal_s)
     outputs = SHAFT + names("E_true", 7) + ["mean_power"]
     rng = np.random.default_rng(1)
+    u = ref.u_nominal_s
     for k in range(120):
         u = ref.u_nominal_s * (1 + 0.02 * rng.standard_normal(7)) if k % 40 == 0 else u
         s.set_values(dict(zip(names("u", 7), u)))
         s.step(H)
         ref.advance(H, u)
-        expected = [ref.flywheel_angle, ref.flywheel_speed, ref.generator_angle, ref.generator_speed,
-                    *ref.indicated_work_J, ref.mean_power_W]
+        expected = [
+            ref.flywheel_angle,
+            ref.flywheel_speed,
+            ref.generator_angle,
+            ref.generator_speed,
+            *ref.indicated_work_J,
+            ref.mean_power_W,
+        ]
         np.testing.assert_array_equal(s.real(outputs), expected)
     s.free()
 
@@ -50,7 +60,10 @@ def test_encoders_equal_encoder_update(built_fmus):
     params = {"jitter": 1e-6, "seed": 7, "flywheel_mark_error_rms": 1e-3, "mark_seed": 3}
     s.initialise(params, dict(zip(SHAFT, shaft_trajectory(0.0))))
     from models.sensors import random_mark_errors
-    cfg = EncoderConfig(jitter_s=1e-6, seed=7, flywheel_mark_error_rad=random_mark_errors(40, 1e-3, 3))
+
+    cfg = EncoderConfig(
+        jitter_s=1e-6, seed=7, flywheel_mark_error_rad=random_mark_errors(40, 1e-3, 3)
+    )
     ref = Encoder(cfg, 0.0, *shaft_trajectory(0.0))
     count = 0
     for k in range(300):
@@ -80,12 +93,23 @@ def test_balancer_equals_balancer_update(built_fmus):
     s = Slave(path, "bal")
     s.initialise({"settle_cycles": 0, "average_cycles": 1, "n_iterations": 2, "mu": 0.5})
     engine = load_engine("w7l32")
-    ref = Balancer(engine, BalancerConfig(
-        law="diagonal", mu=0.5, n_iterations=2, settle_cycles=0, average_cycles=1,
-        a_J_per_s=cfg["a_J_per_s"], u_min_s=engine.u_min_s, u_max_s=engine.u_max_s,
-        estimator=EstimatorConfig(encoder=EncoderConfig())), np.array(cfg["u_nominal_s"]))
+    ref = Balancer(
+        engine,
+        BalancerConfig(
+            law="diagonal",
+            mu=0.5,
+            n_iterations=2,
+            settle_cycles=0,
+            average_cycles=1,
+            a_J_per_s=cfg["a_J_per_s"],
+            u_min_s=engine.u_min_s,
+            u_max_s=engine.u_max_s,
+            estimator=EstimatorConfig(encoder=EncoderConfig()),
+        ),
+        np.array(cfg["u_nominal_s"]),
+    )
     states = []
-    for events in synthetic_events(520):       # done after 1.0 s
+    for events in synthetic_events(520):  # done after 1.0 s
         slots = {}
         for ch, (field, _) in CHANNELS.items():
             times = getattr(events, field)
@@ -98,9 +122,12 @@ def test_balancer_equals_balancer_update(built_fmus):
         np.testing.assert_array_equal(s.real(names("u", 7)), u)
         np.testing.assert_array_equal(s.real(names("E", 7)), np.nan_to_num(ref.E_J, nan=0.0))
         it, state = s.integer(["iteration", "state"])
-        assert (it, state) == (ref.iteration, ("settling", "measuring", "updating", "done").index(ref.state))
+        assert (it, state) == (
+            ref.iteration,
+            ("settling", "measuring", "updating", "done").index(ref.state),
+        )
         states.append(state)
-    assert states[-1] == 3 and set(states) == {0, 1, 2, 3}   # through every state to done
+    assert states[-1] == 3 and set(states) == {0, 1, 2, 3}  # through every state to done
     assert not np.array_equal(s.real(names("u", 7)), cfg["u_nominal_s"])
     s.free()
 
@@ -116,7 +143,9 @@ def test_get_set_fmu_state_repeats_the_steps_exactly(built_fmus, name):
     def run(n):
         rows = []
         for _ in range(n):
-            s.set_values(dict(zip(ins, shaft_trajectory(s.t) if name == "PowerBalanceEncoders" else u)))
+            s.set_values(
+                dict(zip(ins, shaft_trajectory(s.t) if name == "PowerBalanceEncoders" else u))
+            )
             s.step(H)
             rows.append(s.real(outs))
         return np.array(rows)
@@ -132,22 +161,36 @@ def test_get_set_fmu_state_repeats_the_steps_exactly(built_fmus, name):
     s.free()
 
 
-@pytest.mark.parametrize("fmu, params, message", [
-    ("PowerBalancePlant", {"engine": "w6l32"}, "engine: 'w6l32' has 6 cylinders but this FMU was built with 7"),
-    ("PowerBalancePlant", {"injector_gain[4]": -1.0}, r"injector_gain\[4\] = .*-1.0.*; expected a positive"),
-    ("PowerBalanceBalancer", {"method": "newton"}, "method: must be one of"),
-    ("PowerBalanceEncoders", {"holes": 0}, "holes: must be an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "fmu, params, message",
+    [
+        (
+            "PowerBalancePlant",
+            {"engine": "w6l32"},
+            "engine: 'w6l32' has 6 cylinders but this FMU was built with 7",
+        ),
+        (
+            "PowerBalancePlant",
+            {"injector_gain[4]": -1.0},
+            r"injector_gain\[4\] = .*-1.0.*; expected a positive",
+        ),
+        ("PowerBalanceBalancer", {"method": "newton"}, "method: must be one of"),
+        ("PowerBalanceEncoders", {"holes": 0}, "holes: must be an integer >= 1"),
+    ],
+)
 def test_bad_parameter_gives_error_status_and_a_message_naming_it(built_fmus, fmu, params, message):
     import re
+
     s = Slave(built_fmus[fmu], "bad")
     with pytest.raises(FMICallException) as err:
         s.initialise(params)
     assert "fmi2ExitInitializationMode" in str(err.value) and err.value.status >= 3
     assert any(status >= 3 and re.search(message, text) for status, text in s.messages), s.messages
     s.fmu.freeInstance()
-    ok = Slave(built_fmus[fmu], "after")          # the host process and the FMU live on
-    ok.initialise(inputs=dict(zip(SHAFT, shaft_trajectory(0.0))) if fmu == "PowerBalanceEncoders" else {})
+    ok = Slave(built_fmus[fmu], "after")  # the host process and the FMU live on
+    ok.initialise(
+        inputs=dict(zip(SHAFT, shaft_trajectory(0.0))) if fmu == "PowerBalanceEncoders" else {}
+    )
     ok.step(H)
     ok.free()
 
@@ -160,8 +203,10 @@ def test_too_many_events_in_a_step_names_the_channel(built_fmus):
     s.set_values(dict(zip(SHAFT, shaft_trajectory(0.02))))
     with pytest.raises(FMICallException, match="fmi2DoStep"):
         s.step(0.02)
-    assert any("fw_n/fw_t (flywheel_s): 10 events" in text and "only 8 slots" in text
-               for _, text in s.messages), s.messages
+    assert any(
+        "fw_n/fw_t (flywheel_s): 10 events" in text and "only 8 slots" in text
+        for _, text in s.messages
+    ), s.messages
     s.fmu.freeInstance()
 
 
@@ -170,11 +215,20 @@ def _assert_host_survives(script: str) -> None:
     interpreter fails there); the process must exit cleanly."""
     import subprocess
     import sys
+
     from fmus.build import FMUS_DIR
-    script += ("import hypothesis, scipy.optimize, email.mime.text  # imports after the failures\n"
-               "gc.collect()\nprint('survived')\n")
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         cwd=FMUS_DIR.parent, timeout=120)
+
+    script += (
+        "import hypothesis, scipy.optimize, email.mime.text  # imports after the failures\n"
+        "gc.collect()\nprint('survived')\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=FMUS_DIR.parent,
+        timeout=120,
+    )
     assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
 
 
@@ -182,10 +236,11 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     """pythonfmu releases the instance twice after an exception (see fmus.adapter.fmi_entry);
     a process that frees several failed instances and goes on must exit cleanly."""
     import textwrap
+
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
-        from tests.conftest_fmus import Slave, shaft_trajectory
+        from tests.fmu_helpers import Slave, shaft_trajectory
         for k in range(3):
             for name, params in (("PowerBalanceBalancer", {{"method": "x"}}),
                                  ("PowerBalancePlant", {{"engine": "w6l32"}})):
@@ -214,15 +269,16 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
 
 def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
     """A second SIGINT/SIGTERM raises KeyboardInterrupt wherever Python runs, also inside a
-    Python FMU's doStep or its getReal fast path (orchestrator.signals): pythonfmu turns it
+    Python FMU's doStep or its getReal fast path (orchestrator.cosim.signals): pythonfmu turns it
     into fmi2Fatal and releases the instance twice, as after any exception; the guard must
     take its extra references for it too, or the host dies later."""
     import textwrap
+
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
         import models.plant
-        from tests.conftest_fmus import Slave
+        from tests.fmu_helpers import Slave
 
         class Interrupting:
             def __getitem__(self, index):
@@ -265,22 +321,41 @@ def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(bui
     models.closed_loop.run_closed_loop, so the same result to the last bit. The step is a
     binary fraction so that t + h in the FMU equals the loop's t0 + i h exactly."""
     from models.closed_loop import injector_errors, run_closed_loop
-    h = 2.0 ** -9                                              # 1.953125 ms
+
+    h = 2.0**-9  # 1.953125 ms
     gain = injector_errors(7, seed=3, gain_std=0.05)
     cfg = build_config(built_fmus["PowerBalanceBalancer"])
     engine = load_engine("w7l32")
     result = run_closed_loop(
-        Plant(engine, 0.5, injector_gain=gain), EncoderConfig(),
-        BalancerConfig(mu=0.5, n_iterations=1, settle_cycles=0, average_cycles=1, a_J_per_s=cfg["a_J_per_s"],
-                       u_min_s=engine.u_min_s, u_max_s=engine.u_max_s), h_s=h, reference=False)
+        Plant(engine, 0.5, injector_gain=gain),
+        EncoderConfig(),
+        BalancerConfig(
+            mu=0.5,
+            n_iterations=1,
+            settle_cycles=0,
+            average_cycles=1,
+            a_J_per_s=cfg["a_J_per_s"],
+            u_min_s=engine.u_min_s,
+            u_max_s=engine.u_max_s,
+        ),
+        h_s=h,
+        reference=False,
+    )
 
     plant = Slave(built_fmus["PowerBalancePlant"], "plant")
     enc = Slave(built_fmus["PowerBalanceEncoders"], "enc")
     bal = Slave(built_fmus["PowerBalanceBalancer"], "bal")
     plant.initialise(dict(zip(names("injector_gain", 7), gain)))
     enc.initialise({"inputs_at_step_end": True}, dict(zip(SHAFT, plant.real(SHAFT))))
-    bal.initialise({"inputs_at_step_end": True, "settle_cycles": 0, "average_cycles": 1,
-                    "n_iterations": 1, "mu": 0.5})
+    bal.initialise(
+        {
+            "inputs_at_step_end": True,
+            "settle_cycles": 0,
+            "average_cycles": 1,
+            "n_iterations": 1,
+            "mu": 0.5,
+        }
+    )
     slots = [slot_count(ch) for ch in CHANNELS], [t for ch in CHANNELS for t in slot_times(ch, 8)]
     E_rows, u_rows, steps = [], [bal.real(names("u", 7))], 0
     while bal.integer(["state"])[0] != 3:
@@ -288,10 +363,15 @@ def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(bui
         plant.step(h)
         enc.set_values(dict(zip(SHAFT, plant.real(SHAFT))))
         enc.step(h)
-        bal.set_values({**dict(zip(slots[0], enc.integer(slots[0]))), **dict(zip(slots[1], enc.real(slots[1])))})
+        bal.set_values(
+            {
+                **dict(zip(slots[0], enc.integer(slots[0]))),
+                **dict(zip(slots[1], enc.real(slots[1]))),
+            }
+        )
         bal.step(h)
         steps += 1
-        if bal.integer(["state"])[0] in (2, 3):               # a window closed in this step
+        if bal.integer(["state"])[0] in (2, 3):  # a window closed in this step
             E_rows.append(bal.real(names("E", 7)))
             u_rows.append(bal.real(names("u", 7)))
     np.testing.assert_array_equal(np.array(E_rows), result.E_J)

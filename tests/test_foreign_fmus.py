@@ -1,13 +1,14 @@
 """Corrupt and foreign FMUs are refused with a message, before anything is instantiated:
 by the system builder (every problem listed), by `powerbalance validate` (exit 2) and by a
 scenario naming one as its plant (exit 2, no traceback)."""
+
 import re
 import zipfile
 
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.system import Component, SystemError, build_system
+from orchestrator.cosim.system import Component, SystemError, build_system
 from tests.fmus_faulty import build_faulty_fmu
 
 FMI3_XML = """<?xml version="1.0" encoding="UTF-8"?>
@@ -41,8 +42,7 @@ def foreign(tmp_path_factory):
     good = build_faulty_fmu(tmp / "good")
     with zipfile.ZipFile(good) as zf:
         xml = zf.read("modelDescription.xml").decode()
-    me_xml = re.sub(r"<CoSimulation [^>]*/>",
-                    '<ModelExchange modelIdentifier="FtFaulty"/>', xml)
+    me_xml = re.sub(r"<CoSimulation [^>]*/>", '<ModelExchange modelIdentifier="FtFaulty"/>', xml)
     text = tmp / "text.fmu"
     text.write_text("this is not an FMU\n")
     truncated = tmp / "truncated.fmu"
@@ -51,27 +51,47 @@ def foreign(tmp_path_factory):
     return {
         "not a zip": (text, "is not a zip archive"),
         "truncated zip": (truncated, "is not a zip archive"),
-        "no model description": (_rewrite(good, tmp / "nomd.fmu", drop=["modelDescription.xml"]),
-                                 "cannot read modelDescription.xml"),
-        "malformed XML": (_rewrite(good, tmp / "badxml.fmu",
-                                   replace={"modelDescription.xml": xml[: len(xml) // 2]}),
-                          "cannot read modelDescription.xml"),
-        "model exchange only": (_rewrite(good, tmp / "me.fmu",
-                                         replace={"modelDescription.xml": me_xml}),
-                                "does not support co-simulation"),
-        "FMI 3": (_rewrite(good, tmp / "fmi3.fmu", replace={"modelDescription.xml": FMI3_XML}),
-                  "is FMI 3.0; only FMI 2.0 is supported"),
-        "FMI 1": (_rewrite(good, tmp / "fmi1.fmu", replace={"modelDescription.xml": fmi1}),
-                  "FMI 1.0"),
+        "no model description": (
+            _rewrite(good, tmp / "nomd.fmu", drop=["modelDescription.xml"]),
+            "cannot read modelDescription.xml",
+        ),
+        "malformed XML": (
+            _rewrite(
+                good, tmp / "badxml.fmu", replace={"modelDescription.xml": xml[: len(xml) // 2]}
+            ),
+            "cannot read modelDescription.xml",
+        ),
+        "model exchange only": (
+            _rewrite(good, tmp / "me.fmu", replace={"modelDescription.xml": me_xml}),
+            "does not support co-simulation",
+        ),
+        "FMI 3": (
+            _rewrite(good, tmp / "fmi3.fmu", replace={"modelDescription.xml": FMI3_XML}),
+            "is FMI 3.0; only FMI 2.0 is supported",
+        ),
+        "FMI 1": (
+            _rewrite(good, tmp / "fmi1.fmu", replace={"modelDescription.xml": fmi1}),
+            "FMI 1.0",
+        ),
         "no binary for this platform": (
             _rewrite(good, tmp / "win64only.fmu", drop=["binaries/linux64/FtFaulty.so"]),
-            "has no binaries/linux64/FtFaulty.so for this platform"),
+            "has no binaries/linux64/FtFaulty.so for this platform",
+        ),
         "missing file": (tmp / "absent.fmu", "does not exist"),
     }
 
 
-CASES = ["not a zip", "truncated zip", "no model description", "malformed XML",
-         "model exchange only", "FMI 3", "FMI 1", "no binary for this platform", "missing file"]
+CASES = [
+    "not a zip",
+    "truncated zip",
+    "no model description",
+    "malformed XML",
+    "model exchange only",
+    "FMI 3",
+    "FMI 1",
+    "no binary for this platform",
+    "missing file",
+]
 
 
 @pytest.mark.parametrize("case", CASES)

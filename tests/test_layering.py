@@ -1,4 +1,5 @@
 """The one-way data flow models <- fmus <- orchestrator, checked on the source imports."""
+
 import ast
 import sys
 from pathlib import Path
@@ -11,8 +12,20 @@ STDLIB = set(sys.stdlib_module_names)
 ALLOWED = {
     "models": {"models", "numpy", "scipy"},
     "fmus": {"models", "fmus", "pythonfmu", "numpy"},
-    "orchestrator": {"orchestrator", "models", "fmus", "fmpy", "libcosimpy", "numpy", "scipy",
-                     "matplotlib", "tqdm", "dask", "distributed", "pyarrow"},
+    "orchestrator": {
+        "orchestrator",
+        "models",
+        "fmus",
+        "fmpy",
+        "libcosimpy",
+        "numpy",
+        "scipy",
+        "matplotlib",
+        "tqdm",
+        "dask",
+        "distributed",
+        "pyarrow",
+    },
 }
 
 
@@ -36,9 +49,30 @@ def test_package_imports_only_what_its_layer_allows(package):
     assert not bad, "layering violated:\n" + "\n".join(bad)
 
 
+def test_the_generic_master_knows_no_engine_and_no_fmu_tool():
+    """orchestrator.cosim imports neither models nor fmus nor the engine application."""
+    bad = []
+    for path in sorted((ROOT / "orchestrator" / "cosim").rglob("*.py")):
+        for lineno, name in _imported_modules(path):
+            top = name.split(".")[0]
+            inside = name == "orchestrator.cosim" or name.startswith("orchestrator.cosim.")
+            if top in ("models", "fmus") or (top == "orchestrator" and not inside):
+                bad.append(f"{path.relative_to(ROOT)}:{lineno} imports {name}")
+    assert not bad, "the generic master must stay generic:\n" + "\n".join(bad)
+
+
+def _imported_modules(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.lineno, node.module
+
+
 def test_orchestrator_uses_fmus_only_for_the_build():
-    """The build, the port names and the exit guard of pythonfmu binaries (which the master
-    applies to every Python FMU it loads, ours or not)."""
+    """The build, the port names and the exit guard of pythonfmu binaries (which the
+    application's pythonfmu hook applies to every Python FMU the master loads)."""
     bad = []
     for path in sorted((ROOT / "orchestrator").rglob("*.py")):
         tree = ast.parse(path.read_text())

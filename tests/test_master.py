@@ -1,17 +1,18 @@
 """The co-simulation master on small test FMUs: algorithms against their exact
 recurrences, type handling, recording, status handling and the lifecycle."""
+
 import numpy as np
 import pytest
 from fmpy.util import read_csv, write_csv
 
-from orchestrator.algorithm import dependency_order
+from orchestrator.cosim.algorithm import dependency_order
+from orchestrator.cosim.execution import Execution, FMUCallError, simulate
+from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.system import Component, Connection, build_system
 from orchestrator.errors import CosimError, InputError
-from orchestrator.execution import Execution, FMUCallError, simulate
-from orchestrator.recorder import Recorder
-from orchestrator.system import Component, Connection, build_system
 from tests.fmus_master import build_test_fmus
 
-H, X0, G, F, O = 0.01, 1.0, -2.0, 0.5, 0.25
+H, X0, G, F, OFFSET = 0.01, 1.0, -2.0, 0.5, 0.25
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +22,14 @@ def fmus(tmp_path_factory):
 
 def loop_system(fmus, stop=1.0, fail_after=1e300):
     """x' = f (g x) + o: integrator -> gain -> (linear transformation) -> integrator."""
-    comps = [Component("integ", fmus["integrator"], {"x0": X0, "fail_after": fail_after}),
-             Component("gain", fmus["gain"], {"k": G})]
-    cons = [Connection(("integ", "x"), ("gain", "u")),
-            Connection(("gain", "y"), ("integ", "u"), F, O)]
+    comps = [
+        Component("integ", fmus["integrator"], {"x0": X0, "fail_after": fail_after}),
+        Component("gain", fmus["gain"], {"k": G}),
+    ]
+    cons = [
+        Connection(("integ", "x"), ("gain", "u")),
+        Connection(("gain", "y"), ("integ", "u"), F, OFFSET),
+    ]
     return build_system("loop", comps, cons, H, stop)
 
 
@@ -32,7 +37,7 @@ def test_gauss_seidel_matches_its_recurrence(fmus):
     res = simulate(loop_system(fmus), "gauss-seidel", record=[("integ", "x"), ("gain", "y")])
     x = [X0]
     for _ in range(100):  # integ first (loop broken there), gain sees x_{k+1}
-        x.append(x[-1] + H * (F * (G * x[-1]) + O))
+        x.append(x[-1] + H * (F * (G * x[-1]) + OFFSET))
     np.testing.assert_allclose(res["integ.x"], x, rtol=1e-13)
     np.testing.assert_allclose(res["gain.y"], G * np.array(x), rtol=1e-13)
     np.testing.assert_allclose(res["time"], np.arange(101) * H, rtol=0, atol=1e-15)
@@ -42,30 +47,47 @@ def test_jacobi_matches_its_recurrence(fmus):
     res = simulate(loop_system(fmus), "jacobi", record=[("integ", "x"), ("gain", "y")])
     x, y = [X0], [G * X0]
     for _ in range(100):  # both step on the values of the previous communication point
-        x, y = x + [x[-1] + H * (F * y[-1] + O)], y + [G * x[-1]]
+        x, y = x + [x[-1] + H * (F * y[-1] + OFFSET)], y + [G * x[-1]]
     np.testing.assert_allclose(res["integ.x"], x, rtol=1e-13)
     np.testing.assert_allclose(res["gain.y"], y, rtol=1e-13)
-    assert not np.allclose(res["integ.x"], simulate(loop_system(fmus), "gauss-seidel",
-                                                    record=[("integ", "x")])["integ.x"])
+    assert not np.allclose(
+        res["integ.x"],
+        simulate(loop_system(fmus), "gauss-seidel", record=[("integ", "x")])["integ.x"],
+    )
 
 
 def test_dependency_order_follows_connections_and_breaks_loops_at_first_listed(fmus):
-    chain = build_system("chain", [Component("integ", fmus["integrator"]),
-                                   Component("gain", fmus["gain"]),
-                                   Component("ramp", fmus["ramp"])],
-                         [Connection(("ramp", "y"), ("gain", "u")),
-                          Connection(("gain", "y"), ("integ", "u"))], H, 1.0)
+    chain = build_system(
+        "chain",
+        [
+            Component("integ", fmus["integrator"]),
+            Component("gain", fmus["gain"]),
+            Component("ramp", fmus["ramp"]),
+        ],
+        [Connection(("ramp", "y"), ("gain", "u")), Connection(("gain", "y"), ("integ", "u"))],
+        H,
+        1.0,
+    )
     assert dependency_order(chain) == ["ramp", "gain", "integ"]
     assert dependency_order(loop_system(fmus)) == ["integ", "gain"]
 
 
 def test_chain_with_integer_connection_and_parameters(fmus):
-    system = build_system("chain", [Component("ramp", fmus["ramp"], {"slope": 3.0, "offset": 1.0}),
-                                    Component("gain", fmus["gain"], {"k": 2.0}),
-                                    Component("integ", fmus["integrator"])],
-                          [Connection(("ramp", "y"), ("gain", "u")),
-                           Connection(("ramp", "steps"), ("gain", "n_in")),
-                           Connection(("gain", "y"), ("integ", "u"))], H, 0.5)
+    system = build_system(
+        "chain",
+        [
+            Component("ramp", fmus["ramp"], {"slope": 3.0, "offset": 1.0}),
+            Component("gain", fmus["gain"], {"k": 2.0}),
+            Component("integ", fmus["integrator"]),
+        ],
+        [
+            Connection(("ramp", "y"), ("gain", "u")),
+            Connection(("ramp", "steps"), ("gain", "n_in")),
+            Connection(("gain", "y"), ("integ", "u")),
+        ],
+        H,
+        0.5,
+    )
     res = simulate(system, record=[("gain", "y"), ("gain", "n_out"), ("integ", "x")])
     t = res["time"]
     np.testing.assert_allclose(res["gain.y"], 2.0 * (3.0 * t + 1.0), rtol=1e-13)
@@ -77,8 +99,12 @@ def test_chain_with_integer_connection_and_parameters(fmus):
 
 def test_recorder_interval_file_and_fmpy_csv_conventions(fmus, tmp_path):
     path = tmp_path / "res.csv"
-    res = simulate(loop_system(fmus), record=[("integ", "x"), ("gain", "y")],
-                   record_interval=0.1, result_file=path)
+    res = simulate(
+        loop_system(fmus),
+        record=[("integ", "x"), ("gain", "y")],
+        record_interval=0.1,
+        result_file=path,
+    )
     assert res.dtype.names == ("time", "integ.x", "gain.y")
     np.testing.assert_allclose(res["time"], np.arange(11) * 0.1, atol=1e-15)
     back = read_csv(path)
@@ -91,8 +117,9 @@ def test_recorder_interval_file_and_fmpy_csv_conventions(fmus, tmp_path):
 
 def test_discard_stops_the_run_names_fmu_call_time_and_keeps_results(fmus, tmp_path):
     path = tmp_path / "partial.csv"
-    execution = Execution(loop_system(fmus, fail_after=0.5), recorder=Recorder(
-        [("integ", "x")], 0.1, path))
+    execution = Execution(
+        loop_system(fmus, fail_after=0.5), recorder=Recorder([("integ", "x")], 0.1, path)
+    )
     execution.initialize()
     with pytest.raises(FMUCallError) as info:
         execution.run_until(1.0)
@@ -120,8 +147,9 @@ def test_ctrl_c_frees_the_fmus_and_loses_no_recorded_row(fmus, tmp_path):
     execution.initialize()
     with pytest.raises(KeyboardInterrupt):
         execution.run_until(1.0)
-    np.testing.assert_allclose(read_csv(path)["time"], [0.0, 0.05, 0.1, 0.15, 0.2, 0.25],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        read_csv(path)["time"], [0.0, 0.05, 0.1, 0.15, 0.2, 0.25], atol=1e-15
+    )
     assert all(s.component is None for s in execution.slaves.values())
 
 
@@ -151,15 +179,17 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
     res = simulate(system, record=[("ramp", "steps")], stop_when=("ramp", "steps", 7))
     assert res["time"][-1] == pytest.approx(7 * H, abs=1e-15)
     assert res["ramp.steps"][-1] == 7 and len(res) == 8
-    sparse = simulate(system, record=[("ramp", "steps")], record_interval=5 * H,
-                      stop_when=("ramp", "steps", 7))
+    sparse = simulate(
+        system, record=[("ramp", "steps")], record_interval=5 * H, stop_when=("ramp", "steps", 7)
+    )
     np.testing.assert_array_equal(sparse["ramp.steps"], [0, 5, 7])  # final state kept
 
 
 def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus, monkeypatch):
     """Per step each FMU gets its connected, recorded and stop_when outputs of one type in
     one fmi2Get call, and the recorded values are those of separate reads."""
-    from orchestrator import execution as ex_module
+    from orchestrator.cosim import execution as ex_module
+
     calls = []
     bare = ex_module.Slave.bare
 
@@ -168,12 +198,22 @@ def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus
         if not function.startswith("fmi2Get"):
             return f
         return lambda *args: calls.append((self.name, function)) or f(*args)
-    system = build_system("chain", [Component("ramp", fmus["ramp"], {"slope": 3.0}),
-                                    Component("gain", fmus["gain"], {"k": 2.0}),
-                                    Component("integ", fmus["integrator"])],
-                          [Connection(("ramp", "y"), ("gain", "u")),
-                           Connection(("ramp", "steps"), ("gain", "n_in")),
-                           Connection(("gain", "y"), ("integ", "u"))], H, 0.5)
+
+    system = build_system(
+        "chain",
+        [
+            Component("ramp", fmus["ramp"], {"slope": 3.0}),
+            Component("gain", fmus["gain"], {"k": 2.0}),
+            Component("integ", fmus["integrator"]),
+        ],
+        [
+            Connection(("ramp", "y"), ("gain", "u")),
+            Connection(("ramp", "steps"), ("gain", "n_in")),
+            Connection(("gain", "y"), ("integ", "u")),
+        ],
+        H,
+        0.5,
+    )
     record = [("ramp", "y"), ("gain", "y"), ("gain", "n_out"), ("integ", "x")]
     reference = simulate(system, record=record)
     monkeypatch.setattr(ex_module.Slave, "bare", counting)
@@ -183,10 +223,14 @@ def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus
     execution.step(10, stop_when=("gain", "n_out", 10**6))
     # ramp: Real y, Integer steps; gain: Real y, Integer n_out (recorded and watched); integ: Real x
     assert len(calls) == 10 * 5
-    assert sorted(set(calls)) == [("gain", "fmi2GetInteger"), ("gain", "fmi2GetReal"),
-                                  ("integ", "fmi2GetReal"), ("ramp", "fmi2GetInteger"),
-                                  ("ramp", "fmi2GetReal")]
-    execution.step(5, stop_when=("gain", "n_out", 13))      # stops after step 13
+    assert sorted(set(calls)) == [
+        ("gain", "fmi2GetInteger"),
+        ("gain", "fmi2GetReal"),
+        ("integ", "fmi2GetReal"),
+        ("ramp", "fmi2GetInteger"),
+        ("ramp", "fmi2GetReal"),
+    ]
+    execution.step(5, stop_when=("gain", "n_out", 13))  # stops after step 13
     execution.terminate()
     res = execution.result()
     assert len(res) == 14
@@ -204,11 +248,12 @@ def test_sigint_is_deferred_to_a_step_boundary_and_unwinds_cleanly(fmus, tmp_pat
     import signal
     import threading
 
-    from orchestrator.signals import Terminated, signals_as_exceptions
+    from orchestrator.cosim.signals import Terminated, signals_as_exceptions
 
     path = tmp_path / "signalled.csv"
-    execution = Execution(loop_system(fmus, stop=1000.0), recorder=Recorder([("integ", "x")],
-                                                                            0.1, path))
+    execution = Execution(
+        loop_system(fmus, stop=1000.0), recorder=Recorder([("integ", "x")], 0.1, path)
+    )
     execution.initialize()
     timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
     with signals_as_exceptions():
@@ -230,6 +275,6 @@ def test_repeated_runs_keep_the_host_sys_path_first_and_do_not_grow_it(fmus):
     after_first = list(sys.path)
     for _ in range(2):
         simulate(loop_system(fmus, stop=0.01))
-    assert sys.path == after_first                       # no growth per run
-    assert sys.path[:len(before)] == before              # what was there stays first
-    assert all(p.endswith("resources") for p in sys.path[len(before):])
+    assert sys.path == after_first  # no growth per run
+    assert sys.path[: len(before)] == before  # what was there stays first
+    assert all(p.endswith("resources") for p in sys.path[len(before) :])

@@ -26,7 +26,10 @@ def direct_work(m_hat, edges):
         return torque_from_orders(m_hat, np.array([phi]))[0]
 
     return np.array(
-        [quad(m, a, b, epsabs=0.0, epsrel=1e-12, limit=400)[0] for a, b in zip(edges[:-1], edges[1:])]
+        [
+            quad(m, a, b, epsabs=0.0, epsrel=1e-12, limit=400)[0]
+            for a, b in zip(edges[:-1], edges[1:])
+        ]
     )
 
 
@@ -61,7 +64,10 @@ def test_interval_work_on_unequal_intervals_matches_quadrature():
     m_hat = random_orders(rng, 15)
     edges = np.sort(rng.uniform(-3.0, 20.0, size=6))
     np.testing.assert_allclose(
-        interval_work(m_hat, edges[:-1], edges[1:]), direct_work(m_hat, edges), rtol=1e-10, atol=1e-10
+        interval_work(m_hat, edges[:-1], edges[1:]),
+        direct_work(m_hat, edges),
+        rtol=1e-10,
+        atol=1e-10,
     )
 
 

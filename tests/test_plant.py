@@ -12,7 +12,7 @@ from models.plant_reference import reference_speeds
 
 RPM = 30 / math.pi
 E = load_engine("w7l32")
-H = 0.002   # communication step of the co-simulation [s]
+H = 0.002  # communication step of the co-simulation [s]
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def stationary():
 
 def test_start_at_operating_point_and_angle_convention():
     p = Plant(E, 0.5)
-    assert p.t == 0.0 and abs(p.flywheel_angle) < 1e-6          # cylinder 1 firing TDC at t = 0
+    assert p.t == 0.0 and abs(p.flywheel_angle) < 1e-6  # cylinder 1 firing TDC at t = 0
     f, g = E.flywheel_index, E.generator_index
     assert abs(p.flywheel_speed - E.omega_rad_s) * RPM < 5.0
     start = p.speeds.copy()
@@ -36,9 +36,15 @@ def test_start_at_operating_point_and_angle_convention():
     assert np.max(np.abs(p.speeds - start)) * RPM < 2e-3
     # mean twist flywheel - generator carries the mean torque through the coupling (static twist)
     q = Plant(E, 0.5, periodic_start=False)
-    torque = E.n_cyl * (q.tables.work_motored_J + q.fuel_kg[0] * q.tables.work_comb_J_per_kg) / (4 * math.pi) \
+    torque = (
+        E.n_cyl
+        * (q.tables.work_motored_J + q.fuel_kg[0] * q.tables.work_comb_J_per_kg)
+        / (4 * math.pi)
         - E.n_cyl * E.friction_torque_Nm
-    assert q.angles[f] - q.angles[g] == pytest.approx(torque / E.coupling_stiffness_Nm_rad, rel=1e-9)
+    )
+    assert q.angles[f] - q.angles[g] == pytest.approx(
+        torque / E.coupling_stiffness_Nm_rad, rel=1e-9
+    )
     assert q.grid_torque_Nm == pytest.approx(torque, rel=1e-9)
     assert np.allclose(q.speeds, E.omega_rad_s, rtol=0, atol=1e-8)
     assert q.shaft_torque_Nm[-1] == pytest.approx(torque, rel=1e-9)
@@ -57,18 +63,20 @@ def test_energy_balance_over_a_stationary_cycle(stationary):
     """Mean engine power = power into the grid + damping losses, within 0.5 %."""
     p = Plant(E, 0.5)
     p.set_state(stationary.get_state())
-    sm, cr = p.matrices, list(E.crank_index)
+    cr = list(E.crank_index)
     n = int(round(E.cycle_s / 1e-4))
     engine, grid, loss = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
     cyl = np.empty((n + 1, E.n_cyl))
-    K, C = E.stiffness_Nm_rad, E.damping_Nms_rad
+    C = E.damping_Nms_rad
     for k in range(n + 1):
         w = p.speeds
         cyl[k] = p.cylinder_torque_Nm * w[cr]
         engine[k] = np.sum((p.cylinder_torque_Nm - E.friction_torque_Nm) * w[cr])
         grid[k] = p.grid_torque_Nm * w[E.generator_index]
         dv = w[:-1] - w[1:]
-        loss[k] = np.sum(C * dv * dv) + E.crank_absolute_damping_Nms_rad * np.sum((w[cr] - p.w_s) * w[cr])
+        loss[k] = np.sum(C * dv * dv) + E.crank_absolute_damping_Nms_rad * np.sum(
+            (w[cr] - p.w_s) * w[cr]
+        )
         if k < n:
             p.advance(1e-4, p.u_nominal_s)
     mean = lambda y: np.trapezoid(y, dx=1e-4) / (n * 1e-4)
@@ -103,7 +111,9 @@ def test_injection_latched_once_per_cycle_and_true_work():
     w0, q0 = p.indicated_work_J.copy(), p.fuel_kg.copy()
     u[0] *= 1.1
     tab = p.tables
-    theta1 = lambda: p.crank_angles[0] - p.crank_angles[0] // (4 * math.pi) * 4 * math.pi   # in [0, 4 pi)
+    theta1 = lambda: (
+        p.crank_angles[0] - p.crank_angles[0] // (4 * math.pi) * 4 * math.pi
+    )  # in [0, 4 pi)
     while p.fuel_kg[0] == q0[0]:
         before = theta1()
         p.advance(1e-3, u)
@@ -112,8 +122,8 @@ def test_injection_latched_once_per_cycle_and_true_work():
     assert np.all(p.fuel_kg[1:] == q0[1:])
     dq = E.injector_rate_kg_s * 0.1 * u[0] / 1.1
     assert p.fuel_kg[0] == pytest.approx(q0[0] + dq, rel=1e-12)
-    assert p.indicated_work_J[0] == w0[0]                     # the new cycle has not burned yet
-    p.advance(0.5 * E.cycle_s, u)                              # past its expansion stroke
+    assert p.indicated_work_J[0] == w0[0]  # the new cycle has not burned yet
+    p.advance(0.5 * E.cycle_s, u)  # past its expansion stroke
     assert p.indicated_work_J[0] == pytest.approx(w0[0] + dq * tab.work_comb_J_per_kg, rel=1e-12)
     assert np.allclose(p.indicated_work_J[1:], w0[1:])
 
@@ -127,7 +137,9 @@ def test_injector_errors_give_unequal_work():
     p.advance(E.cycle_s, p.u_nominal_s)
     ideal = p.tables.work_motored_J + p.tables.fuel_ref_kg * p.tables.work_comb_J_per_kg
     w = p.indicated_work_J
-    assert w[2] == pytest.approx(ideal + 0.05 * p.tables.fuel_ref_kg * p.tables.work_comb_J_per_kg, rel=1e-9)
+    assert w[2] == pytest.approx(
+        ideal + 0.05 * p.tables.fuel_ref_kg * p.tables.work_comb_J_per_kg, rel=1e-9
+    )
     assert w[4] == pytest.approx(ideal - 1e-4 * p.tables.work_comb_J_per_kg, rel=1e-9)
     assert np.allclose(np.delete(w, [2, 4]), ideal, rtol=1e-12)
 
@@ -190,7 +202,9 @@ def test_bad_inputs_and_loud_failures(stationary):
 def test_hold_weights_are_exact_integrals():
     """b_s = int_0^1 exp(x (1 - s)) L_s(s) ds for the cubic through nodes -1, 0, 1, 2."""
     from scipy.integrate import quad
+
     from models.plant import _hold_weights
+
     x = np.array([-0.3 + 2.0j, -1e-4 + 1e-3j, -4.0 + 0.5j])
     nodes = (-1.0, 0.0, 1.0, 2.0)
     b = _hold_weights(x, nodes)
@@ -236,7 +250,7 @@ def test_blocks_cut_each_cycle_at_the_same_points(stationary):
     starts, sweeps = [], []
     for k in range(int(round(4 * E.cycle_s / 4e-3))):
         before = p._blk
-        p.advance(4e-3, u1 if k == 50 else u)          # one step with another command
+        p.advance(4e-3, u1 if k == 50 else u)  # one step with another command
         if p._blk is not before:
             starts.append((p._blk.t0_ns - stationary.get_state()["t_ns"]) % cycle_ns)
             sweeps.append((p.t, p.last_sweeps))
@@ -255,12 +269,19 @@ def test_shaft_outputs_are_the_state_of_flywheel_and_generator(stationary):
     for h in (4e-3, 4e-3, 1e-4):
         p.advance(h, p.u_nominal_s)
         got = [p.flywheel_angle, p.flywheel_speed, p.generator_angle, p.generator_speed]
-        assert got == pytest.approx([p.angles[f], p.speeds[f], p.angles[g], p.speeds[g]], rel=0, abs=1e-9)
+        assert got == pytest.approx(
+            [p.angles[f], p.speeds[f], p.angles[g], p.speeds[g]], rel=0, abs=1e-9
+        )
     s = p.get_state()
-    del s["z"]                                            # no block: from x, v
+    del s["z"]  # no block: from x, v
     q = Plant(E, 0.5)
     q.set_state(s)
-    assert [q.flywheel_angle, q.flywheel_speed, q.generator_angle, q.generator_speed] == pytest.approx(got, abs=1e-9)
+    assert [
+        q.flywheel_angle,
+        q.flywheel_speed,
+        q.generator_angle,
+        q.generator_speed,
+    ] == pytest.approx(got, abs=1e-9)
 
 
 def test_few_sweeps_after_a_command_change_and_reference_accuracy(stationary):
@@ -293,7 +314,7 @@ def test_few_sweeps_after_a_command_change_and_reference_accuracy(stationary):
     for _ in range(15 * per):
         step()
     assert len(sweeps) == 20 * 4 and np.mean(sweeps) <= 2.5
-    assert max(sweeps[-8:]) <= 2                       # the transient has not settled yet: 3-4 before
+    assert max(sweeps[-8:]) <= 2  # the transient has not settled yet: 3-4 before
     err = np.abs(out - ref) * RPM
     assert err[E.flywheel_index].max() < 1.2e-5
     assert err[E.generator_index].max() < 3e-6

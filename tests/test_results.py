@@ -1,4 +1,5 @@
 """Results folder: summary.json fields, fmpy-readable CSV, SSP copy, figures, compare."""
+
 import json
 import zipfile
 
@@ -11,11 +12,26 @@ from orchestrator.compare import compare
 from orchestrator.errors import InputError
 from orchestrator.figures import FIGURES, write_figures
 from orchestrator.results import (
-    SUMMARY_FIELDS, IterationResult, OrderMagnitudes, RunResult, read_summary, write_results,
+    SUMMARY_FIELDS,
+    IterationResult,
+    OrderMagnitudes,
+    RunResult,
+    read_summary,
+    write_results,
 )
 
-SUMMARY_KEYS = {"scenario", "engine", "controller", "master", "iterations", "std_reduction",
-                "orders", "simulated_time_s", "wall_time_s", "real_time_factor"}
+SUMMARY_KEYS = {
+    "scenario",
+    "engine",
+    "controller",
+    "master",
+    "iterations",
+    "std_reduction",
+    "orders",
+    "simulated_time_s",
+    "wall_time_s",
+    "real_time_factor",
+}
 ITERATION_KEYS = {"k", "E_J", "E_true_J", "u", "std_unbalance_J", "total_work_J"}
 
 
@@ -31,18 +47,34 @@ def synthetic(tmp_path, name="synthetic", factor=0.5, timeseries=True) -> RunRes
     t = np.arange(0, 1.0, 0.01)
     ts = None
     if timeseries:
-        ts = np.zeros(t.size, dtype=[("time", float), ("plant.flywheel_speed", float),
-                                     ("balancer.iteration", float)])
+        ts = np.zeros(
+            t.size,
+            dtype=[("time", float), ("plant.flywheel_speed", float), ("balancer.iteration", float)],
+        )
         ts["time"] = t
         ts["plant.flywheel_speed"] = 78.54 + 0.1 * np.sin(2 * np.pi * 6.25 * t)
         ts["balancer.iteration"] = np.floor(4 * t)
     ssp = tmp_path / "made.ssp"
     with zipfile.ZipFile(ssp, "w") as z:
         z.writestr("SystemStructure.ssd", "<ssd/>")
-    orders = OrderMagnitudes(np.arange(0.5, 3.5, 0.5), np.linspace(3e3, 1e3, 6),
-                             np.linspace(2e3, 0.5e3, 6))
-    return RunResult(name, "fmpy", "w7l32", (1, 3, 5, 7, 6, 4, 2), 750.0, "diagonal", 0.5,
-                     tuple(its), orders, 12.0, 4.0, ts, ssp)
+    orders = OrderMagnitudes(
+        np.arange(0.5, 3.5, 0.5), np.linspace(3e3, 1e3, 6), np.linspace(2e3, 0.5e3, 6)
+    )
+    return RunResult(
+        name,
+        "fmpy",
+        "w7l32",
+        (1, 3, 5, 7, 6, 4, 2),
+        750.0,
+        "diagonal",
+        0.5,
+        tuple(its),
+        orders,
+        12.0,
+        4.0,
+        ts,
+        ssp,
+    )
 
 
 def test_summary_has_exactly_the_listed_fields(tmp_path):
@@ -50,8 +82,12 @@ def test_summary_has_exactly_the_listed_fields(tmp_path):
     write_results(r, tmp_path / "out")
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert set(s) == SUMMARY_KEYS == set(SUMMARY_FIELDS)
-    assert s["engine"] == {"name": "w7l32", "cylinders": 7, "firing_order": [1, 3, 5, 7, 6, 4, 2],
-                           "speed_rpm": 750.0}
+    assert s["engine"] == {
+        "name": "w7l32",
+        "cylinders": 7,
+        "firing_order": [1, 3, 5, 7, 6, 4, 2],
+        "speed_rpm": 750.0,
+    }
     assert s["controller"] == {"method": "diagonal", "mu": 0.5}
     assert [set(it) for it in s["iterations"]] == [ITERATION_KEYS] * 4
     assert set(s["orders"]) == {"order", "before_Nm", "after_Nm"}
@@ -90,8 +126,12 @@ def test_compare_table_and_exit_codes(tmp_path, capsys):
     assert lines[0].split()[:3] == ["run", "scenario", "master"]
     assert "87.5%" in lines[2] and "99.2%" in lines[3]
     assert (tmp_path / "cmp.png").stat().st_size > 10_000
-    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"),
-                 "--out", str(tmp_path / "c.png")]) == 0
+    assert (
+        main(
+            ["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "c.png")]
+        )
+        == 0
+    )
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "nothing")]) == 2
     assert "not a results folder" in capsys.readouterr().err
 
@@ -108,13 +148,15 @@ def test_a_failure_while_plotting_leaves_the_earlier_figures_intact(tmp_path, mo
     """Figures are written under a temporary name and renamed: a run whose plotting fails
     half-way through writing a file leaves the earlier run's figure as it was, no stray file."""
     import matplotlib.figure
+
     first = [p.read_bytes() for p in write_figures(synthetic(tmp_path).summary(), tmp_path)]
     save = matplotlib.figure.Figure.savefig
 
     def failing(fig, fname, **kw):
-        with open(fname, "wb") as f:          # a partial file, then the failure
+        with open(fname, "wb") as f:  # a partial file, then the failure
             f.write(b"\x89PNG partial")
         raise RuntimeError("disk full")
+
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", failing)
     with pytest.raises(RuntimeError, match="disk full"):
         write_figures(synthetic(tmp_path, factor=0.2).summary(), tmp_path)
@@ -123,4 +165,4 @@ def test_a_failure_while_plotting_leaves_the_earlier_figures_intact(tmp_path, mo
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", save)
     second = write_figures(synthetic(tmp_path, factor=0.2).summary(), tmp_path)
-    assert [p.read_bytes() for p in second] != first       # a good run replaces them
+    assert [p.read_bytes() for p in second] != first  # a good run replaces them

@@ -1,4 +1,5 @@
 """Scenario loading and validation: defaults, shipped files, every class of input error."""
+
 import dataclasses
 import json
 
@@ -7,8 +8,12 @@ import pytest
 
 from orchestrator.errors import InputError
 from orchestrator.scenario import (
+    PAPER_INJECTOR_GAIN,
     SCENARIO_DIR,
-    PAPER_INJECTOR_GAIN, Scenario, load_scenario, scenario_from_dict, scenario_names,
+    Scenario,
+    load_scenario,
+    scenario_from_dict,
+    scenario_names,
     scenario_to_toml,
 )
 
@@ -39,8 +44,9 @@ def test_paper_injector_errors_leave_the_total_fuel_unchanged():
 def test_shipped_scenarios_all_load_and_differ_from_paper_only_where_they_say():
     assert SHIPPED <= set(scenario_names())
     paper = load_scenario("paper")
-    assert dataclasses.replace(paper, source="", description=Scenario().description) == \
-        dataclasses.replace(Scenario(), name="paper")
+    assert dataclasses.replace(
+        paper, source="", description=Scenario().description
+    ) == dataclasses.replace(Scenario(), name="paper")
     assert load_scenario("paper-full-A").controller.method == "full-A"
     assert load_scenario("frequency-domain").controller.method == "frequency"
     assert load_scenario("ideal-sensors").sensors.ideal is True
@@ -66,10 +72,12 @@ def test_random_spread_replaces_the_explicit_gains_and_is_seeded():
     assert s.injectors.gain is None
     g = s.injectors.gains(7)
     assert g.shape == (7,) and not np.allclose(g, 1.0)
-    assert np.array_equal(g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 3}})
-                          .injectors.gains(7))
-    assert not np.array_equal(g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 4}})
-                              .injectors.gains(7))
+    assert np.array_equal(
+        g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 3}}).injectors.gains(7)
+    )
+    assert not np.array_equal(
+        g, scenario_from_dict({"injectors": {"spread": 0.04, "seed": 4}}).injectors.gains(7)
+    )
     assert np.array_equal(s.injectors.offsets_kg(7), np.zeros(7))
 
 
@@ -80,9 +88,14 @@ def test_unknown_keys_get_a_did_you_mean():
 
 
 def test_wrong_types_name_the_key_and_the_value():
-    lines = problems({"controller": {"mu": "half", "iterations": 2.5},
-                      "sensors": {"ideal": 1}, "injectors": {"gain": [1.0, "x"]},
-                      "engine": "w7l32"})
+    lines = problems(
+        {
+            "controller": {"mu": "half", "iterations": 2.5},
+            "sensors": {"ideal": 1},
+            "injectors": {"gain": [1.0, "x"]},
+            "engine": "w7l32",
+        }
+    )
     assert "controller.mu: must be a number, got 'half' (str)" in lines
     assert "controller.iterations: must be an integer, got 2.5 (float)" in lines
     assert "sensors.ideal: must be true or false, got 1 (int)" in lines
@@ -91,8 +104,13 @@ def test_wrong_types_name_the_key_and_the_value():
 
 
 def test_out_of_range_values_say_what_is_allowed():
-    lines = problems({"controller": {"mu": 2.5, "average_cycles": 0},
-                      "engine": {"load": 0.0}, "cosim": {"step_s": -1e-3}})
+    lines = problems(
+        {
+            "controller": {"mu": 2.5, "average_cycles": 0},
+            "engine": {"load": 0.0},
+            "cosim": {"step_s": -1e-3},
+        }
+    )
     assert "controller.mu: must be in (0, 2), got 2.5" in lines
     assert "controller.average_cycles: must be in [1, 10000], got 0" in lines
     assert "engine.load: must be in (0, 1.1], got 0" in lines
@@ -101,14 +119,17 @@ def test_out_of_range_values_say_what_is_allowed():
 
 def test_bad_choices_suggest_the_closest():
     lines = problems({"controller": {"method": "full-a"}, "cosim": {"algorithm": "gauss"}})
-    assert lines[0].startswith("controller.method: must be one of 'diagonal', 'full-A', "
-                               "'frequency', got 'full-a'; did you mean 'full-A'?")
+    assert lines[0].startswith(
+        "controller.method: must be one of 'diagonal', 'full-A', "
+        "'frequency', got 'full-a'; did you mean 'full-A'?"
+    )
     assert any(line.startswith("cosim.algorithm:") for line in lines)
 
 
 def test_missing_files_are_reported_with_their_resolved_path(tmp_path):
-    lines = problems({"engine": {"data": "nowhere/engine.toml"},
-                      "plant_fmu": {"path": "vendor.fmu"}}, tmp_path)
+    lines = problems(
+        {"engine": {"data": "nowhere/engine.toml"}, "plant_fmu": {"path": "vendor.fmu"}}, tmp_path
+    )
     assert f"engine.data: file not found: {tmp_path / 'nowhere/engine.toml'}" in lines
     assert f"plant_fmu.path: file not found: {tmp_path / 'vendor.fmu'}" in lines
 
@@ -119,14 +140,20 @@ def test_unknown_engine_name_lists_the_shipped_ones():
 
 
 def test_cross_checks_against_the_engine_and_between_keys():
-    lines = problems({"injectors": {"gain": [1.0] * 6},
-                      "sensors": {"holes": 100, "every": 3},
-                      "cosim": {"step_s": 0.01, "record_interval_s": 0.001}})
+    lines = problems(
+        {
+            "injectors": {"gain": [1.0] * 6},
+            "sensors": {"holes": 100, "every": 3},
+            "cosim": {"step_s": 0.01, "record_interval_s": 0.001},
+        }
+    )
     assert "injectors.gain: has 6 values; engine w7l32 has 7 cylinders" in lines
     assert any(line.startswith("sensors.every: 3 must divide holes = 100") for line in lines)
     assert "cosim.record_interval_s: must be >= cosim.step_s = 0.01, got 0.001" in lines
-    assert ("cosim.record_interval_s: must be a whole multiple of cosim.step_s = 0.004, got 0.01 "
-            "(2.5 steps)") in problems({"cosim": {"step_s": 0.004, "record_interval_s": 0.01}})
+    assert (
+        "cosim.record_interval_s: must be a whole multiple of cosim.step_s = 0.004, got 0.01 "
+        "(2.5 steps)"
+    ) in problems({"cosim": {"step_s": 0.004, "record_interval_s": 0.01}})
 
 
 def test_frequency_orders_default_to_the_lowest_that_can_be_zeroed():
@@ -134,15 +161,18 @@ def test_frequency_orders_default_to_the_lowest_that_can_be_zeroed():
     assert c.frequency_orders(7) == (0.5, 1.0, 1.5) and c.frequency_orders(6) == (0.5, 1.0)
     assert scenario_from_dict({"controller": {"orders": [1, 2.5]}}).controller.orders == (1, 2.5)
     (line,) = problems({"controller": {"orders": [0.75, 1]}})
-    assert line == "controller.orders[0]: must be a multiple of 0.5 below the ignition order " \
-                   "3.5, got 0.75"
+    assert (
+        line == "controller.orders[0]: must be a multiple of 0.5 below the ignition order "
+        "3.5, got 0.75"
+    )
 
 
 def test_explicit_and_random_injectors_together_are_refused():
     (line,) = problems({"injectors": {"gain": [1.0] * 7, "spread": 0.02}})
     assert line.startswith("injectors: set either gain")
     assert problems({"injectors": {"seed": 3}}) == [
-        "injectors.seed: has no effect without injectors.spread"]
+        "injectors.seed: has no effect without injectors.spread"
+    ]
 
 
 def test_injectors_cannot_be_set_for_a_vendor_plant(tmp_path):
@@ -153,8 +183,10 @@ def test_injectors_cannot_be_set_for_a_vendor_plant(tmp_path):
 
 def test_port_map_names_must_be_contract_ports():
     lines = problems({"plant_fmu": {"ports": {"flywheel_sped": "n_fw"}}})
-    assert "plant_fmu.ports.flywheel_sped: not a plant port of the contract; did you mean " \
-           "'flywheel_speed'?" in lines
+    assert (
+        "plant_fmu.ports.flywheel_sped: not a plant port of the contract; did you mean "
+        "'flywheel_speed'?" in lines
+    )
     assert "plant_fmu.ports: given without plant_fmu.path" in lines
 
 
@@ -195,11 +227,13 @@ def test_every_shipped_scenario_shown_loads_back_as_a_scenario_file(tmp_path, na
     """`powerbalance scenarios --show NAME` prints a file that loads to the same scenario
     (keys without effect, such as injectors.seed beside explicit gains, commented out)."""
     from orchestrator.cli import main
+
     assert main(["scenarios", "--show", name]) == 0
     f = tmp_path / f"{name}.toml"
     f.write_text(capsys.readouterr().out)
-    assert dataclasses.replace(load_scenario(f), source="") == \
-        dataclasses.replace(load_scenario(name), source="")
+    assert dataclasses.replace(load_scenario(f), source="") == dataclasses.replace(
+        load_scenario(name), source=""
+    )
 
 
 @pytest.mark.parametrize("settle", [0, 3])
@@ -207,10 +241,15 @@ def test_a_one_cycle_window_runs_with_its_ideal_sensor_reference(tmp_path, settl
     # the monolithic master also estimates E from ideal sensors over the balancer's window
     # (models.closed_loop): with one cycle per window that reference holds that one cycle
     from orchestrator.cli import main
+
     f = tmp_path / "one.toml"
     f.write_text(f"[controller]\nsettle_cycles = {settle}\naverage_cycles = 1\niterations = 1\n")
     out = tmp_path / "out"
-    assert main(["run", str(f), "--out", str(out), "--master", "monolithic", "--quiet",
-                 "--no-figures"]) == 0
+    assert (
+        main(
+            ["run", str(f), "--out", str(out), "--master", "monolithic", "--quiet", "--no-figures"]
+        )
+        == 0
+    )
     rows = json.loads((out / "summary.json").read_text())["iterations"]
     assert len(rows) == 2 and all(np.all(np.isfinite(r["E_J"])) for r in rows)

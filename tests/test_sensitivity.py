@@ -5,7 +5,9 @@ import pytest
 
 from models.errors import ModelError
 from models.sensitivity import (
-    identify_by_perturbation, previous_in_firing_order, sensitivity_structure,
+    identify_by_perturbation,
+    previous_in_firing_order,
+    sensitivity_structure,
 )
 
 FIRING = (1, 3, 5, 7, 6, 4, 2)
@@ -72,8 +74,9 @@ def test_plant_perturbation_matches_model_and_has_paper_structure():
     e = load_engine("w7l32")
     plant = default_plant(e, gain_std=0.0)
     state_t = plant.t
-    ident = identify_on_plant(plant, default_encoder(ideal=True), settle_cycles=12,
-                              average_cycles=2)
+    ident = identify_on_plant(
+        plant, default_encoder(ideal=True), settle_cycles=12, average_cycles=2
+    )
     model = model_sensitivity(e, 0.5)
     A, Am = ident.A_J_per_s, model.A_J_per_s
     scale = np.mean(np.diag(A))

@@ -19,7 +19,9 @@ TWIST = 0.09  # [rad], more than one generator pulse (3 deg = 0.052 rad)
 
 def stream(config, t, phi_f, w_f, phi_g, w_g):
     enc = Encoder(config, t[0], phi_f[0], w_f[0], phi_g[0], w_g[0])
-    return Events.concatenate(enc.update(*s) for s in zip(t[1:], phi_f[1:], w_f[1:], phi_g[1:], w_g[1:]))
+    return Events.concatenate(
+        enc.update(*s) for s in zip(t[1:], phi_f[1:], w_f[1:], phi_g[1:], w_g[1:])
+    )
 
 
 def constant_speed(t, phi0=0.3):
@@ -44,8 +46,9 @@ def test_constant_speed_tick_times_are_exact():
     np.testing.assert_allclose(ev.flywheel_s, expected_f, rtol=0, atol=1e-13)
     i = np.arange(-5, 5000)
     expected_g = (i * cfg.dphi_g - 0.3 + TWIST) / OMEGA
-    np.testing.assert_allclose(ev.generator_s, expected_g[(expected_g > 0) & (expected_g <= 0.5)],
-                               rtol=0, atol=1e-13)
+    np.testing.assert_allclose(
+        ev.generator_s, expected_g[(expected_g > 0) & (expected_g <= 0.5)], rtol=0, atol=1e-13
+    )
     m = np.arange(1, 10)
     cam = (4 * np.pi * m - cfg.dphi_f / 2 - 0.3) / OMEGA
     np.testing.assert_allclose(ev.cam_s, cam[cam <= 0.5], rtol=0, atol=1e-13)
@@ -70,12 +73,17 @@ def test_quantised_times_are_floored_to_the_timer():
         np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
     # a timer running 30 ppm fast counts floor(t f (1 + 30e-6)), read back at the nominal f
     fast = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=30.0), t, *traj)
-    np.testing.assert_allclose(fast.flywheel_s * 167e3, np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6)),
-                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        fast.flywheel_s * 167e3, np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6)), rtol=0, atol=1e-6
+    )
     # the counter's phase at t = 0 shifts where the counts roll over
     late = stream(EncoderConfig(timer_hz=167e3, timer_error_ppm=30.0, timer_phase=0.7), t, *traj)
-    np.testing.assert_allclose(late.flywheel_s * 167e3,
-                               np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6) + 0.7), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        late.flywheel_s * 167e3,
+        np.floor(exact.flywheel_s * 167e3 * (1 + 30e-6) + 0.7),
+        rtol=0,
+        atol=1e-6,
+    )
     assert np.any(late.flywheel_s != fast.flywheel_s)
 
 
@@ -87,9 +95,19 @@ def test_sinusoidal_ripple_recovered_in_amplitude_and_phase():
     phi = 0.3 + OMEGA * tj + a * np.sin(nu * tj + alpha)
     # each tick lies on a mark: the exact crossing, to well below a timer count
     j = np.round(phi / EncoderConfig().dphi_f)
-    exact = np.array([brentq(lambda s, jj=jj: 0.3 + OMEGA * s + a * np.sin(nu * s + alpha)
-                             - jj * EncoderConfig().dphi_f, x - 1e-3, x + 1e-3, xtol=1e-15)
-                      for jj, x in zip(j, tj)])
+    exact = np.array(
+        [
+            brentq(
+                lambda s, jj=jj: (
+                    0.3 + OMEGA * s + a * np.sin(nu * s + alpha) - jj * EncoderConfig().dphi_f
+                ),
+                x - 1e-3,
+                x + 1e-3,
+                xtol=1e-15,
+            )
+            for jj, x in zip(j, tj)
+        ]
+    )
     assert np.max(np.abs(tj - exact)) < 2e-9  # 0.3 % of one 167 kHz count
     # least-squares fit of angle = c0 + Omega t + c1 sin(nu t) + c2 cos(nu t) at the tick times
     angle = j * EncoderConfig().dphi_f
@@ -107,7 +125,9 @@ def test_mark_errors_shift_tick_angles_every_revolution():
     ev = stream(cfg, t, *constant_speed(t))
     phi = 0.3 + OMEGA * ev.flywheel_s
     j = np.round(phi / cfg.dphi_f).astype(int)
-    np.testing.assert_allclose(phi - j * cfg.dphi_f, cfg.flywheel_mark_error_rad[j % 40], atol=1e-11)
+    np.testing.assert_allclose(
+        phi - j * cfg.dphi_f, cfg.flywheel_mark_error_rad[j % 40], atol=1e-11
+    )
     assert np.std(cfg.flywheel_mark_error_rad) == pytest.approx(1e-3)
     with pytest.raises(ModelError, match="flywheel_mark_error_rad"):
         EncoderConfig(flywheel_mark_error_rad=np.zeros(39))
@@ -123,7 +143,7 @@ def test_jitter_spreads_times_and_stream_equals_batch():
         np.testing.assert_array_equal(getattr(streamed, c), getattr(batch, c))
     exact = encode_trajectory(EncoderConfig(ideal=True), t, *traj)
     d = streamed.flywheel_s - exact.flywheel_s
-    expected_std = np.sqrt((20e-6) ** 2 + 1 / (12 * 167e3 ** 2))
+    expected_std = np.sqrt((20e-6) ** 2 + 1 / (12 * 167e3**2))
     assert np.std(d) == pytest.approx(expected_std, rel=0.05)
     assert np.mean(d) == pytest.approx(-0.5 / 167e3, abs=3 * expected_std / np.sqrt(d.size))
 
@@ -140,7 +160,9 @@ def test_no_event_lost_with_irregular_steps_and_events_on_sample_instants():
     expected = int(np.floor(phi_end / cfg.dphi_f)) - int(np.floor(0.3 / cfg.dphi_f))
     assert ev.flywheel_s.size == expected
     assert np.all(np.diff(ev.flywheel_s) > 0.5 * cfg.dphi_f / OMEGA)
-    g_expected = int(np.floor((phi_end - TWIST) / cfg.dphi_g)) - int(np.floor((0.3 - TWIST) / cfg.dphi_g))
+    g_expected = int(np.floor((phi_end - TWIST) / cfg.dphi_g)) - int(
+        np.floor((0.3 - TWIST) / cfg.dphi_g)
+    )
     assert ev.generator_s.size == g_expected
 
 
@@ -205,8 +227,11 @@ def test_stream_with_mark_errors_equals_batch_and_update_times_equals_update():
     """The streaming path (floats, Newton stopped at its fixed point) gives the batch
     path's crossing times bit for bit (ideal sensors: no timer count hides a last-bit
     difference); update_times gives update's times as lists."""
-    cfg = EncoderConfig(flywheel_mark_error_rad=random_mark_errors(40, 2e-3, 1),
-                        generator_mark_error_rad=random_mark_errors(120, 5e-4, 2), ideal=True)
+    cfg = EncoderConfig(
+        flywheel_mark_error_rad=random_mark_errors(40, 2e-3, 1),
+        generator_mark_error_rad=random_mark_errors(120, 5e-4, 2),
+        ideal=True,
+    )
     t = np.arange(0, 1.0 + 1e-12, 4e-3)
     traj = rippled(t, a=5e-3)
     batch = encode_trajectory(cfg, t, *traj)

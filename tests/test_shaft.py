@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from models.engine_data import load_engine
-from models.shaft import campbell_table, first_crankshaft_mode_Hz, modes, natural_frequencies, shaft_matrices
+from models.shaft import (
+    campbell_table,
+    first_crankshaft_mode_Hz,
+    modes,
+    natural_frequencies,
+    shaft_matrices,
+)
 
 
 def test_two_mass_natural_frequency():
@@ -41,7 +47,12 @@ def test_low_modes_match_reduced_models(name):
     k, kg = e.coupling_stiffness_Nm_rad, e.grid_stiffness_Nm_rad
     # det(K - w^2 J) = 0 for J = diag(j1, j2), K = [[k, -k], [-k, k + kg]]
     a, b, c = j1 * j2, -(k * j2 + (k + kg) * j1), k * kg
-    w2 = np.array([(-b - math.sqrt(b * b - 4 * a * c)) / (2 * a), (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)])
+    w2 = np.array(
+        [
+            (-b - math.sqrt(b * b - 4 * a * c)) / (2 * a),
+            (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a),
+        ]
+    )
     assert md.frequency_Hz[:2] == pytest.approx(np.sqrt(w2) / (2 * math.pi), rel=0.01)
     assert md.frequency_Hz[1] < 0.5 * e.speed_rpm / 60
     assert np.all(md.damping_ratio > 0)
@@ -50,7 +61,7 @@ def test_low_modes_match_reduced_models(name):
 def test_default_first_crankshaft_mode_and_campbell_table():
     e = load_engine("w7l32")
     f1 = first_crankshaft_mode_Hz(e)
-    assert f1 >= 55.0                                   # engine-data.md requirement
+    assert f1 >= 55.0  # engine-data.md requirement
     table = campbell_table(e)
     assert table.orders[0] == 0.5 and table.orders[-1] == 12.0 and len(table.orders) == 24
     assert np.allclose(table.order_frequency_Hz, table.orders * 12.5)
@@ -58,4 +69,6 @@ def test_default_first_crankshaft_mode_and_campbell_table():
     text = table.format()
     assert "59.1" in text and len(text.splitlines()) == 2 + e.n_mass
     # a stiffer crankshaft moves the crankshaft modes up by sqrt(factor)
-    assert first_crankshaft_mode_Hz(e.with_rigid_crankshaft(100.0)) == pytest.approx(10 * f1, rel=0.01)
+    assert first_crankshaft_mode_Hz(e.with_rigid_crankshaft(100.0)) == pytest.approx(
+        10 * f1, rel=0.01
+    )

@@ -3,6 +3,7 @@
 The cluster tests run tiny scenarios (monolithic master, one balancing iteration, a few
 engine cycles) on 2 worker processes, without mocks.
 """
+
 import json
 import textwrap
 
@@ -24,19 +25,22 @@ def _write(tmp_path, text, name="s.toml"):
 
 # ----------------------------------------------------------------------------- the file
 
+
 def test_shipped_sweeps_load_and_expand_to_distinct_runs():
     counts = {}
     for name in sw.sweep_names():
         runs = sw.expand(sw.load_sweep(name))
         assert len({r.key for r in runs}) == len(runs)
-        for run in runs:                            # every run is a valid scenario
+        for run in runs:  # every run is a valid scenario
             sw.resolved_parameters(run.scenario, run.base_dir)
         counts[name] = len(runs)
     assert counts == {"injector-spread": 3 * 16, "methods": 3 * 3 * 2}
 
 
 def test_every_problem_of_a_sweep_file_is_reported_with_its_key_path(tmp_path):
-    path = _write(tmp_path, """
+    path = _write(
+        tmp_path,
+        """
         [sweep]
         scenario = "paper"
         master = "fmpi"
@@ -50,30 +54,35 @@ def test_every_problem_of_a_sweep_file_is_reported_with_its_key_path(tmp_path):
         injectors.seed = { distribution = "poisson", lam = 3 }
         controller.method = { distribution = "choice", value = ["diagonal"] }
         [rnd]
-        """)
+        """,
+    )
     with pytest.raises(InputError) as info:
         sw.load_sweep(path)
     text = str(info.value)
-    for expected in ["sweep.master: must be one of 'fmpy', 'libcosim', 'monolithic', got 'fmpi'",
-                     "sweep.draws: must be an integer >= 1",
-                     "sweep.seed: must be an integer >= 0",
-                     "sweep.sed: unknown key; did you mean 'seed'?",
-                     "grid.controller.mux: unknown scenario key 'controller.mux'; did you mean "
-                     "'controller.mu'?",
-                     "grid.engine.load: must be a non-empty list of values, got 0.5",
-                     "random.injectors.spread.high: must be >= low = 0.05, got 0.01",
-                     "random.injectors.seed.distribution: must be one of",
-                     "random.controller.method.value: not a parameter of 'choice'",
-                     "random.controller.method.values: missing",
-                     "rnd: unknown section; did you mean 'random'?"]:
+    for expected in [
+        "sweep.master: must be one of 'fmpy', 'libcosim', 'monolithic', got 'fmpi'",
+        "sweep.draws: must be an integer >= 1",
+        "sweep.seed: must be an integer >= 0",
+        "sweep.sed: unknown key; did you mean 'seed'?",
+        "grid.controller.mux: unknown scenario key 'controller.mux'; did you mean 'controller.mu'?",
+        "grid.engine.load: must be a non-empty list of values, got 0.5",
+        "random.injectors.spread.high: must be >= low = 0.05, got 0.01",
+        "random.injectors.seed.distribution: must be one of",
+        "random.controller.method.value: not a parameter of 'choice'",
+        "random.controller.method.values: missing",
+        "rnd: unknown section; did you mean 'random'?",
+    ]:
         assert expected in text, expected
     assert text.count("\n  ") == 11
 
 
 def test_base_scenario_must_exist(tmp_path):
     path = _write(tmp_path, '[sweep]\nscenario = "papr"\n[grid]\ncontroller.mu = [0.5]\n')
-    with pytest.raises(InputError, match=r"sweep.scenario: unknown scenario 'papr'; did you "
-                                         r"mean 'paper'\?"):
+    with pytest.raises(
+        InputError,
+        match=r"sweep.scenario: unknown scenario 'papr'; did you "
+        r"mean 'paper'\?",
+    ):
         sw.load_sweep(path)
     with pytest.raises(InputError, match="unknown sweep 'nope'"):
         sw.load_sweep("nope")
@@ -84,23 +93,30 @@ def test_run_key_hashes_the_resolved_parameters(tmp_path):
     base.write_text("[controller]\niterations = 1\n")
     defaults = ControllerSection()
     mu, other = defaults.mu, defaults.mu / 2
-    path = _write(tmp_path, f"""
+    path = _write(
+        tmp_path,
+        f"""
         [sweep]
         scenario = "base.toml"
         master = "monolithic"
         [grid]
         controller.mu = [{mu}, {other}, {mu}]
         controller.method = ["{defaults.method}"]
-        """)
+        """,
+    )
     runs = sw.expand(sw.load_sweep(path))
     assert [r.params["controller.mu"] for r in runs] == [mu, other, mu]
     # The default mu and method: the same key as a table that leaves them out.
-    assert runs[0].key == runs[2].key == sw.run_key({"controller": {"iterations": 1}},
-                                                    "monolithic", tmp_path)
+    assert (
+        runs[0].key
+        == runs[2].key
+        == sw.run_key({"controller": {"iterations": 1}}, "monolithic", tmp_path)
+    )
     assert runs[1].key != runs[0].key
     assert sw.run_key(runs[0].scenario, "fmpy", tmp_path) != runs[0].key
-    assert runs[0].scenario == {"controller": {"iterations": 1, "mu": mu,
-                                               "method": defaults.method}}
+    assert runs[0].scenario == {
+        "controller": {"iterations": 1, "mu": mu, "method": defaults.method}
+    }
 
 
 def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
@@ -125,8 +141,9 @@ def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
     assert [r.params for r in runs] != [r.params for r in other]
     first, second = runs[:200], runs[200:]
     # Each grid point sees the same draws.
-    assert [{k: v for k, v in r.params.items() if k != "controller.mu"} for r in first] == \
-        [{k: v for k, v in r.params.items() if k != "controller.mu"} for r in second]
+    assert [{k: v for k, v in r.params.items() if k != "controller.mu"} for r in first] == [
+        {k: v for k, v in r.params.items() if k != "controller.mu"} for r in second
+    ]
     spread = np.array([r.params["injectors.spread"] for r in first])
     seeds = {r.params["injectors.seed"] for r in first}
     load = np.array([r.params["engine.load"] for r in first])
@@ -139,13 +156,18 @@ def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
 
 # ----------------------------------------------------------------------------- the cluster
 
+
 def test_bad_cluster_arguments_are_input_errors(tmp_path, capsys):
     assert _sweep_cli(["nope", "--out", str(tmp_path)]) == 2
     assert "unknown sweep 'nope'" in capsys.readouterr().err
-    sweep = sw.load_sweep(_write(tmp_path, '[sweep]\nscenario = "paper"\n'
-                                           '[grid]\ncontroller.mu = [0.5]\n'))
-    with pytest.raises(InputError, match=r"--workers: must be an integer >= 0 \(0: the runs "
-                                         r"one after another in this process\), got -1"):
+    sweep = sw.load_sweep(
+        _write(tmp_path, '[sweep]\nscenario = "paper"\n[grid]\ncontroller.mu = [0.5]\n')
+    )
+    with pytest.raises(
+        InputError,
+        match=r"--workers: must be an integer >= 0 \(0: the runs "
+        r"one after another in this process\), got -1",
+    ):
         sw.run_sweep(sweep, tmp_path / "out", workers=-1, progress=False)
     with pytest.raises(InputError, match="--workers 0: .* does not go with --scheduler"):
         sw.run_sweep(sweep, tmp_path / "out", workers=0, scheduler="tcp://127.0.0.1:1")
@@ -153,10 +175,18 @@ def test_bad_cluster_arguments_are_input_errors(tmp_path, capsys):
         sw.run_sweep(sweep, tmp_path / "out", scheduler="no address", progress=False)
     with pytest.raises(InputError, match="--workers: applies to the local cluster only"):
         sw.run_sweep(sweep, tmp_path / "out", workers=2, scheduler="tcp://127.0.0.1:1")
-    with pytest.raises(InputError, match=r"--scheduler: cannot reach a dask scheduler at "
-                                         r"'tcp://127.0.0.1:1' within 1 s"):
-        sw.run_sweep(sweep, tmp_path / "out", scheduler="tcp://127.0.0.1:1", progress=False,
-                     connect_timeout_s=1)
+    with pytest.raises(
+        InputError,
+        match=r"--scheduler: cannot reach a dask scheduler at "
+        r"'tcp://127.0.0.1:1' within 1 s",
+    ):
+        sw.run_sweep(
+            sweep,
+            tmp_path / "out",
+            scheduler="tcp://127.0.0.1:1",
+            progress=False,
+            connect_timeout_s=1,
+        )
 
 
 TINY = """
@@ -174,6 +204,7 @@ TINY = """
 
 def _sweep_cli(argv):
     import argparse
+
     parser = argparse.ArgumentParser()
     sw.add_sweep_subcommand(parser.add_subparsers())
     args = parser.parse_args(["sweep", *argv])
@@ -221,22 +252,27 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
     # the failed one runs again (and fails again); the progress bar starts at 2 of 3.
     ok_keys = [first.rows[0]["run_key"], first.rows[2]["run_key"]]
     stamps = {k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys}
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
     try:
         again = sw.run_sweep(sweep, out, scheduler=cluster.scheduler_address)
         assert again.executed == [bad["run_key"]]
         assert sorted(again.skipped) == sorted(ok_keys)
-        assert stamps == {k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns
-                          for k in ok_keys}
+        assert stamps == {
+            k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys
+        }
         assert [r["status"] for r in again.rows] == ["ok", "failed", "ok"]
         assert "3/3" in capsys.readouterr().err
 
         # A missing run is run again; through the command line, which exits 1 (a run failed).
         import shutil
+
         shutil.rmtree(sw.run_dir(out, ok_keys[1]))
-        assert _sweep_cli([str(path), "--out", str(out),
-                           "--scheduler", cluster.scheduler_address]) == 1
+        assert (
+            _sweep_cli([str(path), "--out", str(out), "--scheduler", cluster.scheduler_address])
+            == 1
+        )
         printed = capsys.readouterr().out
         assert "3 runs: 2 run now, 1 already complete; 2 ok, 1 failed" in printed
         assert "controller.mu" in printed
@@ -258,26 +294,34 @@ def test_workers_0_runs_the_same_sweep_in_this_process_without_dask(tmp_path):
     # the same rows, results and figures as on the cluster (test above), one run after
     # another in this process
     import os
+
     out = tmp_path / "out"
     outcome = sw.run_sweep(sw.load_sweep(_write(tmp_path, TINY)), out, workers=0, progress=False)
     assert [r["status"] for r in outcome.rows] == ["ok", "failed", "ok"]
     assert "2.5" in outcome.rows[1]["error"]
     assert {r["worker"] for r in outcome.rows} == {f"{os.uname().nodename}:{os.getpid()}"}
     assert outcome.cluster_s == 0.0
-    assert [r["status"] for r in pyarrow.csv.read_csv(out / "results.csv").to_pylist()] == \
-        ["ok", "failed", "ok"]
+    assert [r["status"] for r in pyarrow.csv.read_csv(out / "results.csv").to_pylist()] == [
+        "ok",
+        "failed",
+        "ok",
+    ]
     assert (out / "figures" / "reduction_vs_controller.mu.png").stat().st_size > 1000
 
 
 def _worker_state():
     import os
     import sys
+
     # the environment the forkserver (the worker's parent) started with, in which it
     # imported numpy and so fixed OpenBLAS's thread count (Linux)
     with open(f"/proc/{os.getppid()}/environ", "rb") as f:
         start_env = dict(item.split(b"=", 1) for item in f.read().split(b"\0") if b"=" in item)
-    return {"path": list(sys.path), "blas_threads": start_env.get(b"OPENBLAS_NUM_THREADS"),
-            "preloaded": sorted(m for m in sw.WORKER_IMPORTS if m in sys.modules)}
+    return {
+        "path": list(sys.path),
+        "blas_threads": start_env.get(b"OPENBLAS_NUM_THREADS"),
+        "preloaded": sorted(m for m in sw.WORKER_IMPORTS if m in sys.modules),
+    }
 
 
 def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, monkeypatch):
@@ -286,6 +330,7 @@ def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, mon
     # They come from a forkserver that has imported what a run needs, with one BLAS thread
     # (as dask sets for the workers it spawns).
     import sys
+
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     resources = tmp_path / "resources"
     resources.mkdir()
@@ -293,7 +338,7 @@ def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, mon
     sys.path.insert(0, str(resources))
     try:
         with sw.DaskClient(workers=1) as client:
-            state, = client.run(_worker_state).values()
+            (state,) = client.run(_worker_state).values()
         assert state["path"] and all(str(resources) not in p for p in state["path"])
         assert sys.path[0] == str(resources)
     finally:

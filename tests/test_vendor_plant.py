@@ -1,5 +1,6 @@
 """A vendor-style plant in C (its own names and units) drops into the default system
 through a port map, and the balancing converges on it."""
+
 import math
 import zipfile
 
@@ -9,14 +10,14 @@ from fmpy.validation import validate_fmu
 
 from models.cylinder import cylinder_tables, injection_for_fuel_s
 from models.engine_data import load_engine
+from orchestrator.cosim.execution import simulate
+from orchestrator.cosim.system import Component, Connection, SystemError, build_system
 from orchestrator.default_system import PortMap, default_system
-from orchestrator.execution import simulate
-from orchestrator.system import Component, Connection, SystemError, build_system
 from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no system C compiler (cc/gcc)")
 
-GAINS = np.array([1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96])   # unequal cylinders
+GAINS = np.array([1.04, 0.97, 1.02, 0.98, 1.0, 1.03, 0.96])  # unequal cylinders
 LOAD = 0.5
 
 
@@ -30,8 +31,11 @@ def setup(tmp_path_factory):
     u0_ms = 1e3 * float(injection_for_fuel_s(tables.fuel_ref_kg, engine))
     vendor = build_vendor_plant(tmp, plant_data(engine, LOAD, GAINS, u0_ms), engine.n_cyl, u0_ms)
     ours = build_fmus(tmp / "ours")
-    fmus = {"plant": vendor, "encoders": ours["PowerBalanceEncoders"],
-            "balancer": ours["PowerBalanceBalancer"]}
+    fmus = {
+        "plant": vendor,
+        "encoders": ours["PowerBalanceEncoders"],
+        "balancer": ours["PowerBalanceBalancer"],
+    }
     return engine, tables, u0_ms, fmus
 
 
@@ -46,12 +50,24 @@ def test_vendor_fmu_is_valid_fmi2_cs_and_not_pythonfmu(setup):
 
 def test_alone_it_holds_synchronous_speed_and_reports_table_work(setup):
     engine, tables, u0_ms, fmus = setup
-    system = build_system("alone", [Component("plant", fmus["plant"], {"Substeps": 20})], [],
-                          0.002, 16 * engine.cycle_s)
-    res = simulate(system, record=[("plant", "FW_Angle"), ("plant", "FW_Speed"),
-                                   ("plant", "GEN_Speed"), ("plant", "Cyl2_Wi")])
+    system = build_system(
+        "alone",
+        [Component("plant", fmus["plant"], {"Substeps": 20})],
+        [],
+        0.002,
+        16 * engine.cycle_s,
+    )
+    res = simulate(
+        system,
+        record=[
+            ("plant", "FW_Angle"),
+            ("plant", "FW_Speed"),
+            ("plant", "GEN_Speed"),
+            ("plant", "Cyl2_Wi"),
+        ],
+    )
     cycles = (res["plant.FW_Angle"][-1] - res["plant.FW_Angle"][0]) / 720.0
-    assert cycles == pytest.approx(16.0, rel=1e-4)           # 750 rpm on the grid
+    assert cycles == pytest.approx(16.0, rel=1e-4)  # 750 rpm on the grid
     assert np.mean(res["plant.GEN_Speed"]) == pytest.approx(engine.speed_rpm, rel=1e-4)
     fuel = GAINS[1] * engine.injector_rate_kg_s * (u0_ms * 1e-3 - engine.injector_dead_time_s)
     expected_kJ = (tables.work_motored_J + fuel * tables.work_comb_J_per_kg) / 1e3
@@ -82,34 +98,51 @@ def test_without_port_map_the_plant_is_refused_naming_each_port(setup):
 def test_connecting_rpm_to_rad_per_s_without_conversion_is_refused(setup):
     fmus = setup[3]
     with pytest.raises(SystemError, match=r"unit mismatch, 'rpm' -> 'rad/s'"):
-        build_system("raw", [Component("plant", fmus["plant"]),
-                             Component("encoders", fmus["encoders"])],
-                     [Connection(("plant", "FW_Speed"), ("encoders", "flywheel_speed"))], 0.002, 1.0)
+        build_system(
+            "raw",
+            [Component("plant", fmus["plant"]), Component("encoders", fmus["encoders"])],
+            [Connection(("plant", "FW_Speed"), ("encoders", "flywheel_speed"))],
+            0.002,
+            1.0,
+        )
 
 
 def test_balancing_converges_on_the_vendor_plant(setup):
     engine, tables, u0_ms, fmus = setup
-    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg     # dE_n/du_n [J/s]
-    params = {"balancer": {"settle_cycles": 2, "average_cycles": 6, "n_iterations": 4, "a": a,
-                           **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)}}}
-    system = default_system(fmus, 8.0, params, port_map=port_map(7))   # Gauss-Seidel
+    a = engine.injector_rate_kg_s * tables.work_comb_J_per_kg  # dE_n/du_n [J/s]
+    params = {
+        "balancer": {
+            "settle_cycles": 2,
+            "average_cycles": 6,
+            "n_iterations": 4,
+            "a": a,
+            **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)},
+        }
+    }
+    system = default_system(fmus, 8.0, params, port_map=port_map(7))  # Gauss-Seidel
     assert system.component("encoders").parameters["inputs_at_step_end"] is True
     work = [("plant", f"Cyl{n}_Wi") for n in range(1, 8)]
     res = simulate(system, record=work + [("balancer", "state")], record_interval=0.02)
     W = np.column_stack([res[f"plant.Cyl{n}_Wi"] for n in range(1, 8)])
     spread = np.std(W, axis=1) / np.mean(W, axis=1)
-    assert spread[0] == pytest.approx(np.std(GAINS) / np.mean(GAINS + (
-        tables.work_motored_J / (tables.fuel_ref_kg * tables.work_comb_J_per_kg))), rel=0.05)
-    assert res["balancer.state"][-1] == 3                         # done: four updates applied
-    assert spread[-1] < 0.35 * spread[0]                          # true work spread down > 65 %
+    assert spread[0] == pytest.approx(
+        np.std(GAINS)
+        / np.mean(
+            GAINS + (tables.work_motored_J / (tables.fuel_ref_kg * tables.work_comb_J_per_kg))
+        ),
+        rel=0.05,
+    )
+    assert res["balancer.state"][-1] == 3  # done: four updates applied
+    assert spread[-1] < 0.35 * spread[0]  # true work spread down > 65 %
 
 
 def test_an_fmu_error_names_fmu_call_time_and_the_fmu_log(setup):
-    from orchestrator.execution import FMUCallError
+    from orchestrator.cosim.execution import FMUCallError
 
     fmus = setup[3]
-    system = build_system("bad", [Component("plant", fmus["plant"], {"Substeps": 0})], [],
-                          0.002, 1.0)
+    system = build_system(
+        "bad", [Component("plant", fmus["plant"], {"Substeps": 0})], [], 0.002, 1.0
+    )
     with pytest.raises(FMUCallError) as info:
         simulate(system)
     text = str(info.value)
@@ -122,8 +155,8 @@ def test_python_fmus_are_called_holding_the_gil_and_c_fmus_releasing_it(setup):
     a compiled FMU may run long and is called as fmpy does, releasing it (ctypes.CDLL)."""
     import ctypes
 
-    from orchestrator.execution import Slave
-    from orchestrator.system import read_fmu_info
+    from orchestrator.cosim.execution import Slave
+    from orchestrator.cosim.system import read_fmu_info
 
     fmus = setup[3]
     for name, kind in (("plant", ctypes.CDLL), ("encoders", ctypes.PyDLL)):
@@ -131,4 +164,4 @@ def test_python_fmus_are_called_holding_the_gil_and_c_fmus_releasing_it(setup):
         assert not problems, problems
         slave = Slave(name, info)
         assert type(slave._dll) is kind, name
-        assert type(slave.raw("fmi2DoStep")) is type(getattr(slave._dll, "fmi2DoStep"))
+        assert type(slave.raw("fmi2DoStep")) is type(slave._dll.fmi2DoStep)

@@ -1,4 +1,5 @@
 """A pythonfmu test FMU that fails on request (see ft_faulty.py) and a helper that builds it."""
+
 from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder

@@ -6,6 +6,7 @@ fmi2Fatal), 3 the output becomes NaN, 4 fmi2GetReal raises, 5 every step sleeps
 ``sleep_s`` (a slow FMU, for the signal tests). Every lifecycle call is appended to the
 file ``trace`` (if set), so that a test can check that the master terminated the FMU.
 """
+
 import ctypes
 import time
 
@@ -25,14 +26,18 @@ class FtFaulty(Fmi2Slave):
         self.u = 1.0
         self.y = 0.0
         self._failing = False
-        self.register_variable(Integer("mode", causality=Fmi2Causality.parameter,
-                                       variability=Fmi2Variability.fixed))
-        self.register_variable(Real("fail_at", causality=Fmi2Causality.parameter,
-                                    variability=Fmi2Variability.fixed))
-        self.register_variable(Real("sleep_s", causality=Fmi2Causality.parameter,
-                                    variability=Fmi2Variability.fixed))
-        self.register_variable(String("trace", causality=Fmi2Causality.parameter,
-                                      variability=Fmi2Variability.fixed))
+        self.register_variable(
+            Integer("mode", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
+        self.register_variable(
+            Real("fail_at", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
+        self.register_variable(
+            Real("sleep_s", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
+        self.register_variable(
+            String("trace", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
         self.register_variable(Real("u", causality=Fmi2Causality.input))
         self.register_variable(Real("y", causality=Fmi2Causality.output))
 

@@ -1,4 +1,5 @@
 """Test FMU: y = k * u (direct feedthrough), evaluated in doStep and in initialisation."""
+
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 
@@ -12,16 +13,24 @@ class MtGain(Fmi2Slave):
         self.y = 0.0
         self.n_in = 0
         self.n_out = 0
-        self.register_variable(Real("k", causality=Fmi2Causality.parameter,
-                                    variability=Fmi2Variability.tunable))
+        self.register_variable(
+            Real("k", causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
+        )
         self.register_variable(Real("u", causality=Fmi2Causality.input))
-        self.register_variable(Real("y", causality=Fmi2Causality.output,
-                                    getter=lambda: self.k * self.u))
-        self.register_variable(Integer("n_in", causality=Fmi2Causality.input,
-                                       variability=Fmi2Variability.discrete))
-        self.register_variable(Integer("n_out", causality=Fmi2Causality.output,
-                                       variability=Fmi2Variability.discrete,
-                                       getter=lambda: self.n_in))
+        self.register_variable(
+            Real("y", causality=Fmi2Causality.output, getter=lambda: self.k * self.u)
+        )
+        self.register_variable(
+            Integer("n_in", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete)
+        )
+        self.register_variable(
+            Integer(
+                "n_out",
+                causality=Fmi2Causality.output,
+                variability=Fmi2Variability.discrete,
+                getter=lambda: self.n_in,
+            )
+        )
 
     def do_step(self, current_time, step_size):
         return True

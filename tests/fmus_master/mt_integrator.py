@@ -1,4 +1,5 @@
 """Test FMU: x(t + h) = x(t) + h * u (explicit Euler), start value x0."""
+
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
 
@@ -11,10 +12,12 @@ class MtIntegrator(Fmi2Slave):
         self.fail_after = 1e300
         self.u = 0.0
         self.x = 0.0
-        self.register_variable(Real("x0", causality=Fmi2Causality.parameter,
-                                    variability=Fmi2Variability.fixed))
-        self.register_variable(Real("fail_after", causality=Fmi2Causality.parameter,
-                                    variability=Fmi2Variability.fixed))
+        self.register_variable(
+            Real("x0", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
+        self.register_variable(
+            Real("fail_after", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+        )
         self.register_variable(Real("u", causality=Fmi2Causality.input))
         self.register_variable(Real("x", causality=Fmi2Causality.output))
 

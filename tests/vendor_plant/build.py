@@ -6,6 +6,7 @@ vendor_plant.c against the FMI 2.0 headers shipped with fmpy, writes a
 modelDescription.xml with the vendor's names and units (ms, deg, rpm, kJ) and zips
 the FMU.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,12 +23,17 @@ HERE = Path(__file__).resolve().parent
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 MODEL_IDENTIFIER = "VendorPlant"
 
+
 #: contract port -> vendor port, for a plant of n cylinders (units come from the FMU)
 def port_map(n_cyl: int) -> dict[str, str]:
     """The port map that fits VendorPlant to the project's plant contract."""
     ports = {f"u[{n}]": f"Cyl{n}_InjDur" for n in range(1, n_cyl + 1)}
-    ports.update(flywheel_angle="FW_Angle", flywheel_speed="FW_Speed",
-                 generator_angle="GEN_Angle", generator_speed="GEN_Speed")
+    ports.update(
+        flywheel_angle="FW_Angle",
+        flywheel_speed="FW_Speed",
+        generator_angle="GEN_Angle",
+        generator_speed="GEN_Speed",
+    )
     return ports
 
 
@@ -54,25 +60,30 @@ def plant_data(engine, load: float, fuel_gain, u_start_ms: float, n_table: int =
     lines = [
         "# VendorPlant data: SI units, angles in degrees where the key says so",
         f"n_cyl {engine.n_cyl}",
-        f"J_crank {float(j[:fw].sum())!r}", f"J_flywheel {float(j[fw])!r}",
+        f"J_crank {float(j[:fw].sum())!r}",
+        f"J_flywheel {float(j[fw])!r}",
         f"J_generator {float(j[gen])!r}",
         f"K_shaft {float(engine.shaft_stiffness_Nm_rad[fw - 1])!r}",
         f"C_shaft {float(engine.shaft_damping_Nms_rad[fw - 1])!r}",
         f"K_coupling {float(engine.coupling_stiffness_Nm_rad)!r}",
         f"C_coupling {float(engine.coupling_damping_Nms_rad)!r}",
-        f"K_grid {float(engine.grid_stiffness_Nm_rad)!r}", f"C_grid {float(engine.grid_damping_Nms_rad)!r}",
+        f"K_grid {float(engine.grid_stiffness_Nm_rad)!r}",
+        f"C_grid {float(engine.grid_damping_Nms_rad)!r}",
         f"omega_sync {float(engine.omega_rad_s)!r}",
         f"T_friction {float(engine.n_cyl * engine.friction_torque_Nm)!r}",
         f"injector_rate {float(engine.injector_rate_kg_s)!r}",
         f"injector_dead {float(engine.injector_dead_time_s)!r}",
         f"u_start_ms {float(u_start_ms)!r}",
-        f"work_motored {float(tables.work_motored_J)!r}", f"work_comb {float(tables.work_comb_J_per_kg)!r}",
+        f"work_motored {float(tables.work_motored_J)!r}",
+        f"work_comb {float(tables.work_comb_J_per_kg)!r}",
         "fuel_gain " + " ".join(repr(float(g)) for g in fuel_gain),
         "tdc_deg " + " ".join(repr(float(math.degrees(t))) for t in engine.tdc_rad),
         f"table {n_table}",
     ]
-    lines += [f"{math.degrees(th)!r} {float(a)!r} {float(b)!r}"
-              for th, a, b in zip(theta.tolist(), t_mot, t_comb)]
+    lines += [
+        f"{math.degrees(th)!r} {float(a)!r} {float(b)!r}"
+        for th, a, b in zip(theta.tolist(), t_mot, t_comb)
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -85,9 +96,11 @@ def model_description(n_cyl: int, u_start_ms: float, guid: str) -> str:
         if causality == "output":
             attrs += ' initial="calculated"'
         start_attr = f' start="{start!r}"' if start is not None else ""
-        variables.append(f'<ScalarVariable name="{name}" valueReference="{vr}" {attrs} '
-                         f'description="{description}"><Real unit="{unit}"{start_attr}/>'
-                         f'</ScalarVariable>')
+        variables.append(
+            f'<ScalarVariable name="{name}" valueReference="{vr}" {attrs} '
+            f'description="{description}"><Real unit="{unit}"{start_attr}/>'
+            f"</ScalarVariable>"
+        )
         if causality == "output":
             outputs.append(len(variables))
 
@@ -99,27 +112,35 @@ def model_description(n_cyl: int, u_start_ms: float, guid: str) -> str:
     real("GEN_Speed", 104, "output", "rpm", "generator rotor speed")
     for n in range(1, n_cyl + 1):
         real(f"Cyl{n}_Wi", 200 + n, "output", "kJ", f"indicated work per cycle cylinder {n}")
-    variables.append('<ScalarVariable name="Substeps" valueReference="300" causality="parameter" '
-                     'variability="fixed" description="RK4 steps per communication step">'
-                     '<Integer start="40"/></ScalarVariable>')
-    units = "".join(f'<Unit name="{name}"><BaseUnit {base} factor="{factor!r}"/></Unit>'
-                    for name, base, factor in (("ms", 's="1"', 1e-3),
-                                               ("deg", 'rad="1"', math.pi / 180),
-                                               ("rpm", 'rad="1" s="-1"', math.pi / 30),
-                                               ("kJ", 'kg="1" m="2" s="-2"', 1e3)))
+    variables.append(
+        '<ScalarVariable name="Substeps" valueReference="300" causality="parameter" '
+        'variability="fixed" description="RK4 steps per communication step">'
+        '<Integer start="40"/></ScalarVariable>'
+    )
+    units = "".join(
+        f'<Unit name="{name}"><BaseUnit {base} factor="{factor!r}"/></Unit>'
+        for name, base, factor in (
+            ("ms", 's="1"', 1e-3),
+            ("deg", 'rad="1"', math.pi / 180),
+            ("rpm", 'rad="1" s="-1"', math.pi / 30),
+            ("kJ", 'kg="1" m="2" s="-2"', 1e3),
+        )
+    )
     unknowns = "".join(f'<Unknown index="{i}"/>' for i in outputs)
-    return (f'<?xml version="1.0" encoding="UTF-8"?>\n'
-            f'<fmiModelDescription fmiVersion="2.0" modelName="{MODEL_IDENTIFIER}" guid="{guid}" '
-            f'generationTool="hand-written C" variableNamingConvention="flat">'
-            f'<CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
-            f'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
-            f'canSerializeFMUstate="true"/>'
-            f'<UnitDefinitions>{units}</UnitDefinitions>'
-            f'<DefaultExperiment stepSize="0.002"/>'
-            f'<ModelVariables>{"".join(variables)}</ModelVariables>'
-            f'<ModelStructure><Outputs>{unknowns}</Outputs>'
-            f'<InitialUnknowns>{unknowns}</InitialUnknowns></ModelStructure>'
-            f'</fmiModelDescription>\n')
+    return (
+        f'<?xml version="1.0" encoding="UTF-8"?>\n'
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{MODEL_IDENTIFIER}" guid="{guid}" '
+        f'generationTool="hand-written C" variableNamingConvention="flat">'
+        f'<CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
+        f'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
+        f'canSerializeFMUstate="true"/>'
+        f"<UnitDefinitions>{units}</UnitDefinitions>"
+        f'<DefaultExperiment stepSize="0.002"/>'
+        f"<ModelVariables>{''.join(variables)}</ModelVariables>"
+        f"<ModelStructure><Outputs>{unknowns}</Outputs>"
+        f"<InitialUnknowns>{unknowns}</InitialUnknowns></ModelStructure>"
+        f"</fmiModelDescription>\n"
+    )
 
 
 def build_vendor_plant(dest, data_text: str, n_cyl: int, u_start_ms: float) -> Path:
@@ -132,12 +153,30 @@ def build_vendor_plant(dest, data_text: str, n_cyl: int, u_start_ms: float) -> P
     (work / "binaries" / "linux64").mkdir(parents=True, exist_ok=True)
     (work / "resources").mkdir(exist_ok=True)
     library = work / "binaries" / "linux64" / f"{MODEL_IDENTIFIER}.so"
-    subprocess.run([compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-Wno-unused-parameter", f"-I{FMI_HEADERS}", str(HERE / "vendor_plant.c"),
-                    "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [
+            compiler(),
+            "-shared",
+            "-fPIC",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-Wno-unused-parameter",
+            f"-I{FMI_HEADERS}",
+            str(HERE / "vendor_plant.c"),
+            "-o",
+            str(library),
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     (work / "resources" / "plant_data.txt").write_text(data_text)
     (work / "modelDescription.xml").write_text(
-        model_description(n_cyl, u_start_ms, "{" + str(uuid.uuid4()) + "}"))
+        model_description(n_cyl, u_start_ms, "{" + str(uuid.uuid4()) + "}")
+    )
     fmu = dest / f"{MODEL_IDENTIFIER}.fmu"
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
         for path in sorted(work.rglob("*")):

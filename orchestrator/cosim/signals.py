@@ -3,7 +3,7 @@
 Inside :func:`signals_as_exceptions` (the command line runs in it) both signals raise
 :class:`Terminated`, a KeyboardInterrupt that carries the signal number, so that
 :func:`exit_status` gives 130 (SIGINT) or 143 (SIGTERM). While FMU code may run
-(:func:`deferred`, used by `orchestrator.execution.Execution` around its FMI calls) the
+(:func:`deferred`, used by `orchestrator.cosim.execution.Execution` around its FMI calls) the
 handler only notes the signal: raised inside a Python FMU's ``do_step`` it would turn into
 an fmi2Fatal of that FMU. The master calls :func:`raise_pending` between communication
 steps; the exception then unwinds through the execution, which terminates and frees every
@@ -12,6 +12,7 @@ pending (an FMU that does not return from its step) is raised at once, wherever 
 code runs: inside a Python FMU it becomes that FMU's fmi2Fatal, which unwinds the same way;
 the command line still exits with the signal's status (`interrupted_by`).
 """
+
 from __future__ import annotations
 
 import contextlib

@@ -7,13 +7,14 @@ float64, exactly). With a file, every row is written and flushed as it is record
 in the CSV format of `fmpy.util.write_csv`, so that a crash or Ctrl-C loses nothing
 already computed; `fmpy.util.read_csv(path)` reads it back.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from orchestrator.errors import InputError
+from orchestrator.cosim.errors import InputError
 
 
 class Recorder:
@@ -52,8 +53,10 @@ class Recorder:
             ratio = self.interval / step_size
             self.every = round(ratio)
             if self.every < 1 or abs(ratio - self.every) > 1e-9 * ratio:
-                raise InputError(f"record interval = {self.interval!r} s must be a whole multiple "
-                                 f"of the communication step {step_size!r} s")
+                raise InputError(
+                    f"record interval = {self.interval!r} s must be a whole multiple "
+                    f"of the communication step {step_size!r} s"
+                )
         self._rows = []
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,10 +19,11 @@ text) reach the log and the error message. FMI status: Warning is logged and the
 on; Discard, Error and Fatal stop it with :class:`FMUCallError`, whose ``result`` holds
 the results recorded up to that point. So does a connected or recorded Real output that is
 NaN or infinite after a step (status "NaN", call fmi2GetReal, the output named), before
-that row is recorded. SIGINT/SIGTERM under `orchestrator.signals.signals_as_exceptions`
+that row is recorded. SIGINT/SIGTERM under `orchestrator.cosim.signals.signals_as_exceptions`
 are deferred while FMU code runs and raised between communication steps, then unwind the
 same way.
 """
+
 from __future__ import annotations
 
 import atexit
@@ -37,15 +38,26 @@ from ctypes import byref, c_char_p, c_double, c_uint
 
 import numpy as np
 from fmpy import calloc, extract, free
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2LastSuccessfulTime,
+)
 from fmpy.logging import addLoggerProxy  # formats the variadic message in C
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime)
 
-from fmus.exit_guard import guard_exit, is_pythonfmu_resources
-from orchestrator.algorithm import ALGORITHMS, FMI_TYPES, Wiring, _Ports, dependency_order, initialize
-from orchestrator.errors import CosimError, InputError
-from orchestrator.recorder import Recorder
-from orchestrator.signals import PENDING, deferred, raise_pending
+from orchestrator.cosim.algorithm import (
+    ALGORITHMS,
+    FMI_TYPES,
+    Wiring,
+    dependency_order,
+    initialize,
+)
+from orchestrator.cosim.errors import CosimError, InputError
+from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.signals import PENDING, deferred, raise_pending
 
 log = logging.getLogger(__name__)
 
@@ -91,10 +103,25 @@ def _install_logger() -> None:
     addLoggerProxy(byref(_CALLBACKS))
 
 
-def _keep_host_path_first(path_before: list[str]) -> None:
-    """Undo the sys.path growth of a pythonfmu instantiate.
+#: The one hook for in-process Python FMUs (see `set_python_fmu_hook`); None: none.
+_python_fmu_hook = None
 
-    A pythonfmu FMU inserts its resources/ folder (copies of the packages it bundles,
+
+def set_python_fmu_hook(hook) -> None:
+    """Install ``hook(resources_folder, model_identifier) -> bool``, called once per FMU
+    loaded: True marks an FMU that runs Python inside this interpreter (e.g. pythonfmu's),
+    which the master then calls holding the GIL and whose sys.path growth at
+    instantiate it undoes; the hook may also prepare the process for it (an exit guard).
+    The master itself knows no FMU tool; ``orchestrator.pythonfmu_host`` installs the hook
+    for pythonfmu FMUs. ``None`` removes it."""
+    global _python_fmu_hook
+    _python_fmu_hook = hook
+
+
+def _keep_host_path_first(path_before: list[str]) -> None:
+    """Undo the sys.path growth of a Python FMU's instantiate.
+
+    A pythonfmu FMU, for one, inserts its resources/ folder (copies of the packages it bundles,
     pythonfmu without its binaries) at the front of sys.path on every instantiate. Keep the
     host's entries first and each added folder once, at the end, so that a long-lived
     process (a sweep worker) neither grows sys.path per run nor imports those copies later.
@@ -136,17 +163,24 @@ class Slave:
         self.fatal = False  # returned fmi2Fatal: no further call may be made to it
         self.component = None
         folder = _extract_once(info.path)
-        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=folder,
-                             modelIdentifier=info.model_identifier, instanceName=name)
+        self.fmu = FMU2Slave(
+            guid=info.guid,
+            unzipDirectory=folder,
+            modelIdentifier=info.model_identifier,
+            instanceName=name,
+        )
         # A Python FMU (pythonfmu) takes the GIL back at once in every call: calling it
         # without releasing the GIL saves two hand-overs per call, and in a process with other
         # Python threads (a dask worker) the wait for the GIL after each of them.
         resources = os.path.join(folder, "resources")
-        self._python_fmu = is_pythonfmu_resources(resources)
-        if self._python_fmu:     # pythonfmu 0.7.0's exit-time use-after-free, for any such FMU
-            guard_exit(resources, info.model_identifier)
-        self._dll = (ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
-                     if self._python_fmu else self.fmu.dll)
+        self._python_fmu = bool(
+            _python_fmu_hook is not None and _python_fmu_hook(resources, info.model_identifier)
+        )
+        self._dll = (
+            ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
+            if self._python_fmu
+            else self.fmu.dll
+        )
         self._do_step = self.bare("fmi2DoStep")
         self.component_arg = None  # the component as a c_void_p, for `bare` functions
 
@@ -165,7 +199,7 @@ class Slave:
         for a Python FMU one that keeps the GIL, as `raw`): the caller passes ctypes objects
         of the exact C types, which saves ~0.4 us per call on the stepping path
         (benchmarks/bench_fmu_overhead.py)."""
-        function_ = self._dll[function]     # a new function object; the cached one keeps argtypes
+        function_ = self._dll[function]  # a new function object; the cached one keeps argtypes
         function_.restype = ctypes.c_int
         return function_
 
@@ -188,7 +222,8 @@ class Slave:
             # it; our FMUs log nothing per step (benchmarks/bench_fmu_logging.py)
             path_before = list(sys.path)
             self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
-            _keep_host_path_first(path_before)
+            if self._python_fmu:
+                _keep_host_path_first(path_before)
         except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
             raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
         self.component = self.fmu.component
@@ -201,8 +236,9 @@ class Slave:
         """Set one variable (parameter or start value) of any type."""
         vr = (c_uint * 1)(var.value_reference)
         if var.type == "String":
-            status = self.raw("fmi2SetString")(self.component, vr, 1,
-                                                (c_char_p * 1)(value.encode()))
+            status = self.raw("fmi2SetString")(
+                self.component, vr, 1, (c_char_p * 1)(value.encode())
+            )
         else:
             ctype = FMI_TYPES[var.type][0]
             status = self.raw(FMI_TYPES[var.type][3])(self.component, vr, 1, (ctype * 1)(value))
@@ -230,8 +266,12 @@ class Slave:
             detail = ""
             if status == 2:
                 last = c_double(float("nan"))
-                if self.raw("fmi2GetRealStatus")(self.component, fmi2LastSuccessfulTime,
-                                                  byref(last)) == 0:
+                if (
+                    self.raw("fmi2GetRealStatus")(
+                        self.component, fmi2LastSuccessfulTime, byref(last)
+                    )
+                    == 0
+                ):
                     detail = f"last successful time {last.value:.9g} s"
             self.check(status, f"fmi2DoStep(h = {h:.9g} s)", detail)
 
@@ -239,8 +279,10 @@ class Slave:
         """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises. Neither for
         an instance that returned fmi2Fatal (FMI 2.0): it is only forgotten."""
         if self.component is not None and self.fatal:
-            log.error("%s: returned fmi2Fatal; not terminated or freed (FMI 2.0: no further "
-                      "call to it)", self.name)
+            log.error(
+                "%s: returned fmi2Fatal; not terminated or freed (FMI 2.0: no further call to it)",
+                self.name,
+            )
             self.component = None
             self.initialized = False
         if self.component is not None:
@@ -260,7 +302,7 @@ class Slave:
 
 
 class Execution:
-    """Run a validated :class:`orchestrator.system.System` with a fixed communication step.
+    """Run a validated :class:`orchestrator.cosim.system.System` with a fixed communication step.
 
     Parameters
     ----------
@@ -269,11 +311,12 @@ class Execution:
         None: the one the system is built for (``system.algorithm``).
     recorder : Recorder or None
     order : list of str or None
-        Stepping order; default `orchestrator.algorithm.dependency_order`.
+        Stepping order; default `orchestrator.cosim.algorithm.dependency_order`.
     """
 
-    def __init__(self, system, algorithm: str | None = None, recorder: Recorder | None = None,
-                 order=None):
+    def __init__(
+        self, system, algorithm: str | None = None, recorder: Recorder | None = None, order=None
+    ):
         algorithm = system.algorithm if algorithm is None else algorithm
         if algorithm not in ALGORITHMS:
             raise InputError(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
@@ -287,8 +330,10 @@ class Execution:
         for comp, name in self.recorder.variables:
             var = system.variable(comp, name)
             if var.type not in FMI_TYPES:
-                raise InputError(f"cannot record {comp}.{name}: it is a {var.type}; "
-                                 f"recordable types: {', '.join(FMI_TYPES)}")
+                raise InputError(
+                    f"cannot record {comp}.{name}: it is a {var.type}; "
+                    f"recordable types: {', '.join(FMI_TYPES)}"
+                )
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
         self.start_ns = round(system.start_time * 1e9)
@@ -340,7 +385,7 @@ class Execution:
             self._recorded.setdefault((comp, var.type), []).append((var.value_reference, column))
         self._row = np.zeros(len(self.recorder.variables))
         self._plans = {}
-        self._record_reads = self._reads(None)[1]   # until `step` picks a plan
+        self._record_reads = self._reads(None)[1]  # until `step` picks a plan
 
     def _reads(self, stop_when):
         """Output reads of a step without and with recording, each FMU's outputs of one
@@ -359,7 +404,9 @@ class Execution:
         for (comp, kind), rows in self._recorded.items():
             gather = next(g for g in rich[comp] if g.get_name == FMI_TYPES[kind][2])
             vrs, columns = zip(*rows)
-            sources.append((gather, np.array([gather.position(vr) for vr in vrs]), np.array(columns)))
+            sources.append(
+                (gather, np.array([gather.position(vr) for vr in vrs]), np.array(columns))
+            )
         return (lean, rich), sources
 
     def _record(self, force: bool = False, fetch: bool = True) -> None:
@@ -382,13 +429,21 @@ class Execution:
             for ports in self.wiring.outputs[name]:
                 if ports.get_name == "fmi2GetReal" and not np.all(np.isfinite(ports.buffer)):
                     i = int(np.flatnonzero(~np.isfinite(ports.buffer))[0])
-                    variable = next(v.name for v in self.system.fmus[name].variables.values()
-                                    if v.value_reference == ports.vr[i] and v.type == "Real")
+                    variable = next(
+                        v.name
+                        for v in self.system.fmus[name].variables.values()
+                        if v.value_reference == ports.vr[i] and v.type == "Real"
+                    )
                     self._not_finite(name, variable, ports.buffer[i])
 
     def _not_finite(self, component: str, variable: str, value) -> None:
-        raise FMUCallError(component, "fmi2GetReal", self.slaves[component].time, "NaN",
-                           f"output {variable!r} = {value} after the step to t = {self.time:.9g} s")
+        raise FMUCallError(
+            component,
+            "fmi2GetReal",
+            self.slaves[component].time,
+            "NaN",
+            f"output {variable!r} = {value} after the step to t = {self.time:.9g} s",
+        )
 
     def step(self, count: int = 1, stop_when=None) -> None:
         """Advance ``count`` communication steps.
@@ -406,11 +461,16 @@ class Execution:
         every = self.recorder.every
         real = self.wiring.stores["Real"]
         try:
-            with deferred():  # SIGINT/SIGTERM wait for the end of the step (orchestrator.signals)
+            with (
+                deferred()
+            ):  # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
                 for _ in range(count):
                     recording = (self.k + 1) % every == 0
-                    algorithm_step(rich if recording else lean,
-                                   (self.start_ns + self.k * self.step_ns) / 1e9, h)
+                    algorithm_step(
+                        rich if recording else lean,
+                        (self.start_ns + self.k * self.step_ns) / 1e9,
+                        h,
+                    )
                     self.k += 1
                     if not math.isfinite(real.sum()):
                         self._check_finite()
@@ -434,11 +494,16 @@ class Execution:
             comp, name, value = stop_when
             var = self.system.variable(comp, name)
             if var.type not in FMI_TYPES:
-                raise InputError(f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean")
+                raise InputError(
+                    f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean"
+                )
         (lean, rich), sources = self._reads(stop_when)
         order = self.algorithm.order
-        plans = (self.wiring.plan(order, self.slaves, lean), self.wiring.plan(order, self.slaves, rich),
-                 sources)
+        plans = (
+            self.wiring.plan(order, self.slaves, lean),
+            self.wiring.plan(order, self.slaves, rich),
+            sources,
+        )
         if stop_when is None:
             return plans + (None,)
         get_name = FMI_TYPES[var.type][2]
@@ -447,13 +512,16 @@ class Execution:
 
         def done(recording: bool) -> bool:
             return watch[recording].buffer[at[recording]] == value
+
         return plans + (done,)
 
     def run_until(self, stop_time: float, stop_when=None) -> None:
         """Step until ``stop_time`` [s] (rounded to a whole number of steps) or ``stop_when``."""
         steps = round((round(stop_time * 1e9) - self.start_ns) / self.step_ns) - self.k
         if steps < 0:
-            raise InputError(f"stop_time = {stop_time!r} s is before the current time {self.time} s")
+            raise InputError(
+                f"stop_time = {stop_time!r} s is before the current time {self.time} s"
+            )
         self.step(steps, stop_when)
 
     def terminate(self) -> None:
@@ -480,8 +548,16 @@ class Execution:
         return self.recorder.result()
 
 
-def simulate(system, algorithm: str | None = None, record=(), record_interval=None,
-             result_file=None, stop_time=None, order=None, stop_when=None) -> np.ndarray:
+def simulate(
+    system,
+    algorithm: str | None = None,
+    record=(),
+    record_interval=None,
+    result_file=None,
+    stop_time=None,
+    order=None,
+    stop_when=None,
+) -> np.ndarray:
     """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
 
     Parameters

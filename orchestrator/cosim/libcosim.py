@@ -4,16 +4,17 @@ An independent second master for cross-checks and speed comparisons: the same
 ``SystemStructure.ssd`` (step from its ``osp:FixedStepAlgorithm`` annotation, parameters
 from its ``.ssv`` sets, connections with their linear transformations) runs in
 libcosim's fixed-step Jacobi algorithm, and the chosen variables come back in the
-result form of `orchestrator.recorder`: a structured array with ``time`` first and one
+result form of `orchestrator.cosim.recorder`: a structured array with ``time`` first and one
 float64 field ``component.variable`` per variable.
 
 libcosim's time is integer nanoseconds. A time-series observer samples every step in
 C++ (step 0 is the initialised state), so no Python runs between steps.
 """
+
 from __future__ import annotations
 
-from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32, c_void_p
 import logging
+from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32, c_void_p
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +24,9 @@ from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimObserver import CosimObserver
 
-from orchestrator.errors import CosimError, InputError
-from orchestrator.recorder import Recorder
-from orchestrator.ssp import SSD_NAME, read_ssp, unpack_ssp
+from orchestrator.cosim.errors import CosimError, InputError
+from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.ssp import SSD_NAME, read_ssp, unpack_ssp
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +38,21 @@ _SAMPLES = {
 
 def _samples_function(fmi_type: str):
     name, ctype, _ = _SAMPLES[fmi_type]
-    return wrap_function(lib=libcosimc(), funcname=name,
-                         argtypes=[c_void_p, c_int, c_uint32, c_int64, c_size_t, POINTER(ctype),
-                                   POINTER(c_int64), POINTER(c_int64)],
-                         restype=c_int64)
+    return wrap_function(
+        lib=libcosimc(),
+        funcname=name,
+        argtypes=[
+            c_void_p,
+            c_int,
+            c_uint32,
+            c_int64,
+            c_size_t,
+            POINTER(ctype),
+            POINTER(c_int64),
+            POINTER(c_int64),
+        ],
+        restype=c_int64,
+    )
 
 
 def ssd_path(path) -> Path:
@@ -51,8 +63,13 @@ def ssd_path(path) -> Path:
     return unpack_ssp(path) if path.suffix == ".ssp" else path
 
 
-def run_libcosim(path, record=(), record_interval: float | None = None,
-                 stop_time: float | None = None, last_strings: dict | None = None) -> np.ndarray:
+def run_libcosim(
+    path,
+    record=(),
+    record_interval: float | None = None,
+    stop_time: float | None = None,
+    last_strings: dict | None = None,
+) -> np.ndarray:
     """Run the SSP system at ``path`` in libcosim and return the recorded variables.
 
     Parameters
@@ -71,13 +88,14 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
 
     Returns
     -------
-    numpy structured array with ``time`` first, as `orchestrator.execution.simulate`.
+    numpy structured array with ``time`` first, as `orchestrator.cosim.execution.simulate`.
     """
     ssd = ssd_path(path)
     system = read_ssp(ssd, stop_time=stop_time)  # validates, gives types and value references
     if system.algorithm != "jacobi":
-        log.warning("%s is built for %s; libcosim's fixed-step algorithm is Jacobi",
-                    ssd, system.algorithm)
+        log.warning(
+            "%s is built for %s; libcosim's fixed-step algorithm is Jacobi", ssd, system.algorithm
+        )
     recorder = Recorder(record, record_interval)
     recorder.open(system.step_size)
     n_steps = round((system.stop_time - system.start_time) / system.step_size)
@@ -89,8 +107,9 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
     for comp, name in recorder.variables:
         var = system.variable(comp, name)
         if var.type not in _SAMPLES:
-            raise InputError(f"libcosim can record Real and Integer variables; {comp}.{name} "
-                             f"is {var.type}")
+            raise InputError(
+                f"libcosim can record Real and Integer variables; {comp}.{name} is {var.type}"
+            )
         index = execution.slave_index_from_instance_name(comp)
         observer.start_time_series(index, var.value_reference, _SAMPLES[var.type][2])
         probes.append((index, var))
@@ -103,25 +122,30 @@ def run_libcosim(path, record=(), record_interval: float | None = None,
         raise CosimError(f"libcosim failed before t = {system.stop_time} s: {execution.status()}")
     for comp, name in strings:
         var = system.variable(comp, name)
-        value = last.last_string_values(execution.slave_index_from_instance_name(comp),
-                                        [var.value_reference])[0]
+        value = last.last_string_values(
+            execution.slave_index_from_instance_name(comp), [var.value_reference]
+        )[0]
         last_strings[comp, name] = value.decode() if isinstance(value, bytes) else value
     count = n_steps + 1
     steps, times = (c_int64 * count)(), (c_int64 * count)()
     columns = []
     for index, var in probes:
         values = (_SAMPLES[var.type][1] * count)()
-        got = _samples_function(var.type)(observer.ptr(), index, var.value_reference, 0, count,
-                                          values, steps, times)
+        got = _samples_function(var.type)(
+            observer.ptr(), index, var.value_reference, 0, count, values, steps, times
+        )
         if got != count:
             raise CosimError(f"libcosim returned {got} samples of {var.name}; expected {count}")
         if times[count - 1] != stop_ns:
-            raise CosimError(f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns")
+            raise CosimError(
+                f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns"
+            )
         columns.append(np.array(values[:], dtype=np.float64))
-    time_s = (np.arange(count, dtype=np.int64) * system.step_ns
-              + round(system.start_time * 1e9)) / 1e9
+    time_s = (
+        np.arange(count, dtype=np.int64) * system.step_ns + round(system.start_time * 1e9)
+    ) / 1e9
     data = np.empty(count, dtype=recorder.dtype)
     data["time"] = time_s
     for name, column in zip(recorder.names, columns):
         data[name] = column
-    return data[::recorder.every]
+    return data[:: recorder.every]

@@ -4,26 +4,27 @@ A :class:`System` is built once, by :func:`build_system`, from plain description
 (:class:`Component`, :class:`Connection`); every problem found (missing file, not FMI 2.0,
 not co-simulation, unknown port, causality or type mismatch, unit mismatch, bad parameter)
 is collected and reported together in one :class:`SystemError` before any FMU is
-instantiated. The master (`orchestrator.execution`) only ever receives a valid system.
+instantiated. The master (`orchestrator.cosim.execution`) only ever receives a valid system.
 
 Nothing here is specific to engines: a system is FMUs, ports and connections.
 """
+
 from __future__ import annotations
 
 import numbers
 import zipfile
-from xml.etree import ElementTree
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
+from xml.etree import ElementTree
 
 import fmpy
 from fmpy.model_description import read_model_description
 
-from orchestrator.errors import InputError
+from orchestrator.cosim.errors import InputError
 
-#: Master algorithms (orchestrator.algorithm); a system names the one it is built for.
+#: Master algorithms (orchestrator.cosim.algorithm); a system names the one it is built for.
 ALGORITHM_NAMES = ("gauss-seidel", "jacobi")
 
 #: Units known to the unit conversion: name -> (SI unit, factor, offset), SI = factor * x + offset.
@@ -59,7 +60,9 @@ class SystemError(InputError):  # noqa: A001 - the name says what it is; builtin
     def __init__(self, system_name: str, problems: list[str]):
         self.problems = list(problems)
         lines = "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(f"system {system_name!r} refused, {len(self.problems)} problem(s):\n{lines}")
+        super().__init__(
+            f"system {system_name!r} refused, {len(self.problems)} problem(s):\n{lines}"
+        )
 
 
 def unit_conversion(from_unit: str, to_unit: str) -> tuple[float, float]:
@@ -167,8 +170,10 @@ class System:
         for comp in self.components:
             if comp.name == name:
                 return comp
-        raise InputError(f"system {self.name!r} has no component {name!r}; "
-                         f"components: {', '.join(c.name for c in self.components)}")
+        raise InputError(
+            f"system {self.name!r} has no component {name!r}; "
+            f"components: {', '.join(c.name for c in self.components)}"
+        )
 
     def variable(self, component: str, name: str) -> Variable:
         """Variable ``name`` of component ``component``."""
@@ -204,10 +209,15 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
     if md.coSimulation is None:
         return None, [f"FMU {path.name!r} does not support co-simulation (no CoSimulation element)"]
     variables = {
-        v.name: Variable(v.name, int(v.valueReference), v.type, v.causality or "local",
-                         v.variability or ("continuous" if v.type == "Real" else "discrete"),
-                         v.unit or (v.declaredType.unit if v.declaredType is not None else None),
-                         v.start)
+        v.name: Variable(
+            v.name,
+            int(v.valueReference),
+            v.type,
+            v.causality or "local",
+            v.variability or ("continuous" if v.type == "Real" else "discrete"),
+            v.unit or (v.declaredType.unit if v.declaredType is not None else None),
+            v.start,
+        )
         for v in md.modelVariables
     }
     cs = md.coSimulation
@@ -215,8 +225,13 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
     with zipfile.ZipFile(path) as zf:
         if binary not in zf.namelist():
             return None, [f"FMU {path.name!r} has no {binary} for this platform"]
-    return FMUInfo(path, md.guid, cs.modelIdentifier, MappingProxyType(variables),
-                   bool(cs.canBeInstantiatedOnlyOncePerProcess)), []
+    return FMUInfo(
+        path,
+        md.guid,
+        cs.modelIdentifier,
+        MappingProxyType(variables),
+        bool(cs.canBeInstantiatedOnlyOncePerProcess),
+    ), []
 
 
 def _fits(value, fmi_type: str) -> bool:
@@ -239,19 +254,24 @@ def _check_parameters(comp: Component, info: FMUInfo) -> list[str]:
             problems.append(f"{where} is not a variable of {info.path.name!r}")
             continue
         if var.causality not in ("parameter", "input") or var.variability == "constant":
-            problems.append(f"{where} has causality {var.causality!r}, variability "
-                            f"{var.variability!r}; only parameters and inputs can be set")
+            problems.append(
+                f"{where} has causality {var.causality!r}, variability "
+                f"{var.variability!r}; only parameters and inputs can be set"
+            )
         if not _fits(value, var.type):
-            problems.append(f"{where} = {value!r} is {type(value).__name__}; "
-                            f"the variable is {var.type}")
+            problems.append(
+                f"{where} = {value!r} is {type(value).__name__}; the variable is {var.type}"
+            )
     return problems
 
 
 def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[str]) -> list[str]:
     label = f"connection {con.start[0]}.{con.start[1]} -> {con.end[0]}.{con.end[1]}"
     problems, ends = [], []
-    for (comp, var_name), role, allowed in ((con.start, "start", ("output",)),
-                                            (con.end, "end", ("input",))):
+    for (comp, var_name), role, allowed in (
+        (con.start, "start", ("output",)),
+        (con.end, "end", ("input",)),
+    ):
         if comp not in names:
             problems.append(f"{label}: {role} component {comp!r} does not exist")
             continue
@@ -262,8 +282,10 @@ def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[s
             problems.append(f"{label}: component {comp!r} has no port {var_name!r}")
             continue
         if var.causality not in allowed:
-            problems.append(f"{label}: {comp}.{var_name} has causality {var.causality!r}; "
-                            f"the {role} of a connection must be {' or '.join(allowed)}")
+            problems.append(
+                f"{label}: {comp}.{var_name} has causality {var.causality!r}; "
+                f"the {role} of a connection must be {' or '.join(allowed)}"
+            )
         ends.append(var)
     if len(ends) == 2:
         src, dst = ends
@@ -273,15 +295,22 @@ def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[s
             problems.append(f"{label}: a linear transformation needs Real ports, got {src.type}")
         elif src.type == "String":
             problems.append(f"{label}: String connections are not supported")
-        if (src.unit and dst.unit and src.unit != dst.unit and con.is_identity):
-            problems.append(f"{label}: unit mismatch, {src.unit!r} -> {dst.unit!r} "
-                            "without a conversion")
+        if src.unit and dst.unit and src.unit != dst.unit and con.is_identity:
+            problems.append(
+                f"{label}: unit mismatch, {src.unit!r} -> {dst.unit!r} without a conversion"
+            )
     return problems
 
 
-def build_system(name: str, components, connections, step_size: float,
-                 stop_time: float, start_time: float = 0.0,
-                 algorithm: str = "gauss-seidel") -> System:
+def build_system(
+    name: str,
+    components,
+    connections,
+    step_size: float,
+    stop_time: float,
+    start_time: float = 0.0,
+    algorithm: str = "gauss-seidel",
+) -> System:
     """Validate a system description and return the :class:`System`.
 
     Parameters
@@ -323,19 +352,31 @@ def build_system(name: str, components, connections, step_size: float,
     for path in {c.source for c in components}:
         users = [c.name for c in components if c.source == path and c.name in fmus]
         if len(users) > 1 and fmus[users[0]].once_per_process:
-            problems.append(f"FMU {Path(path).name!r} can be instantiated only once per process, "
-                            f"but components {users} use it")
+            problems.append(
+                f"FMU {Path(path).name!r} can be instantiated only once per process, "
+                f"but components {users} use it"
+            )
     driven: dict[tuple[str, str], int] = {}
     for con in connections:
         problems.extend(_check_connection(con, fmus, set(names)))
         driven[con.end] = driven.get(con.end, 0) + 1
     for end, count in driven.items():
         if count > 1:
-            problems.append(f"input {end[0]}.{end[1]} is driven by {count} connections; at most one")
+            problems.append(
+                f"input {end[0]}.{end[1]} is driven by {count} connections; at most one"
+            )
     if problems:
         raise SystemError(name, problems)
-    return System(name, components, connections, MappingProxyType(fmus), float(step_size),
-                  float(start_time), float(stop_time), algorithm)
+    return System(
+        name,
+        components,
+        connections,
+        MappingProxyType(fmus),
+        float(step_size),
+        float(start_time),
+        float(stop_time),
+        algorithm,
+    )
 
 
 def with_parameters(system: System, overrides: Mapping[str, Mapping[str, object]]) -> System:
@@ -343,9 +384,19 @@ def with_parameters(system: System, overrides: Mapping[str, Mapping[str, object]
     scenario), validated again: {component: {variable: value}}."""
     unknown = [name for name in overrides if name not in {c.name for c in system.components}]
     if unknown:
-        raise SystemError(system.name, [f"parameter overrides for unknown component {n!r}"
-                                        for n in unknown])
-    components = [Component(c.name, c.source, {**c.parameters, **overrides.get(c.name, {})})
-                  for c in system.components]
-    return build_system(system.name, components, system.connections, system.step_size,
-                        system.stop_time, system.start_time, system.algorithm)
+        raise SystemError(
+            system.name, [f"parameter overrides for unknown component {n!r}" for n in unknown]
+        )
+    components = [
+        Component(c.name, c.source, {**c.parameters, **overrides.get(c.name, {})})
+        for c in system.components
+    ]
+    return build_system(
+        system.name,
+        components,
+        system.connections,
+        system.step_size,
+        system.stop_time,
+        system.start_time,
+        system.algorithm,
+    )

@@ -1,6 +1,7 @@
 """Atomic file writing: a file is written under a temporary name and then renamed, so that
 an interrupted or failing write never leaves a half-written file (an earlier version of the
 file stays intact) nor a temporary file behind."""
+
 from __future__ import annotations
 
 import os

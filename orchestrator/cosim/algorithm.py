@@ -10,13 +10,14 @@ Gauss-Seidel steps the FMUs one after the other in dependency order, each using 
 predecessors' outputs at the end of the step; Jacobi steps all of them on the outputs
 of the previous communication point (libcosim's fixed-step algorithm).
 """
+
 from __future__ import annotations
 
 from ctypes import POINTER, c_double, c_int, c_size_t, c_uint, memmove
 
 import numpy as np
 
-from orchestrator.errors import InputError
+from orchestrator.cosim.errors import InputError
 
 #: FMI type -> (ctypes value type, numpy dtype, FMI get function, FMI set function)
 FMI_TYPES = {
@@ -56,8 +57,12 @@ class _Ports:
         self.n = len(vrs)
         self.vr = (c_uint * self.n)(*vrs)
         self.buffer = buffer
-        self.args = (slave.component_arg, self.vr, c_size_t(self.n),
-                     buffer.ctypes.data_as(POINTER(ctype)))
+        self.args = (
+            slave.component_arg,
+            self.vr,
+            c_size_t(self.n),
+            buffer.ctypes.data_as(POINTER(ctype)),
+        )
         self.get = slave.bare(get_name)
         self.set = slave.bare(set_name)
         self.get_name, self.set_name = get_name, set_name
@@ -89,7 +94,7 @@ class _Gather(_Ports):
     def push(self) -> None:
         super().push()
         if self.block is not None:
-            self.block[:] = self.buffer[:self.n_connected]
+            self.block[:] = self.buffer[: self.n_connected]
 
 
 class _Inputs(_Ports):
@@ -102,10 +107,16 @@ class _Inputs(_Ports):
     def __init__(self, slave, fmi_type, vrs, store, sources, factors, offsets):
         sources = np.asarray(sources, dtype=np.intp)
         identity = all(f == 1.0 for f in factors) and all(o == 0.0 for o in offsets)
-        self.direct = bool(identity and sources.size and np.array_equal(
-            sources, np.arange(sources[0], sources[0] + sources.size)))
-        buffer = (store[sources[0]:sources[0] + sources.size] if self.direct
-                  else np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1]))
+        self.direct = bool(
+            identity
+            and sources.size
+            and np.array_equal(sources, np.arange(sources[0], sources[0] + sources.size))
+        )
+        buffer = (
+            store[sources[0] : sources[0] + sources.size]
+            if self.direct
+            else np.zeros(len(vrs), dtype=FMI_TYPES[fmi_type][1])
+        )
         super().__init__(slave, fmi_type, vrs, buffer)
         self.store = store
         self.sources = sources
@@ -144,9 +155,9 @@ class Wiring:
 
     Parameters
     ----------
-    system : orchestrator.system.System
+    system : orchestrator.cosim.system.System
     slaves : dict
-        Component name -> running slave (`orchestrator.execution.Slave`), instantiated.
+        Component name -> running slave (`orchestrator.cosim.execution.Slave`), instantiated.
     """
 
     def __init__(self, system, slaves):
@@ -154,8 +165,10 @@ class Wiring:
         for con in system.connections:
             var = system.variable(*con.start)
             if var.type not in FMI_TYPES:
-                raise InputError(f"connection from {con.start[0]}.{con.start[1]}: "
-                                 f"type {var.type} cannot be exchanged")
+                raise InputError(
+                    f"connection from {con.start[0]}.{con.start[1]}: "
+                    f"type {var.type} cannot be exchanged"
+                )
             key = (con.start[0], var.value_reference)
             if key not in outputs[var.type]:
                 outputs[var.type].append(key)
@@ -169,7 +182,7 @@ class Wiring:
             for kind, keys in outputs.items():
                 pos = [i for i, key in enumerate(keys) if key[0] == name]
                 if pos:
-                    block = self.stores[kind][pos[0]:pos[-1] + 1]
+                    block = self.stores[kind][pos[0] : pos[-1] + 1]
                     self.outputs[name].append(_Ports(slave, kind, [keys[i][1] for i in pos], block))
             by_type: dict[str, list] = {}
             for con in system.connections:
@@ -177,12 +190,18 @@ class Wiring:
                     continue
                 src, dst = system.variable(*con.start), system.variable(*con.end)
                 by_type.setdefault(src.type, []).append(
-                    (dst.value_reference, index[(src.type, con.start[0], src.value_reference)],
-                     con.factor, con.offset))
+                    (
+                        dst.value_reference,
+                        index[(src.type, con.start[0], src.value_reference)],
+                        con.factor,
+                        con.offset,
+                    )
+                )
             for kind, rows in by_type.items():
                 vrs, sources, factors, offsets = zip(*rows)
-                self.inputs[name].append(_Inputs(slave, kind, vrs, self.stores[kind],
-                                                 sources, factors, offsets))
+                self.inputs[name].append(
+                    _Inputs(slave, kind, vrs, self.stores[kind], sources, factors, offsets)
+                )
 
     def pull(self, name: str, force: bool = False) -> None:
         """Set the connected inputs of component ``name`` that changed."""
@@ -201,8 +220,14 @@ class Wiring:
         read recorded or watched outputs in the same calls as the connected ones).
         """
         reads = reads or {}
-        return [(tuple(p.pull for p in self.inputs[name]), slaves[name].do_step,
-                 tuple(p.push for p in reads.get(name, self.outputs[name]))) for name in order]
+        return [
+            (
+                tuple(p.pull for p in self.inputs[name]),
+                slaves[name].do_step,
+                tuple(p.push for p in reads.get(name, self.outputs[name])),
+            )
+            for name in order
+        ]
 
     def gathers(self, slaves, extra) -> dict[str, list[_Gather]]:
         """Per component with extra outputs to read, its output reads: per type a `_Gather`
@@ -215,8 +240,12 @@ class Wiring:
         for name in {comp for comp, _ in extra}:
             connected = {p.get_name: p for p in self.outputs[name]}
             kinds = [k for k in FMI_TYPES if FMI_TYPES[k][2] in connected or (name, k) in extra]
-            out[name] = [_Gather(slaves[name], k, connected.get(FMI_TYPES[k][2]), extra[name, k])
-                         if (name, k) in extra else connected[FMI_TYPES[k][2]] for k in kinds]
+            out[name] = [
+                _Gather(slaves[name], k, connected.get(FMI_TYPES[k][2]), extra[name, k])
+                if (name, k) in extra
+                else connected[FMI_TYPES[k][2]]
+                for k in kinds
+            ]
         return out
 
 

@@ -1,8 +1,6 @@
-"""Shared helpers of the FMU tests: one build per test session, fmpy slaves with captured logs.
+"""Shared helpers of the FMU tests: fmpy slaves with captured logs, port names, shaft inputs.
 
-Import the fixture into a test module (``from tests.conftest_fmus import built_fmus``).
-Every module that imports it builds into the same session cache folder, so the FMUs are
-built once per session and later modules hit the content-keyed cache.
+The session fixture `built_fmus` that builds the FMUs once is in tests/conftest.py.
 """
 
 from __future__ import annotations
@@ -10,20 +8,15 @@ from __future__ import annotations
 from ctypes import byref
 
 import numpy as np
-import pytest
 from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
 from fmpy.logging import addLoggerProxy
-
-from fmus.build import build_fmus
-
-
-@pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory):
-    """name -> path of the three FMUs for the default engine, built once per session."""
-    return build_fmus(cache_dir=tmp_path_factory.getbasetemp() / "fmu-cache")
-
 
 _EXTRACTED: dict = {}
 _MESSAGES: dict[str, list] = {}
@@ -53,11 +46,14 @@ class Slave:
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.messages: list[tuple[int, str]] = _MESSAGES.setdefault(instance_name, [])
         self.messages.clear()
-        _CALLBACKS.logger = _LOGGER          # the proxy may hold another logger by now
+        _CALLBACKS.logger = _LOGGER  # the proxy may hold another logger by now
         addLoggerProxy(byref(_CALLBACKS))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=unzipped,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
+        )
         self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
         self.t = start_time
 

@@ -11,6 +11,7 @@ twice as annotations of ``ssd:DefaultExperiment``: libcosim's
 ``pb:Master stepSize algorithm`` under ``org.powerbalance`` (with the algorithm the system
 is built for: gauss-seidel or jacobi).
 """
+
 from __future__ import annotations
 
 import atexit
@@ -20,8 +21,8 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from orchestrator.errors import InputError
-from orchestrator.system import UNITS, Component, Connection, build_system
+from orchestrator.cosim.errors import InputError
+from orchestrator.cosim.system import UNITS, Component, Connection, build_system
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -37,13 +38,23 @@ SSD_NAME = "SystemStructure.ssd"
 
 #: Exponents of the SI base units (SSP ssc:BaseUnit attributes) of the SI units in UNITS.
 SI_EXPONENTS = {
-    "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "s": {"s": 1},
-    "J": {"kg": 1, "m": 2, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3}, "K": {"K": 1}, "Pa": {"kg": 1, "m": -1, "s": -2}, "1": {},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "s": {"s": 1},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
+    "K": {"K": 1},
+    "Pa": {"kg": 1, "m": -1, "s": -2},
+    "1": {},
 }
 
-_KIND = {"input": "input", "output": "output", "parameter": "parameter",
-         "calculatedParameter": "calculatedParameter"}
+_KIND = {
+    "input": "input",
+    "output": "output",
+    "parameter": "parameter",
+    "calculatedParameter": "calculatedParameter",
+}
 
 
 def _q(prefix: str, tag: str) -> str:
@@ -98,34 +109,52 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
                 used[comp].append(var)
     units = set()
     for comp in system.components:
-        el = ET.SubElement(elements, _q("ssd", "Component"), name=comp.name,
-                           type="application/x-fmu-sharedlibrary",
-                           source=f"resources/{fmu_names[Path(comp.source)]}")
+        el = ET.SubElement(
+            elements,
+            _q("ssd", "Component"),
+            name=comp.name,
+            type="application/x-fmu-sharedlibrary",
+            source=f"resources/{fmu_names[Path(comp.source)]}",
+        )
         variables = system.fmus[comp.name].variables
         names = used[comp.name] + [p for p in comp.parameters if p not in used[comp.name]]
         if names:
             connectors = ET.SubElement(el, _q("ssd", "Connectors"))
             for name in names:
                 var = variables[name]
-                conn = ET.SubElement(connectors, _q("ssd", "Connector"), name=name,
-                                     kind=_KIND.get(var.causality, "inout"))
+                conn = ET.SubElement(
+                    connectors,
+                    _q("ssd", "Connector"),
+                    name=name,
+                    kind=_KIND.get(var.causality, "inout"),
+                )
                 type_el = ET.SubElement(conn, _q("ssc", var.type))
                 if var.type == "Real" and var.unit in UNITS:
                     type_el.set("unit", var.unit)
                     units.add(var.unit)
         if comp.parameters:
             bindings = ET.SubElement(el, _q("ssd", "ParameterBindings"))
-            ET.SubElement(bindings, _q("ssd", "ParameterBinding"),
-                          source=f"resources/{comp.name}.ssv")
+            ET.SubElement(
+                bindings, _q("ssd", "ParameterBinding"), source=f"resources/{comp.name}.ssv"
+            )
     if system.connections:
         connections = ET.SubElement(sys_el, _q("ssd", "Connections"))
         for con in system.connections:
-            el = ET.SubElement(connections, _q("ssd", "Connection"),
-                               startElement=con.start[0], startConnector=con.start[1],
-                               endElement=con.end[0], endConnector=con.end[1])
+            el = ET.SubElement(
+                connections,
+                _q("ssd", "Connection"),
+                startElement=con.start[0],
+                startConnector=con.start[1],
+                endElement=con.end[0],
+                endConnector=con.end[1],
+            )
             if not con.is_identity:
-                ET.SubElement(el, _q("ssc", "LinearTransformation"),
-                              factor=repr(float(con.factor)), offset=repr(float(con.offset)))
+                ET.SubElement(
+                    el,
+                    _q("ssc", "LinearTransformation"),
+                    factor=repr(float(con.factor)),
+                    offset=repr(float(con.offset)),
+                )
     if units:
         units_el = ET.SubElement(root, _q("ssd", "Units"))
         for unit in sorted(units):
@@ -134,15 +163,20 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
             attrs = {k: str(v) for k, v in SI_EXPONENTS[si].items()}
             attrs.update(factor=repr(factor), offset=repr(offset))
             ET.SubElement(unit_el, _q("ssc", "BaseUnit"), attrs)
-    experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
-                               startTime=repr(system.start_time), stopTime=repr(system.stop_time))
+    experiment = ET.SubElement(
+        root,
+        _q("ssd", "DefaultExperiment"),
+        startTime=repr(system.start_time),
+        stopTime=repr(system.stop_time),
+    )
     annotations = ET.SubElement(experiment, _q("ssd", "Annotations"))
     osp = ET.SubElement(annotations, _q("ssc", "Annotation"), type="com.opensimulationplatform")
     algorithm = ET.SubElement(osp, _q("osp", "Algorithm"))
     ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=repr(system.step_size))
     own = ET.SubElement(annotations, _q("ssc", "Annotation"), type="org.powerbalance")
-    ET.SubElement(own, _q("pb", "Master"), stepSize=repr(system.step_size),
-                  algorithm=system.algorithm)
+    ET.SubElement(
+        own, _q("pb", "Master"), stepSize=repr(system.step_size), algorithm=system.algorithm
+    )
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
@@ -160,9 +194,10 @@ def write_ssp(system, path) -> Path:
             zf.write(source, f"resources/{name}")
         for comp in system.components:
             if comp.parameters:
-                zf.writestr(f"resources/{comp.name}.ssv",
-                            _parameter_set(comp.name, comp.parameters,
-                                           system.fmus[comp.name].variables))
+                zf.writestr(
+                    f"resources/{comp.name}.ssv",
+                    _parameter_set(comp.name, comp.parameters, system.fmus[comp.name].variables),
+                )
     return path
 
 
@@ -208,23 +243,27 @@ def _algorithm(root) -> str:
 
 
 def _step_size(root) -> float | None:
-    for xpath, attr in (("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/pb:Master", "stepSize"),
-                        ("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
-                         "osp:FixedStepAlgorithm", "baseStepSize")):
+    for xpath, attr in (
+        ("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/pb:Master", "stepSize"),
+        (
+            "ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
+            "osp:FixedStepAlgorithm",
+            "baseStepSize",
+        ),
+    ):
         el = root.find(xpath, NS)
         if el is not None:
             return float(el.get(attr))
     return None
 
 
-def read_ssp(path, step_size: float | None = None, stop_time: float | None = None,
-             unpack_dir=None):
+def read_ssp(path, step_size: float | None = None, stop_time: float | None = None, unpack_dir=None):
     """Read a .ssp archive, an unpacked directory or its SystemStructure.ssd into a System.
 
     ``step_size`` and ``stop_time`` [s] override the file's annotation and
     DefaultExperiment. The algorithm is the file's ``pb:Master`` one, Jacobi for a file
     without it (another tool's: Jacobi is what libcosim and fmpy's simulate_ssp run).
-    The system is validated (`orchestrator.system.build_system`).
+    The system is validated (`orchestrator.cosim.system.build_system`).
     """
     path = Path(path)
     if path.is_dir():
@@ -240,12 +279,16 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
     system_el = root.find("ssd:System", NS)
     if system_el is None:
         raise InputError(f"{str(ssd)!r} has no ssd:System element")
-    unsupported = [f"nested system {el.get('name')!r} (only flat systems of FMU components)"
-                   for el in system_el.iterfind("ssd:Elements/ssd:System", NS)]
-    unsupported += [f"connection {el.get('startConnector')!r} -> {el.get('endConnector')!r} "
-                    "to a connector of the system itself (only component to component)"
-                    for el in system_el.iterfind("ssd:Connections/ssd:Connection", NS)
-                    if el.get("startElement") is None or el.get("endElement") is None]
+    unsupported = [
+        f"nested system {el.get('name')!r} (only flat systems of FMU components)"
+        for el in system_el.iterfind("ssd:Elements/ssd:System", NS)
+    ]
+    unsupported += [
+        f"connection {el.get('startConnector')!r} -> {el.get('endConnector')!r} "
+        "to a connector of the system itself (only component to component)"
+        for el in system_el.iterfind("ssd:Connections/ssd:Connection", NS)
+        if el.get("startElement") is None or el.get("endElement") is None
+    ]
     if unsupported:
         raise InputError(f"{str(ssd)!r}: not supported: " + "; ".join(unsupported))
     components = []
@@ -255,8 +298,10 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
             if binding.get("source"):
                 source = base / binding.get("source")
                 if not source.is_file():
-                    raise InputError(f"component {el.get('name')!r}: parameter set "
-                                     f"{binding.get('source')!r} does not exist")
+                    raise InputError(
+                        f"component {el.get('name')!r}: parameter set "
+                        f"{binding.get('source')!r} does not exist"
+                    )
                 parameters.update(_read_parameter_set(ET.parse(source).getroot()))
             inline = binding.find("ssd:ParameterValues/ssv:ParameterSet", NS)
             if inline is not None:
@@ -267,9 +312,14 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
         lt = el.find("ssc:LinearTransformation", NS)
         factor = float(lt.get("factor", 1.0)) if lt is not None else 1.0
         offset = float(lt.get("offset", 0.0)) if lt is not None else 0.0
-        connections.append(Connection((el.get("startElement"), el.get("startConnector")),
-                                      (el.get("endElement"), el.get("endConnector")),
-                                      factor, offset))
+        connections.append(
+            Connection(
+                (el.get("startElement"), el.get("startConnector")),
+                (el.get("endElement"), el.get("endConnector")),
+                factor,
+                offset,
+            )
+        )
     experiment = root.find("ssd:DefaultExperiment", NS)
     start = float(experiment.get("startTime", 0.0)) if experiment is not None else 0.0
     if stop_time is None:
@@ -279,7 +329,16 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
     if step_size is None:
         step_size = _step_size(root)
         if step_size is None:
-            raise InputError(f"{str(ssd)!r} has no step size annotation "
-                             "(osp:FixedStepAlgorithm baseStepSize); pass step_size")
-    return build_system(system_el.get("name") or root.get("name"), components, connections,
-                        step_size, stop_time, start, _algorithm(root))
+            raise InputError(
+                f"{str(ssd)!r} has no step size annotation "
+                "(osp:FixedStepAlgorithm baseStepSize); pass step_size"
+            )
+    return build_system(
+        system_el.get("name") or root.get("name"),
+        components,
+        connections,
+        step_size,
+        stop_time,
+        start,
+        _algorithm(root),
+    )
