@@ -43,6 +43,7 @@ from models.balancing import (
     order_step,
     update_step,
 )
+from models.data_quality import step_around, unresponsive, window_problems
 from models.errors import ModelError
 from models.sensors import CHANNELS as _CHANNELS
 from models.sensors import Events
@@ -132,13 +133,6 @@ class BalancerConfig:
         return np.full(n, float(self.a_J_per_s))
 
 
-def window_end_s(closing_cam_s, previous_cam_s, close_margin: float):
-    """End of a measurement window [s]: `close_margin` of a cycle (the last cam-to-cam
-    period) past its closing cam event, so that the tick ending the window is included
-    (the balancer's ``close_at_s``; BalancerConfig.close_margin)."""
-    return closing_cam_s + close_margin * (closing_cam_s - previous_cam_s)
-
-
 def harmonic_index(orders, available: int) -> np.ndarray:
     """Harmonic numbers k = 2 x order of the engine orders ``orders``, checked against the
     number of harmonics ``available`` in a WorkEstimate.torque_orders array."""
@@ -190,7 +184,7 @@ class Balancer:
                 f"[{config.u_min_s}, {config.u_max_s}] s"
             )
         if estimate is None:
-            from models.estimator import estimate_work as estimate
+            from models.estimator import estimate_work as estimate  # scipy, as above
         self._estimate = estimate
         self.quality = quality
         self._K = config.gain(n) if config.law != "orders" else None
@@ -362,8 +356,6 @@ class Balancer:
 
     def _around_saturated(self, k: int, E, du) -> np.ndarray:
         """Mark cylinders that did not respond to the last step; step around the saturated."""
-        from models.data_quality import step_around, unresponsive
-
         if k >= 1:
             self.saturated |= unresponsive(
                 self.E_history_J[k - 1],
@@ -378,8 +370,7 @@ class Balancer:
 
     def _discard_if_unfit(self, k: int, window) -> bool:
         """Check the window (models.data_quality); if unfit, record it, hold u and settle again."""
-        from models.data_quality import window_problems
-        from models.estimator import EstimatorConfig
+        from models.estimator import EstimatorConfig  # scipy (~0.35 s): not at CLI start-up
 
         estimator = (
             self.config.estimator if self.config.estimator is not None else EstimatorConfig()

@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.balancer import Balancer, BalancerConfig, window_end_s
+from models.balancer import Balancer, BalancerConfig
 from models.balancing import unbalance_std
 from models.errors import ModelError, SimulationError
+from models.measurement_window import window_end_s
 
 #: Default communication step [s] (architecture contract; chosen from benchmarks/bench_master.py:
 #: E per iteration within 0.06 % of E_bar of the 2 ms run, twice the speed).

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.balancer import window_end_s
 from models.errors import ModelError
+from models.measurement_window import window_end_s
 from models.sensors import CHANNELS, Events
 
 
