@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 from orchestrator import sweep as sw
+from orchestrator import sweep_cluster, sweep_expand, sweep_schema, sweep_worker
 
 
 def sweep_file(folder: Path, master: str, runs: int, iterations: int) -> Path:
@@ -121,12 +122,12 @@ def warm_pool_s(tasks: list[dict], workers: int) -> float:
 
 def _warm_once(task: dict) -> None:
     """One run, then a pause, so that each pool process takes exactly one warm-up run."""
-    sw.execute_run(task)
+    sweep_worker.execute_run(task)
     time.sleep(2.0)
 
 
 def _run_row(task: dict) -> dict:
-    return sw.execute_run(task)["row"]
+    return sweep_worker.execute_run(task)["row"]
 
 
 def _assert_ok(rows: list[dict]) -> None:
@@ -135,7 +136,7 @@ def _assert_ok(rows: list[dict]) -> None:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--master", default="fmpy", choices=sw.MASTERS)
+    ap.add_argument("--master", default="fmpy", choices=sweep_schema.MASTERS)
     ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
@@ -150,8 +151,8 @@ def main(argv=None) -> None:
         tmp = Path(tmp)
         path = sweep_file(tmp, args.master, args.runs, args.iterations)
         sweep = sw.load_sweep(path)
-        runs = sw.expand(sweep)
-        warm = sw.execute_run(runs[0].task())  # also fills the FMU build cache
+        runs = sweep_expand.expand(sweep)
+        warm = sweep_worker.execute_run(runs[0].task())  # also fills the FMU build cache
         assert warm["row"]["status"] == "ok", warm["row"]["error"]
         t_cli_seq = command_s(path, tmp / "cli-0", 0)
         t_cli = command_s(path, tmp / "cli-w", args.workers)
@@ -170,14 +171,14 @@ def main(argv=None) -> None:
         t_pool = warm_pool_s([r.task() for r in runs], args.workers)
 
         t0 = time.perf_counter()
-        with sw.DaskClient(workers=args.workers) as client:
+        with sweep_cluster.DaskClient(workers=args.workers) as client:
             t_start = time.perf_counter() - t0
             t_task = dispatch_s(client)
             # the same sweep on this cluster once every worker has done one run (a cluster
             # kept running between sweeps, `powerbalance sweep --scheduler ADDRESS`)
             client.gather(
                 [
-                    client.submit(sw.execute_run, runs[0].task(), pure=False, workers=[a])
+                    client.submit(sweep_worker.execute_run, runs[0].task(), pure=False, workers=[a])
                     for a in client.scheduler_info()["workers"]
                 ]
             )

@@ -18,7 +18,7 @@ from orchestrator.cosim.signals import (
     signals_as_exceptions,
 )
 from orchestrator.errors import CosimError, InputError
-from orchestrator.sweep import add_sweep_subcommand, sweep_main
+from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 

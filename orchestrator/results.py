@@ -15,7 +15,7 @@ summary.json::
     simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
     faults {discarded [{k, start_s, end_s, reason}], saturated_cylinders,
             saturated_from_update, std_unbalance_unsaturated_J}
-                                       (fault scenarios only, orchestrator.run.fault_report)
+                                       (fault scenarios only, orchestrator.run_result.fault_report)
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ import numpy as np
 
 from models.closed_loop import run_closed_loop
 from models.plant import Plant
-from orchestrator.run import build_case
+from orchestrator.run_case import build_case
 from orchestrator.scenario import scenario_from_dict
 
 #: wanted initial unbalance E_n / E_bar - 1 per cylinder 1..7 (3 to 6 %, zero mean)

@@ -13,6 +13,7 @@ import pyarrow.parquet
 import pytest
 
 from orchestrator import sweep as sw
+from orchestrator import sweep_cli, sweep_cluster, sweep_expand, sweep_schema, sweep_store
 from orchestrator.errors import InputError
 from orchestrator.scenario import ControllerSection
 
@@ -28,11 +29,11 @@ def _write(tmp_path, text, name="s.toml"):
 
 def test_shipped_sweeps_load_and_expand_to_distinct_runs():
     counts = {}
-    for name in sw.sweep_names():
-        runs = sw.expand(sw.load_sweep(name))
+    for name in sweep_schema.sweep_names():
+        runs = sweep_expand.expand(sw.load_sweep(name))
         assert len({r.key for r in runs}) == len(runs)
         for run in runs:  # every run is a valid scenario
-            sw.resolved_parameters(run.scenario, run.base_dir)
+            sweep_expand.resolved_parameters(run.scenario, run.base_dir)
         counts[name] = len(runs)
     assert counts == {"injector-spread": 3 * 16, "methods": 3 * 3 * 2}
 
@@ -104,21 +105,22 @@ def test_run_key_hashes_the_resolved_parameters(tmp_path):
         controller.method = ["{defaults.method}"]
         """,
     )
-    runs = sw.expand(sw.load_sweep(path))
+    runs = sweep_expand.expand(sw.load_sweep(path))
     assert [r.params["controller.mu"] for r in runs] == [mu, other, mu]
     # The default mu and method: the same key as a table that leaves them out.
     assert (
         runs[0].key
         == runs[2].key
-        == sw.run_key({"controller": {"iterations": 1}}, "monolithic", tmp_path)
+        == sweep_expand.run_key({"controller": {"iterations": 1}}, "monolithic", tmp_path)
     )
     assert runs[1].key != runs[0].key
-    assert sw.run_key(runs[0].scenario, "fmpy", tmp_path) != runs[0].key
+    assert sweep_expand.run_key(runs[0].scenario, "fmpy", tmp_path) != runs[0].key
     assert runs[0].scenario == {
         "controller": {"iterations": 1, "mu": mu, "method": defaults.method}
     }
 
 
+@pytest.mark.slow
 def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
     text = """
         [sweep]
@@ -133,9 +135,9 @@ def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
         engine.load = {{ distribution = "normal", mean = 0.5, std = 0.01 }}
         controller.method = {{ distribution = "choice", values = ["diagonal", "full-A"] }}
         """
-    runs = sw.expand(sw.load_sweep(_write(tmp_path, text.format(seed=7))))
-    again = sw.expand(sw.load_sweep(_write(tmp_path, text.format(seed=7), "t.toml")))
-    other = sw.expand(sw.load_sweep(_write(tmp_path, text.format(seed=8), "u.toml")))
+    runs = sweep_expand.expand(sw.load_sweep(_write(tmp_path, text.format(seed=7))))
+    again = sweep_expand.expand(sw.load_sweep(_write(tmp_path, text.format(seed=7), "t.toml")))
+    other = sweep_expand.expand(sw.load_sweep(_write(tmp_path, text.format(seed=8), "u.toml")))
     assert len(runs) == 400
     assert [r.params for r in runs] == [r.params for r in again]
     assert [r.params for r in runs] != [r.params for r in other]
@@ -157,6 +159,7 @@ def test_monte_carlo_draws_are_reproducible_and_within_their_bounds(tmp_path):
 # ----------------------------------------------------------------------------- the cluster
 
 
+@pytest.mark.slow
 def test_bad_cluster_arguments_are_input_errors(tmp_path, capsys):
     assert _sweep_cli(["nope", "--out", str(tmp_path)]) == 2
     assert "unknown sweep 'nope'" in capsys.readouterr().err
@@ -206,11 +209,12 @@ def _sweep_cli(argv):
     import argparse
 
     parser = argparse.ArgumentParser()
-    sw.add_sweep_subcommand(parser.add_subparsers())
+    sweep_cli.add_sweep_subcommand(parser.add_subparsers())
     args = parser.parse_args(["sweep", *argv])
     return args.func(args)
 
 
+@pytest.mark.slow
 def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys):
     from dask.distributed import LocalCluster
 
@@ -229,14 +233,16 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
     assert sorted(first.executed) == sorted(r["run_key"] for r in first.rows)
     assert len({r["worker"] for r in first.rows}) >= 1
     for row in (first.rows[0], first.rows[2]):
-        summary = json.loads((sw.run_dir(out, row["run_key"]) / "summary.json").read_text())
+        summary = json.loads(
+            (sweep_store.run_dir(out, row["run_key"]) / "summary.json").read_text()
+        )
         assert summary["controller"]["mu"] == row["controller.mu"]
         assert row["std_reduction"] == pytest.approx(summary["std_reduction"], rel=1e-12)
         assert 0.0 < row["std_reduction"] <= 1.0
         assert row["final_std_unbalance_J"] < row["initial_std_unbalance_J"]
         assert row["real_time_factor"] > 0
         assert any(k.startswith("order_") for k in row)
-    assert not (sw.run_dir(out, bad["run_key"]) / "summary.json").exists()
+    assert not (sweep_store.run_dir(out, bad["run_key"]) / "summary.json").exists()
 
     # The table, in both formats, and the figures.
     parquet = pyarrow.parquet.read_table(out / "results.parquet").to_pylist()
@@ -251,7 +257,7 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
     # Resumed on an existing cluster given by address: the complete runs are skipped, only
     # the failed one runs again (and fails again); the progress bar starts at 2 of 3.
     ok_keys = [first.rows[0]["run_key"], first.rows[2]["run_key"]]
-    stamps = {k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys}
+    stamps = {k: (sweep_store.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys}
     cluster = LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     )
@@ -260,7 +266,7 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
         assert again.executed == [bad["run_key"]]
         assert sorted(again.skipped) == sorted(ok_keys)
         assert stamps == {
-            k: (sw.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys
+            k: (sweep_store.run_dir(out, k) / "summary.json").stat().st_mtime_ns for k in ok_keys
         }
         assert [r["status"] for r in again.rows] == ["ok", "failed", "ok"]
         assert "3/3" in capsys.readouterr().err
@@ -268,7 +274,7 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
         # A missing run is run again; through the command line, which exits 1 (a run failed).
         import shutil
 
-        shutil.rmtree(sw.run_dir(out, ok_keys[1]))
+        shutil.rmtree(sweep_store.run_dir(out, ok_keys[1]))
         assert (
             _sweep_cli([str(path), "--out", str(out), "--scheduler", cluster.scheduler_address])
             == 1
@@ -278,9 +284,10 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
         assert "controller.mu" in printed
     finally:
         cluster.close()
-    assert (sw.run_dir(out, ok_keys[1]) / "summary.json").is_file()
+    assert (sweep_store.run_dir(out, ok_keys[1]) / "summary.json").is_file()
 
 
+@pytest.mark.slow
 def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
     path = _write(tmp_path, TINY.replace("[0.5, 2.5, 1.0]", "[0.8]"))
     out = tmp_path / "out"
@@ -290,6 +297,7 @@ def test_a_sweep_without_failures_resumes_to_nothing(tmp_path):
     assert again.rows[0]["status"] == "ok"
 
 
+@pytest.mark.slow
 def test_workers_0_runs_the_same_sweep_in_this_process_without_dask(tmp_path):
     # the same rows, results and figures as on the cluster (test above), one run after
     # another in this process
@@ -320,7 +328,7 @@ def _worker_state():
     return {
         "path": list(sys.path),
         "blas_threads": start_env.get(b"OPENBLAS_NUM_THREADS"),
-        "preloaded": sorted(m for m in sw.WORKER_IMPORTS if m in sys.modules),
+        "preloaded": sorted(m for m in sweep_cluster.WORKER_IMPORTS if m in sys.modules),
     }
 
 
@@ -337,11 +345,11 @@ def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, mon
     (resources / "slavemodule.txt").write_text("PowerBalancePlant")
     sys.path.insert(0, str(resources))
     try:
-        with sw.DaskClient(workers=1) as client:
+        with sweep_cluster.DaskClient(workers=1) as client:
             (state,) = client.run(_worker_state).values()
         assert state["path"] and all(str(resources) not in p for p in state["path"])
         assert sys.path[0] == str(resources)
     finally:
         sys.path.remove(str(resources))
-    assert state["preloaded"] == sorted(sw.WORKER_IMPORTS)
+    assert state["preloaded"] == sorted(sweep_cluster.WORKER_IMPORTS)
     assert state["blas_threads"] == b"1"

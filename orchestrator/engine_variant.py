@@ -1,0 +1,36 @@
+"""Engine-variant files: an engine TOML with another speed or a stiffer crankshaft, written
+beside the run so that the FMUs (which bundle an engine file) and the monolithic run use the
+same data."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from orchestrator.toml_text import toml_value
+
+
+def write_engine_variant(
+    source: Path, speed_rpm: float | None, stiffness_factor: float, folder: Path
+) -> Path:
+    """Write the engine TOML `source` into `folder` with `speed_rpm` (None: unchanged) and the
+    crankshaft segment stiffnesses multiplied by `stiffness_factor`; its path."""
+    raw = tomllib.loads(source.read_text(encoding="utf-8"))
+    suffix = []
+    if speed_rpm is not None:
+        raw["engine"]["speed_rpm"] = speed_rpm
+        suffix.append(f"{speed_rpm:g}rpm")
+    if stiffness_factor != 1.0:
+        f = stiffness_factor
+        raw["shaft"]["stiffness_Nm_rad"] = [k * f for k in raw["shaft"]["stiffness_Nm_rad"]]
+        suffix.append(f"stiff{f:g}")
+    raw["engine"]["name"] = "-".join([raw["engine"]["name"]] + suffix)
+    path = Path(folder) / f"{raw['engine']['name']}.toml"
+    path.write_text(
+        "".join(
+            f"[{name}]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in table.items()) + "\n"
+            for name, table in raw.items()
+        ),
+        encoding="utf-8",
+    )
+    return path

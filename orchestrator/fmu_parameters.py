@@ -1,0 +1,89 @@
+"""Scenario -> parameters of the three FMUs (plant, encoders, balancer) and the balancer's
+sensitivity file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.run_case import LAWS, Case
+
+ROLE_FMUS = {
+    "plant": "PowerBalancePlant",
+    "encoders": "PowerBalanceEncoders",
+    "balancer": "PowerBalanceBalancer",
+}
+
+
+def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) -> dict:
+    """Parameters of the three FMUs (role -> {variable: value}) for `case`."""
+    sc = case.scenario
+    sen, c = sc.sensors, sc.controller
+    geometry = dict(
+        holes=sen.holes,
+        every=sen.every,
+        generator_pulses=sen.generator_pulses,
+        downsample=sen.downsample,
+    )
+    plant = {"load": sc.engine.load}
+    plant.update({f"injector_gain[{i + 1}]": float(g) for i, g in enumerate(case.gains)})
+    plant.update({f"injector_offset[{i + 1}]": float(o) for i, o in enumerate(case.offsets_kg)})
+    encoders = dict(
+        geometry,
+        timer_hz=sen.timer_hz,
+        timer_error_ppm=sen.timer_error_ppm,
+        jitter=sen.jitter_s,
+        ideal=sen.ideal,
+        seed=sen.seed,
+        flywheel_mark_error_rms=sen.mark_error_rms_rad,
+        generator_mark_error_rms=sen.mark_error_rms_rad,
+        mark_seed=sen.seed,
+        inputs_at_step_end=algorithm == "gauss-seidel",
+    )
+    balancer = dict(
+        geometry,
+        method=LAWS[c.method],
+        mu=c.mu,
+        n_iterations=c.iterations,
+        settle_cycles=c.settle_cycles,
+        average_cycles=c.average_cycles,
+        cutoff_order=c.cutoff_order,
+        a=case.a_J_per_s,
+        sensitivity_file=str(sensitivity_file) if sensitivity_file else "",
+    )
+    balancer.update({f"u0[{i + 1}]": float(u) for i, u in enumerate(case.u0_s)})
+    f = sc.faults
+    if f.active:  # models.faults / models.data_quality in the FMUs
+        plant.update(
+            fault_cylinder=f.cylinder,
+            fault_factor=f.factor,
+            fault_drift=f.drift_per_s,
+            fault_start=f.start_s,
+            fault_end=f.end_s or 0.0,
+            load_step_time=f.load_step_s or 0.0,
+            load_step=f.load_step if f.load_step_s is not None else 0.0,
+        )
+        encoders.update(
+            sensor_fault=f.sensor,
+            sensor_fault_start=f.sensor_start_s,
+            sensor_fault_end=f.sensor_end_s or 0.0,
+            sensor_fault_every=f.sensor_every,
+            sensor_fault_noise=f.sensor_noise_s if f.sensor == "noise" else 0.0,
+        )
+        balancer["quality"] = True
+    if sc.plant_fmu.path is not None:
+        plant = {}  # a vendor plant keeps its own parameters
+    return {"plant": plant, "encoders": encoders, "balancer": balancer}
+
+
+def write_sensitivity_file(case: Case, folder: Path) -> Path | None:
+    """The .npz the balancer FMU reads for full-A and frequency (None for diagonal)."""
+    if case.sensitivity is None:
+        return None
+    path = (folder / "sensitivity.npz").resolve()
+    extra = {}
+    if case.orders:
+        extra = dict(S_orders=case.balancer.S_orders, orders=np.asarray(case.orders))
+    np.savez(path, A_J_per_s=case.sensitivity.A_J_per_s, **extra)
+    return path

@@ -1,0 +1,170 @@
+"""The co-simulation masters: the scenario's SSP system of three FMUs stepped in the
+project's fmpy master (orchestrator.cosim.execution) or in libcosim."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fmus.build import build_fmus as build
+from fmus.ports import BALANCER_STATE_CODES
+from orchestrator.cosim.execution import Execution
+from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.ssp import write_ssp
+from orchestrator.default_system import PortMap, default_system
+from orchestrator.errors import InputError
+from orchestrator.fmu_parameters import ROLE_FMUS, fmu_parameters, write_sensitivity_file
+from orchestrator.results import RunResult
+from orchestrator.run_case import build_case
+from orchestrator.run_orders import orders_from_record
+from orchestrator.run_progress import Progress, expected_duration_s
+from orchestrator.run_record import iterations_from_record, saturation_from_record
+from orchestrator.run_result import assemble_result, fault_report
+from orchestrator.scenario_sections import Scenario
+
+
+def _record_list(system, n_cyl: int, faults: bool = False) -> list[tuple[str, str]]:
+    """Variables recorded every step: plant outputs and balancer outputs (with `faults`
+    also the balancer's discarded count and saturated flags)."""
+    plant = system.fmus["plant"].variables
+    wanted = [
+        ("plant", v)
+        for v in (
+            "flywheel_angle",
+            "flywheel_speed",
+            "generator_angle",
+            "generator_speed",
+            "mean_power",
+        )
+    ]
+    wanted += [("plant", f"E_true[{i}]") for i in range(1, n_cyl + 1)]
+    wanted = [(c, v) for c, v in wanted if v in plant]
+    wanted += [("balancer", f"{p}[{i}]") for p in ("u", "E") for i in range(1, n_cyl + 1)]
+    wanted += [("balancer", "iteration"), ("balancer", "state")]
+    if faults:
+        wanted += [("balancer", "discarded")]
+        wanted += [("balancer", f"saturated[{i}]") for i in range(1, n_cyl + 1)]
+    return wanted
+
+
+class _WatchingRecorder:
+    """Wraps an orchestrator.cosim.recorder.Recorder: reports progress and notices the end of
+    the balancing (the balancer's `state` output reaching done)."""
+
+    def __init__(self, recorder, progress: Progress):
+        self._recorder, self._progress = recorder, progress
+        names = recorder.names
+        self._i_iter, self._i_state = (
+            names.index("balancer.iteration"),
+            names.index("balancer.state"),
+        )
+        self.done_time = None
+
+    def __getattr__(self, name):
+        return getattr(self._recorder, name)
+
+    def record(self, time, values) -> None:
+        self._recorder.record(time, values)
+
+        state = BALANCER_STATE_CODES.get(int(values[self._i_state]), "?")
+        if state == "done" and self.done_time is None:
+            self.done_time = time
+        self._progress(time, int(values[self._i_iter]), state)
+
+
+def run_cosim(
+    scenario: Scenario, master: str, progress: bool, fmu_cache, work: Path, out_dir: Path
+) -> RunResult:
+    """Run the scenario's system of three FMUs in the fmpy master or in libcosim.
+
+    The balancer's sensitivity file (full-A, frequency) is written into `out_dir`, where
+    the system.ssp that names it stays valid."""
+
+    faults = scenario.faults.active
+    if faults and scenario.plant_fmu.path is not None and scenario.faults.plant_faults():
+        raise InputError(
+            "faults: engine faults (cylinder, load_step_s) act in our plant FMU; "
+            "a vendor plant (plant_fmu.path) cannot take them"
+        )
+    algorithm = scenario.cosim.algorithm if master == "fmpy" else "jacobi"
+    case = build_case(scenario, work)
+    e, h = case.engine, scenario.cosim.step_s
+    built = build(None, case.engine_file, cache_dir=fmu_cache)
+    fmus = {role: built[name] for role, name in ROLE_FMUS.items()}
+    port_map = None
+    if scenario.plant_fmu.path is not None:
+        fmus["plant"] = Path(scenario.plant_fmu.path)
+        port_map = PortMap(names=dict(scenario.plant_fmu.ports))
+    expected = expected_duration_s(scenario, e.cycle_s)
+    stop = round((expected + 2 * e.cycle_s) / h) * h
+    if faults:  # time for discarded windows measured again (one per measurement)
+        stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
+    params = fmu_parameters(case, algorithm, write_sensitivity_file(case, out_dir))
+    system = default_system(
+        fmus, stop, params, step_size=h, port_map=port_map, name=scenario.name, algorithm=algorithm
+    )
+    ssp = write_ssp(system, work / "system.ssp")
+    record = _record_list(system, e.n_cyl, faults)
+    bar = Progress(
+        f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress
+    )
+    start = time.perf_counter()
+    try:
+        windows_json = {("balancer", "discarded_windows"): "[]"} if faults else None
+        if master == "fmpy":
+            data = _run_in_fmpy(system, algorithm, record, bar, e.cycle_s, windows_json)
+        else:
+            from orchestrator.cosim.libcosim import (
+                run_libcosim,  # libcosimpy: only for the libcosim master
+            )
+
+            data = run_libcosim(ssp, record, None, stop, last_strings=windows_json)
+            bar(float(data["time"][-1]), scenario.controller.iterations)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - start
+    E, E_true, u, t_done, windows = iterations_from_record(
+        data, e.n_cyl, scenario.controller.iterations
+    )
+    data = data[data["time"] <= t_done]
+    orders, amps = orders_from_record(case, data, windows)
+    every = max(1, round(scenario.cosim.record_interval_s / h))
+    report = None
+    if faults:
+        discarded = json.loads(windows_json["balancer", "discarded_windows"])
+        report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
+    return assemble_result(
+        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
+    )
+
+
+def _run_in_fmpy(
+    system, algorithm: str, record, bar: Progress, cycle_s: float, last_strings: dict | None = None
+) -> np.ndarray:
+    """Step the system in orchestrator.cosim.execution until the balancer is done; with
+    `last_strings` ((component, variable) keys of String outputs), put their final values
+    into it."""
+
+    done = {name: code for code, name in BALANCER_STATE_CODES.items()}["done"]
+    recorder = _WatchingRecorder(Recorder(record, None), bar)
+    ex = Execution(system, algorithm, recorder)
+    try:
+        ex.initialize()
+        chunk = max(1, round(cycle_s / system.step_size))
+        while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
+            ex.step(
+                min(chunk, round((system.stop_time - ex.time) / system.step_size)),
+                stop_when=("balancer", "state", done),
+            )
+        for comp, name in last_strings or ():
+            value = ex.slaves[comp].fmu.getString([system.variable(comp, name).value_reference])[0]
+            last_strings[comp, name] = value.decode() if isinstance(value, bytes) else value
+        ex.terminate()
+    except BaseException as exc:
+        if getattr(exc, "result", None) is None:
+            exc.result = ex.result()  # the rows so far, for failure files
+        raise
+    return ex.result()

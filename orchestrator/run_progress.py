@@ -1,0 +1,45 @@
+"""The progress bar of a run: simulated time and balancing iteration (tqdm)."""
+
+from __future__ import annotations
+
+from tqdm import tqdm
+
+from orchestrator.scenario_sections import Scenario
+
+
+class Progress:
+    """tqdm bar over simulated time [s] with the balancing iteration as postfix."""
+
+    def __init__(self, label: str, total_s: float, iterations: int, enabled: bool = True):
+        self.iterations = iterations
+        self._shown = None
+        self.bar = tqdm(
+            total=round(total_s, 1),
+            desc=label,
+            unit="s",
+            disable=not enabled,
+            dynamic_ncols=True,
+            leave=True,
+            bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
+            "simulated [{elapsed}<{remaining}]{postfix}",
+        )
+
+    def __call__(self, t_s: float, iteration: int, state: str = "") -> None:
+        if t_s > self.bar.total:  # the estimate was short: extend, never overshoot
+            self.bar.total = round(t_s, 1)
+        shown = (iteration, state)
+        if shown != self._shown:
+            self._shown = shown
+            self.bar.set_postfix_str(
+                f"iteration {iteration}/{self.iterations} {state}".rstrip(), refresh=False
+            )
+        self.bar.update(max(round(t_s, 1) - self.bar.n, 0.0))
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def expected_duration_s(scenario: Scenario, cycle_s: float) -> float:
+    """Simulated time the balancing takes: (iterations + 1) x (settle + average + 1) cycles."""
+    c = scenario.controller
+    return (c.iterations + 1) * (c.settle_cycles + c.average_cycles + 1) * cycle_s

@@ -1,0 +1,52 @@
+"""The resumable store of a sweep: DIR/runs/<key>/ with summary.json and row.json (written
+last: its presence marks a complete run)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from orchestrator.cosim.atomic import atomic_write
+from orchestrator.sweep_schema import Run
+
+
+def run_dir(out: Path, key: str) -> Path:
+    """Folder of one run's files: DIR/runs/<key>/."""
+    return Path(out) / "runs" / key
+
+
+def is_complete(out: Path, key: str) -> bool:
+    """A run is complete when its row says ok and its summary.json is there."""
+    folder = run_dir(out, key)
+    try:
+        row = json.loads((folder / "row.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return row.get("status") == "ok" and (folder / "summary.json").is_file()
+
+
+def store_result(out: Path, result: dict) -> dict:
+    """Write a run's summary.json, then its row.json (last: its presence marks the end)."""
+    row = result["row"]
+    folder = run_dir(out, row["run_key"])
+    folder.mkdir(parents=True, exist_ok=True)
+    if result["summary"] is not None:
+        _write_json(folder / "summary.json", result["summary"])
+    else:
+        (folder / "summary.json").unlink(missing_ok=True)
+    _write_json(folder / "row.json", row)
+    return row
+
+
+def stored_row(out: Path, run: Run) -> dict:
+    """The stored row of a run, with this run's own index and parameters (runs with
+    identical parameters share one result folder)."""
+    row = json.loads((run_dir(out, run.key) / "row.json").read_text(encoding="utf-8"))
+    row = {k: v for k, v in row.items() if "." not in k and k != "draw"}
+    return {**row, "index": run.index, **run.params}
+
+
+def _write_json(path: Path, obj) -> None:
+    """Write `obj` as indented JSON to `path` atomically (orchestrator.cosim.atomic)."""
+    text = json.dumps(obj, indent=2, default=str) + "\n"
+    atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
