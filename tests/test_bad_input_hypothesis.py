@@ -196,6 +196,7 @@ def cli(argv, capsys, kind, seconds=20) -> int:
 
 @fast(100)
 @given(data=st.one_of(edited(PAPER), edited({k: v for k, v in PAPER.items() if k != "injectors"})))
+@pytest.mark.slow
 def test_edited_scenario_file_is_accepted_or_refused_with_exit_2(data, tmp_path, capsys):
     path = tmp_path / "edited.toml"
     path.write_text(to_toml(data), encoding="utf-8")
@@ -237,6 +238,7 @@ def test_engine_data_file_loads_or_is_refused_naming_the_file(data, tmp_path, ca
         edited(W7L32, mild=True).map(lambda engine: {"engine_file": engine}),
     )
 )
+@pytest.mark.slow
 def test_short_edited_scenarios_run_or_are_refused_with_exit_2(data, tmp_path, capsys):
     engine = data.pop("engine_file", None)
     if engine is not None:  # an edited engine file, named by the scenario

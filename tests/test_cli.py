@@ -96,6 +96,7 @@ def test_validate_refuses_a_file_that_is_no_fmu(tmp_path, capsys):
     assert code == 2 and "not a readable FMU" in out and "file not found" in out
 
 
+@pytest.mark.slow
 def test_build_then_validate_the_fmus(tmp_path, capsys):
     code, out, _ = run_cli(["build", "--out", tmp_path], capsys)
     fmus = sorted(tmp_path.glob("*.fmu"))
@@ -147,6 +148,7 @@ def test_run_end_to_end_writes_results_that_read_back(short_run):
 
 
 @pytest.mark.parametrize("master", ["monolithic", "libcosim"])
+@pytest.mark.slow
 def test_every_master_gives_the_fmpy_result(master, short_run, tmp_path):
     """The FMU system in fmpy (Gauss-Seidel), in libcosim (Jacobi) and the models in one
     process follow the same communication step: the same work estimates and injections."""
@@ -176,6 +178,7 @@ def test_every_master_gives_the_fmpy_result(master, short_run, tmp_path):
     np.testing.assert_allclose(other["orders"]["after_Nm"], fmu["orders"]["after_Nm"], rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     """An engine maker's plant (C, own names and units: ms, deg, rpm) named in the scenario
     with its port map replaces ours; a wrong name in the map is refused before the run."""
@@ -207,6 +210,7 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     assert code == 2 and "flywheel_speed (mapped to FW_Sped): missing" in err
 
 
+@pytest.mark.slow
 def test_the_paper_run_reduces_the_unbalance_by_at_least_82_percent(tmp_path):
     """The README's first command, `powerbalance run` (the paper scenario, fmpy master):
     the paper reports an 82 % reduction of std(E_n - E_bar) in simulation."""

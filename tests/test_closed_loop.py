@@ -71,6 +71,7 @@ def test_flexible_shaft_orders_fall_much_less_than_unbalance(default_run):
     assert r.std_true_J[-1] > 2 * r.std_J[-1]
 
 
+@pytest.mark.slow
 def test_full_law_on_linear_plant_follows_one_minus_mu(engine):
     """Oscillating mass removed (J constant) and ideal sensors: E is affine in u.
 
@@ -145,6 +146,7 @@ def test_bad_step_refused(engine, sens):
         run_closed_loop(default_plant(engine, gain_std=0.0), default_encoder(), cfg, h_s=0.0)
 
 
+@pytest.mark.slow
 def test_communication_step_does_not_change_the_result(engine, sens):
     """The loop is one communication step repeated: h = 1 ms and 2 ms give the same run."""
     cfg = BalancerConfig(
@@ -160,6 +162,7 @@ def test_communication_step_does_not_change_the_result(engine, sens):
     np.testing.assert_allclose(runs[0].u_s, runs[1].u_s, rtol=1e-7)
 
 
+@pytest.mark.slow
 def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine, sens):
     """Issue 4's full-A criterion on the default case (quantised 30 ppm ticks), with the
     default settle and average cycles: >= 95 % after four iterations, the last estimate

@@ -46,6 +46,7 @@ def summary(tmp_path, name, master, algorithm=None):
 
 
 @pytest.mark.parametrize("name", ["misfire", "load-step"])
+@pytest.mark.slow
 def test_fault_scenarios_in_fmpy_give_the_monolithic_numbers(tmp_path, name):
     fmpy, mono = summary(tmp_path, name, "fmpy"), summary(tmp_path, name, "monolithic")
     assert fmpy["master"] == "fmpy" and fmpy["faults"] == mono["faults"]
@@ -67,6 +68,7 @@ def test_fault_scenarios_in_fmpy_give_the_monolithic_numbers(tmp_path, name):
         assert fmpy["std_reduction"] > 0.6
 
 
+@pytest.mark.slow
 def test_a_sensor_fault_scenario_runs_in_libcosim(tmp_path):
     """libcosim (Jacobi, encoders one step late) completes the scenario with missing ticks
     and reports the discarded window as the monolithic master does."""
@@ -82,6 +84,7 @@ def test_a_sensor_fault_scenario_runs_in_libcosim(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["misfire", "load-step"])
+@pytest.mark.slow
 def test_fault_scenarios_in_libcosim_give_the_fmpy_jacobi_numbers(tmp_path, name):
     """Both masters step the same SSP in Jacobi: bit for bit the same per iteration,
     although libcosim runs to the stop time (twice the expected length with faults) and

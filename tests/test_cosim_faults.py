@@ -195,6 +195,7 @@ def _wait_for(proc, stderr, text, timeout=120):
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(
     tmp_path, tmp_path_factory
 ):
@@ -229,6 +230,7 @@ def test_interrupted_runs_keep_the_previous_results_and_write_their_rows(
     assert not (out / "failure.json").exists() and not (out / "timeseries.partial.csv").exists()
 
 
+@pytest.mark.slow
 def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp_path):
     """The first SIGTERM waits for the end of the step; an FMU sleeping 60 s in do_step is
     stopped by the second one, still with exit 143, the FMUs freed and the rows kept."""

@@ -76,6 +76,7 @@ def test_bad_fault_parameters_are_refused_naming_the_field(make, field):
         make()
 
 
+@pytest.mark.slow
 def test_healthy_engine_no_window_discarded_and_the_same_balancing():
     with_checks, without = run(), run(quality=False)
     assert with_checks.discarded == () and not with_checks.saturated.any()
@@ -84,6 +85,7 @@ def test_healthy_engine_no_window_discarded_and_the_same_balancing():
 
 
 @pytest.mark.parametrize("factor", [0.0, 0.1])
+@pytest.mark.slow
 def test_misfiring_or_weak_cylinder_is_saturated_others_balanced_total_kept(factor):
     r = run((InjectorFault(4, 0.0, factor),))
     assert r.saturated[-1].tolist() == [False, False, False, True, False, False, False]
@@ -98,6 +100,7 @@ def test_misfiring_or_weak_cylinder_is_saturated_others_balanced_total_kept(fact
     assert without.total_J[-1] < 0.95 * without.total_J[0]  # what the plain law does
 
 
+@pytest.mark.slow
 def test_cylinder_held_at_the_injection_limit_is_saturated_total_kept():
     u_max = 5.2e-3  # a 50 % injector needs about 8.9 ms at this load
     r = run((InjectorFault(4, 0.0, 0.5),), u_max_s=u_max)
@@ -108,6 +111,7 @@ def test_cylinder_held_at_the_injection_limit_is_saturated_total_kept():
     assert r.total_J[-1] == pytest.approx(r.total_J[0], rel=0.005)
 
 
+@pytest.mark.slow
 def test_load_step_during_a_measurement_discards_it_and_measures_again():
     r = run((LoadStep(4.0, 0.1),))
     first = r.discarded[0]
@@ -118,6 +122,7 @@ def test_load_step_during_a_measurement_discards_it_and_measures_again():
     assert 1 - r.std_J[-1] / r.std_J[0] > 0.82
 
 
+@pytest.mark.slow
 def test_injector_drift_is_seen_waited_out_and_compensated():
     drift = InjectorFault(2, 6.0, 1.0, -0.02, end_s=7.5)  # -3 % on cylinder 2 in 1.5 s
     r, healthy = run((drift,)), run()
@@ -147,6 +152,7 @@ def test_unresponsive_and_step_around():
 # ---------------------------------------------------------------- scenarios and command line
 
 
+@pytest.mark.slow
 def test_fault_scenario_runs_and_reports_in_the_summary(tmp_path, capsys):
     import json
 

@@ -65,6 +65,7 @@ def problems(faults=(), **encoder_options):
     return window_problems(ev, ENGINE, EstimatorConfig(encoder=config), estimate_work)
 
 
+@pytest.mark.slow
 def test_good_data_passes_and_quantisation_noise_is_as_expected():
     ev, config = window()
     report = check_sensor_data(ev, config)
@@ -121,6 +122,7 @@ def test_bad_sensor_fault_parameters_are_refused_naming_the_field():
         (SensorFault("noise", 1.5, 2.5, amount=8e-6), "noise"),
     ],
 )
+@pytest.mark.slow
 def test_balancer_holds_injections_during_a_sensor_fault_then_balances(fault, reason):
     plant = default_plant()
     cfg = BalancerConfig(

@@ -12,6 +12,7 @@ import pytest
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
+@pytest.mark.slow
 def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):
     script = textwrap.dedent(f"""
         from fmpy import extract, read_model_description

@@ -205,6 +205,7 @@ def test_fast_path_keeps_every_check_and_the_values():
         enc.get_real([len(enc.specs)])
 
 
+@pytest.mark.slow
 def test_parameters_set_in_initialisation_mode_reach_the_initial_outputs():
     plant = PowerBalancePlant(instance_name="p")
     plant.setup_experiment(0.0)

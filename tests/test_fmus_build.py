@@ -57,6 +57,7 @@ def test_build_is_reproducible_byte_for_byte(built_fmus, tmp_path):
     assert not any("__pycache__" in n for n in names)
 
 
+@pytest.mark.slow
 def test_cache_is_reused_and_a_changed_source_rebuilds(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     first = build_fmus(cache_dir=cache)
@@ -108,6 +109,7 @@ def test_bad_build_choices_are_refused_before_building(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_command_line_builds_into_a_folder(tmp_path):
     out = tmp_path / "fmus"
     run = subprocess.run(
@@ -133,6 +135,7 @@ def test_command_line_builds_into_a_folder(tmp_path):
     assert bad.returncode == 2 and "nope: no such engine file" in bad.stderr
 
 
+@pytest.mark.slow
 def test_fmu_runs_on_its_bundled_models_only(built_fmus, tmp_path):
     """In a fresh process that cannot import the repository's packages, the plant FMU
     imports `models` from its own resources/ and steps."""

@@ -232,6 +232,7 @@ def _assert_host_survives(script: str) -> None:
     assert run.returncode == 0 and run.stdout.strip().endswith("survived"), run.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     """pythonfmu releases the instance twice after an exception (see fmus.adapter.fmi_entry);
     a process that frees several failed instances and goes on must exit cleanly."""
@@ -267,6 +268,7 @@ def test_host_process_survives_failed_instances_and_frees_them(built_fmus):
     _assert_host_survives(script)
 
 
+@pytest.mark.slow
 def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
     """A second SIGINT/SIGTERM raises KeyboardInterrupt wherever Python runs, also inside a
     Python FMU's doStep or its getReal fast path (orchestrator.cosim.signals): pythonfmu turns it
@@ -315,6 +317,7 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
     _assert_host_survives(script)
 
 
+@pytest.mark.slow
 def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(built_fmus):
     """Plant, then encoders, then balancer, each fed its predecessor's outputs at t + h
     (``inputs_at_step_end`` on encoders and balancer): the same per-step calls as

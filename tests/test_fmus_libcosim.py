@@ -8,6 +8,8 @@ from fmpy import read_model_description
 from fmus.ports import ANGLE_SPEED_PORTS, event_ports
 from tests.fmu_helpers import Slave, names
 
+pytestmark = pytest.mark.slow  # every test here takes over a second
+
 H_NS = 2_000_000
 N_STEPS = 420  # 0.84 s: one measurement and one update of u at settle 0, average 1
 PARAMETERS = {"balancer": {"settle_cycles": 0, "average_cycles": 1, "n_iterations": 1, "mu": 0.5}}

@@ -81,3 +81,18 @@ def test_orchestrator_uses_fmus_only_for_the_build():
                 if node.module not in ("fmus.build", "fmus.ports", "fmus.exit_guard"):
                     bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {node.module}")
     assert not bad, "\n".join(bad)
+
+
+#: "about 400 lines" (issue 16): one job per module of the engine application.
+MAX_LINES = 410
+
+
+def test_engine_application_modules_stay_small():
+    """Every module of orchestrator/ (the engine application; not the generic master in
+    orchestrator/cosim/) stays within about 400 lines."""
+    long = {
+        path.name: n
+        for path in sorted((ROOT / "orchestrator").glob("*.py"))
+        if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_LINES
+    }
+    assert not long, f"modules over {MAX_LINES} lines: {long}"

@@ -46,6 +46,7 @@ def test_libcosim_takes_the_step_from_the_annotation(loop_ssp):
     assert execution.status().current_time == 3 * 2_000_000  # ns
 
 
+@pytest.mark.slow
 def test_default_system_equal_in_both_masters(tmp_path):
     """Plant, encoders and balancer (issue 5 FMUs), Jacobi, default step: balancer injections and
     work estimates equal within 1e-9 relative through two balancing updates."""

@@ -59,6 +59,7 @@ def test_half_load_mean_power(name):
     assert np.allclose(p.indicated_work_J, p.indicated_work_J[0])
 
 
+@pytest.mark.slow
 def test_energy_balance_over_a_stationary_cycle(stationary):
     """Mean engine power = power into the grid + damping losses, within 0.5 %."""
     p = Plant(E, 0.5)
@@ -87,6 +88,7 @@ def test_energy_balance_over_a_stationary_cycle(stationary):
     assert np.allclose(np.trapezoid(cyl, dx=1e-4, axis=0), p.indicated_work_J, rtol=2e-3)
 
 
+@pytest.mark.slow
 def test_matches_tight_reference_over_five_cycles(stationary):
     p = Plant(E, 0.5)
     p.set_state(stationary.get_state())
@@ -161,6 +163,7 @@ def test_state_round_trip_is_exact(stationary):
         assert np.array_equal(x, y)
 
 
+@pytest.mark.slow
 def test_rigid_variant_and_long_steps_agree_with_reference():
     rigid = E.with_rigid_crankshaft(100.0)
     p = Plant(rigid, 0.5)
@@ -216,6 +219,7 @@ def test_hold_weights_are_exact_integrals():
             assert b[s, j] == pytest.approx(re + 1j * im, abs=1e-13)
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_call_pattern(stationary):
     """2 and 4 ms calls served from 20 to 40 ms look-ahead blocks and 2 ms blocks agree to the discretisation
     error (the cubic hold is one-sided at block ends), also when the command changes mid-block
@@ -284,6 +288,7 @@ def test_shaft_outputs_are_the_state_of_flywheel_and_generator(stationary):
     ] == pytest.approx(got, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_few_sweeps_after_a_command_change_and_reference_accuracy(stationary):
     """After a change of injection the first guess of a block carries the linearised response
     to the difference from the remembered cycle: <= 2.5 sweeps per block over the next 20 cycles

@@ -144,6 +144,7 @@ def test_read_summary_refuses_a_folder_without_one(tmp_path):
         read_summary(tmp_path)
 
 
+@pytest.mark.slow
 def test_a_failure_while_plotting_leaves_the_earlier_figures_intact(tmp_path, monkeypatch):
     """Figures are written under a temporary name and renamed: a run whose plotting fails
     half-way through writing a file leaves the earlier run's figure as it was, no stray file."""

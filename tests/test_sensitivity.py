@@ -65,6 +65,7 @@ def test_perturbation_recovers_linear_model(central):
         identify_by_perturbation(measure, u0, rel_step=0.0)
 
 
+@pytest.mark.slow
 def test_plant_perturbation_matches_model_and_has_paper_structure():
     """A identified on the plant (one cylinder at a time, ideal sensors) against the model."""
     from models.closed_loop import default_encoder, default_plant

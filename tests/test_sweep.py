@@ -332,6 +332,7 @@ def _worker_state():
     }
 
 
+@pytest.mark.slow
 def test_local_workers_do_not_inherit_the_resources_of_loaded_fmus(tmp_path, monkeypatch):
     # A pythonfmu FMU run in this process leaves its resources/ folder (copies of models,
     # fmus and pythonfmu without binaries) first on sys.path; local workers must not see it.
