@@ -47,7 +47,6 @@ def faulty_system(fmus, mode, trace, fail_at=FAIL_AT):
 @pytest.mark.parametrize(
     "mode, call, status",
     [
-        ("discard", "fmi2DoStep(h = 0.01 s)", "Discard"),
         ("raise", "fmi2DoStep(h = 0.01 s)", "Fatal"),
         ("raise_in_get", "fmi2GetReal", "Fatal"),
         ("nan", "fmi2GetReal", "NaN"),
@@ -86,7 +85,23 @@ def test_fault_stops_the_run_frees_every_fmu_and_keeps_the_rows(fmus, tmp_path, 
     assert all(s.component is None for s in execution.slaves.values())
 
 
-@pytest.mark.parametrize("mode", ["raise", "discard"])
+def test_discard_with_termination_request_is_a_clean_end(fmus, tmp_path):
+    """pythonfmu's Discard carries fmi2Terminated: the run ends at the last good point, every
+    FMU is terminated and freed normally (as fmpy does; an FMUCallError before issue 18)."""
+    trace, csv = tmp_path / "trace.txt", tmp_path / "partial.csv"
+    execution = Execution(
+        faulty_system(fmus, "discard", trace), recorder=Recorder([("faulty", "y")], None, csv)
+    )
+    execution.initialize()
+    execution.run_until(1.0)
+    execution.terminate()
+    assert execution.ended_by == "faulty"
+    np.testing.assert_allclose(execution.result()["time"], np.arange(6) * H, atol=1e-15)
+    np.testing.assert_array_equal(read_csv(csv)["faulty.y"], execution.result()["faulty.y"])
+    assert trace.read_text().split() == ["exit_initialization_mode", "terminate"]
+
+
+@pytest.mark.parametrize("mode", ["raise"])
 def test_an_fmu_that_returned_fatal_is_neither_terminated_nor_freed(fmus, tmp_path, mode, caplog):
     """After fmi2Fatal the FMU gets no further call (FMI 2.0); the others are terminated and
     freed as after any other failure, and the message and the log say so."""

@@ -6,7 +6,7 @@ import pytest
 from fmpy.util import read_csv, write_csv
 
 from orchestrator.cosim.algorithm import dependency_order
-from orchestrator.cosim.execution import Execution, FMUCallError, simulate
+from orchestrator.cosim.execution import Execution, simulate
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.system import Component, Connection, build_system
 from orchestrator.errors import CosimError, InputError
@@ -30,7 +30,8 @@ def loop_system(fmus, stop=1.0, fail_after=1e300):
         Connection(("integ", "x"), ("gain", "u")),
         Connection(("gain", "y"), ("integ", "u"), F, OFFSET),
     ]
-    return build_system("loop", comps, cons, H, stop)
+    # pythonfmu declares no output dependencies (all inputs): accept the loop's delay
+    return build_system("loop", comps, cons, H, stop, accept_loop_delay=True)
 
 
 def test_gauss_seidel_matches_its_recurrence(fmus):
@@ -115,23 +116,24 @@ def test_recorder_interval_file_and_fmpy_csv_conventions(fmus, tmp_path):
     np.testing.assert_array_equal(read_csv(tmp_path / "again.csv")["integ.x"], res["integ.x"])
 
 
-def test_discard_stops_the_run_names_fmu_call_time_and_keeps_results(fmus, tmp_path):
+def test_discard_with_a_termination_request_ends_the_run_cleanly(fmus, tmp_path):
+    """pythonfmu's do_step returning False is fmi2Discard with fmi2Terminated true: the FMU
+    asks to end the simulation. As in fmpy's simulate_fmu the run ends there cleanly (it
+    was an FMUCallError before issue 18), keeping every row, and is terminated normally."""
     path = tmp_path / "partial.csv"
     execution = Execution(
         loop_system(fmus, fail_after=0.5), recorder=Recorder([("integ", "x")], 0.1, path)
     )
     execution.initialize()
-    with pytest.raises(FMUCallError) as info:
-        execution.run_until(1.0)
-    err = info.value
-    assert (err.component, err.status) == ("integ", "Discard")
-    assert "integ" in str(err) and "fmi2DoStep" in str(err) and "t = 0.5 s" in str(err)
-    np.testing.assert_allclose(err.result["time"], np.arange(6) * 0.1, atol=1e-15)
-    np.testing.assert_array_equal(read_csv(path)["integ.x"], err.result["integ.x"])
-    assert execution.state == "failed"
-    assert all(s.component is None for s in execution.slaves.values())  # freed
-    with pytest.raises(CosimError, match="failed"):
+    execution.run_until(1.0)
+    assert execution.ended_by == "integ" and execution.time == pytest.approx(0.5, abs=1e-15)
+    res = execution.result()
+    np.testing.assert_allclose(res["time"], np.arange(6) * 0.1, atol=1e-15)
+    with pytest.raises(CosimError, match="integ asked to end it"):
         execution.step()
+    execution.terminate()
+    np.testing.assert_array_equal(read_csv(path)["integ.x"], res["integ.x"])
+    assert all(s.component is None for s in execution.slaves.values())  # freed
 
 
 class _Interrupting(Recorder):

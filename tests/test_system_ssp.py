@@ -89,8 +89,8 @@ def test_a_system_that_does_not_fit_is_refused_with_every_problem(fmus, tmp_path
 
 
 def test_bad_step_and_times_are_refused(fmus):
-    with pytest.raises(SystemError, match="whole number of ns") as info:
-        build_system("s", [Component("r", fmus["ramp"])], [], 1e-10, 0.0)
+    with pytest.raises(SystemError, match="must be a finite number > 0") as info:
+        build_system("s", [Component("r", fmus["ramp"])], [], -1e-10, 0.0)
     assert "stop_time = 0.0 s must be > start_time" in str(info.value)
 
 

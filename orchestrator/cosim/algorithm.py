@@ -9,15 +9,16 @@ connection transforms), compared with what was last set, and set only if one cha
 Gauss-Seidel steps the FMUs one after the other in dependency order, each using its
 predecessors' outputs at the end of the step; Jacobi steps all of them on the outputs
 of the previous communication point (libcosim's fixed-step algorithm).
+
+Enumeration ports are exchanged as Integer (FMI 2.0: fmi2GetInteger/fmi2SetInteger);
+a String connection copies the string with fmi2GetString/fmi2SetString when it changed.
 """
 
 from __future__ import annotations
 
-from ctypes import POINTER, c_double, c_int, c_size_t, c_uint, memmove
+from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, memmove
 
 import numpy as np
-
-from orchestrator.cosim.errors import InputError
 
 #: FMI type -> (ctypes value type, numpy dtype, FMI get function, FMI set function)
 FMI_TYPES = {
@@ -27,12 +28,19 @@ FMI_TYPES = {
 }
 
 
+def exchange_type(fmi_type: str) -> str:
+    """The FMI_TYPES entry a variable of ``fmi_type`` is read and set as (Enumeration:
+    Integer); "String" for strings, which have no entry."""
+    return "Integer" if fmi_type == "Enumeration" else fmi_type
+
+
 def dependency_order(system) -> list[str]:
     """Components in Gauss-Seidel order: every component after those that drive it.
 
     Kahn's topological sort with the system's listing order as tie-break; an algebraic
     or delayed loop (plant -> sensor -> controller -> plant) is broken at the first
-    listed component of the loop, which then uses the loop's previous-step values.
+    listed component of the loop, which then uses the loop's previous-step values
+    (`orchestrator.cosim.system.algebraic_loops` lists the direct-feedthrough ones).
     """
     names = [c.name for c in system.components]
     drivers = {n: set() for n in names}
@@ -150,6 +158,30 @@ class _Inputs(_Ports):
                 self.slave.check(status, self.set_name)
 
 
+class _StringLink:
+    """One String connection: the output is read and, if it changed, set to the input."""
+
+    def __init__(self, source, src_vr: int, slave, dst_vr: int):
+        self.source, self.slave = source, slave
+        self.get = source.raw("fmi2GetString")
+        self.set = slave.raw("fmi2SetString")
+        self.src_vr, self.dst_vr = (c_uint * 1)(src_vr), (c_uint * 1)(dst_vr)
+        self.value = (c_char_p * 1)()
+        self.last = None
+
+    def pull(self, force: bool = False) -> None:
+        """Copy the string if it changed (or ``force``)."""
+        status = self.get(self.source.component, self.src_vr, 1, self.value)
+        if status:
+            self.source.check(status, "fmi2GetString")
+        text = self.value[0] or b""
+        if force or text != self.last:
+            self.last = text
+            status = self.set(self.slave.component, self.dst_vr, 1, (c_char_p * 1)(text))
+            if status:
+                self.slave.check(status, "fmi2SetString")
+
+
 class Wiring:
     """The connections of a system as buffers between running FMUs.
 
@@ -164,14 +196,10 @@ class Wiring:
         outputs: dict[str, list[tuple[str, int]]] = {t: [] for t in FMI_TYPES}
         for con in system.connections:
             var = system.variable(*con.start)
-            if var.type not in FMI_TYPES:
-                raise InputError(
-                    f"connection from {con.start[0]}.{con.start[1]}: "
-                    f"type {var.type} cannot be exchanged"
-                )
+            kind = exchange_type(var.type)
             key = (con.start[0], var.value_reference)
-            if key not in outputs[var.type]:
-                outputs[var.type].append(key)
+            if kind in outputs and key not in outputs[kind]:
+                outputs[kind].append(key)
         for kind in outputs:  # contiguous block per FMU
             outputs[kind].sort(key=lambda key: [c.name for c in system.components].index(key[0]))
         self.stores = {t: np.zeros(len(keys), dtype=FMI_TYPES[t][1]) for t, keys in outputs.items()}
@@ -189,10 +217,18 @@ class Wiring:
                 if con.end[0] != name:
                     continue
                 src, dst = system.variable(*con.start), system.variable(*con.end)
-                by_type.setdefault(src.type, []).append(
+                kind = exchange_type(src.type)
+                if kind == "String":
+                    self.inputs[name].append(
+                        _StringLink(
+                            slaves[con.start[0]], src.value_reference, slave, dst.value_reference
+                        )
+                    )
+                    continue
+                by_type.setdefault(kind, []).append(
                     (
                         dst.value_reference,
-                        index[(src.type, con.start[0], src.value_reference)],
+                        index[(kind, con.start[0], src.value_reference)],
                         con.factor,
                         con.offset,
                     )

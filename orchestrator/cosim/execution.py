@@ -5,19 +5,21 @@ Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error
     ex = Execution(system, algorithm=None, recorder=Recorder(...))  # None: system.algorithm
     ex.initialize()   # instantiate, setupExperiment, parameters and start values,
                       # enterInitializationMode, input propagation, exitInitializationMode
-    ex.run_until(t)   # doStep(t_k, h) with t_k = k h from integer nanoseconds
+    ex.run_until(t)   # doStep(t_k, h), t_k = start + k h (`orchestrator.cosim.timegrid`),
+                      # a shorter last step to reach t if needed
     ex.terminate()    # fmi2Terminate and fmi2FreeInstance for every FMU
 
-`simulate` does all three. On every error path each FMU that was instantiated is
-terminated (if initialised) and freed, the recorder is closed with the rows so far, and
-the error names the FMU, the FMI call and the simulated time. An FMU that returned
-fmi2Fatal gets no further call (FMI 2.0: not even fmi2Terminate or fmi2FreeInstance); the
-error message and the log say so.
+`simulate` does all three. Everything that can be checked is checked before any FMU is
+instantiated (the system by `build_system`; the stop time, the recording and the stepping
+order here). On every error path each FMU that was instantiated is released as FMI 2.0
+allows (`orchestrator.cosim.slave`), the recorder is closed with the rows so far, and the
+error names the FMU, the FMI call and the simulated time.
 
-FMUs are instantiated with logging on, so that their messages (a Python FMU's exception
-text) reach the log and the error message. FMI status: Warning is logged and the run goes
-on; Discard, Error and Fatal stop it with :class:`FMUCallError`, whose ``result`` holds
-the results recorded up to that point. So does a connected or recorded Real output that is
+FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
+:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. A
+Discard with the FMU's request to terminate (fmi2Terminated) ends the run cleanly at the
+FMU's last successful time instead: ``Execution.ended_by`` names it and the final row is
+recorded, as in fmpy's `simulate_fmu`. So does a connected or recorded Real output that is
 NaN or infinite after a step (status "NaN", call fmi2GetReal, the output named), before
 that row is recorded. SIGINT/SIGTERM under `orchestrator.cosim.signals.signals_as_exceptions`
 are deferred while FMU code runs and raised between communication steps, then unwind the
@@ -26,279 +28,30 @@ same way.
 
 from __future__ import annotations
 
-import atexit
-import ctypes
-import logging
 import math
-import os
-import shutil
-import sys
-from collections import deque
-from ctypes import byref, c_char_p, c_double, c_uint
 
 import numpy as np
-from fmpy import calloc, extract, free
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    fmi2LastSuccessfulTime,
-)
-from fmpy.logging import addLoggerProxy  # formats the variadic message in C
 
 from orchestrator.cosim.algorithm import (
     ALGORITHMS,
     FMI_TYPES,
     Wiring,
     dependency_order,
+    exchange_type,
     initialize,
 )
 from orchestrator.cosim.errors import CosimError, InputError
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.signals import PENDING, deferred, raise_pending
-
-log = logging.getLogger(__name__)
-
-STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-
-#: Last log messages of each FMU instance, for error messages.
-_messages: dict[str, deque] = {}
-
-#: FMU file (path, size, mtime) -> its extraction folder, kept for the process: Python FMUs
-#: share imported modules (e.g. a bundled package) in one interpreter, so a folder must
-#: outlive the instance that first imported from it.
-_extracted: dict[tuple, str] = {}
-
-
-def _extract_once(path) -> str:
-    stat = os.stat(path)
-    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
-    if key not in _extracted:
-        _extracted[key] = extract(str(path))
-        atexit.register(shutil.rmtree, _extracted[key], True)
-    return _extracted[key]
-
-
-def _fmu_logger(env, instance_name, status, category, message):
-    name = (instance_name or b"?").decode("utf-8", "replace")
-    text = (message or b"").decode("utf-8", "replace").strip()
-    _messages.setdefault(name, deque(maxlen=3)).append(text)
-    level = logging.DEBUG if status == 0 else logging.WARNING if status == 1 else logging.ERROR
-    log.log(level, "%s [%s]: %s", name, STATUS_NAMES[status] if 0 <= status < 6 else status, text)
-
-
-_CALLBACKS = fmi2CallbackFunctions()
-_CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-_CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-_LOGGER = fmi2CallbackLoggerTYPE(_fmu_logger)
-
-
-def _install_logger() -> None:
-    """Route FMU log messages to `_fmu_logger` through fmpy's C proxy (it formats the
-    variadic message). The proxy holds one process-wide logger pointer that any other
-    fmpy user may replace (and then free), so this is called before every instantiate."""
-    _CALLBACKS.logger = _LOGGER
-    addLoggerProxy(byref(_CALLBACKS))
-
-
-#: The one hook for in-process Python FMUs (see `set_python_fmu_hook`); None: none.
-_python_fmu_hook = None
-
-
-def set_python_fmu_hook(hook) -> None:
-    """Install ``hook(resources_folder, model_identifier) -> bool``, called once per FMU
-    loaded: True marks an FMU that runs Python inside this interpreter (e.g. pythonfmu's),
-    which the master then calls holding the GIL and whose sys.path growth at
-    instantiate it undoes; the hook may also prepare the process for it (an exit guard).
-    The master itself knows no FMU tool; ``orchestrator.pythonfmu_host`` installs the hook
-    for pythonfmu FMUs. ``None`` removes it."""
-    global _python_fmu_hook
-    _python_fmu_hook = hook
-
-
-def _keep_host_path_first(path_before: list[str]) -> None:
-    """Undo the sys.path growth of a Python FMU's instantiate.
-
-    A pythonfmu FMU, for one, inserts its resources/ folder (copies of the packages it bundles,
-    pythonfmu without its binaries) at the front of sys.path on every instantiate. Keep the
-    host's entries first and each added folder once, at the end, so that a long-lived
-    process (a sweep worker) neither grows sys.path per run nor imports those copies later.
-    """
-    added = [p for p in dict.fromkeys(sys.path) if p not in set(path_before)]
-    sys.path[:] = path_before + added
-
-
-class FMUCallError(CosimError):
-    """An FMI call returned Discard, Error or Fatal, or an FMU could not be instantiated.
-
-    Attributes
-    ----------
-    component, call, time, status
-        The FMU instance, the FMI function, the simulated time [s] and the status name.
-    result : numpy structured array or None
-        The results recorded up to the failure (set by the execution).
-    """
-
-    def __init__(self, component: str, call: str, time: float, status: str, detail: str = ""):
-        self.component, self.call, self.time, self.status = component, call, time, status
-        self.result = None
-        messages = " | ".join(_messages.get(component, ()))
-        text = f"{component}: {call} returned {status} at simulated time t = {time:.9g} s"
-        text += f" ({detail})" if detail else ""
-        if status == "Fatal":
-            text += "; not terminated or freed (FMI 2.0: no call to an FMU after fmi2Fatal)"
-        text += f"; FMU log: {messages}" if messages else ""
-        super().__init__(text)
-
-
-class Slave:
-    """One running FMU instance with raw access to its FMI functions."""
-
-    def __init__(self, name: str, info):
-        self.name, self.info = name, info
-        self.time = 0.0
-        self.initialized = False
-        self.fatal = False  # returned fmi2Fatal: no further call may be made to it
-        self.component = None
-        folder = _extract_once(info.path)
-        self.fmu = FMU2Slave(
-            guid=info.guid,
-            unzipDirectory=folder,
-            modelIdentifier=info.model_identifier,
-            instanceName=name,
-        )
-        # A Python FMU (pythonfmu) takes the GIL back at once in every call: calling it
-        # without releasing the GIL saves two hand-overs per call, and in a process with other
-        # Python threads (a dask worker) the wait for the GIL after each of them.
-        resources = os.path.join(folder, "resources")
-        self._python_fmu = bool(
-            _python_fmu_hook is not None and _python_fmu_hook(resources, info.model_identifier)
-        )
-        self._dll = (
-            ctypes.PyDLL(self.fmu.dll._name, handle=self.fmu.dll._handle)
-            if self._python_fmu
-            else self.fmu.dll
-        )
-        self._do_step = self.bare("fmi2DoStep")
-        self.component_arg = None  # the component as a c_void_p, for `bare` functions
-
-    def raw(self, function: str):
-        """The ctypes function ``function`` (argument types as fmpy sets them, status returned);
-        for a Python FMU one that keeps the GIL during the call."""
-        function_ = getattr(self.fmu.dll, function)
-        if self._dll is self.fmu.dll:
-            return function_
-        own = getattr(self._dll, function)
-        own.argtypes, own.restype = function_.argtypes, function_.restype
-        return own
-
-    def bare(self, function: str):
-        """The ctypes function ``function`` without argument conversion (status returned;
-        for a Python FMU one that keeps the GIL, as `raw`): the caller passes ctypes objects
-        of the exact C types, which saves ~0.4 us per call on the stepping path
-        (benchmarks/bench_fmu_overhead.py)."""
-        function_ = self._dll[function]  # a new function object; the cached one keeps argtypes
-        function_.restype = ctypes.c_int
-        return function_
-
-    def check(self, status: int, call: str, detail: str = "") -> None:
-        """Log a Warning; raise :class:`FMUCallError` for anything worse."""
-        name = STATUS_NAMES[status] if 0 <= status < 6 else f"illegal status {status}"
-        if status == 1:
-            log.warning("%s: %s returned Warning at t = %.9g s", self.name, call, self.time)
-            return
-        self.fatal = self.fatal or status == 4
-        raise FMUCallError(self.name, call, self.time, name, detail)
-
-    def instantiate(self, start_time: float, stop_time: float) -> None:
-        """fmi2Instantiate and fmi2SetupExperiment."""
-        self.time = start_time
-        _messages.pop(self.name, None)
-        try:
-            _install_logger()
-            # loggingOn: pythonfmu logs an exception's text (then returns Fatal) only with
-            # it; our FMUs log nothing per step (benchmarks/bench_fmu_logging.py)
-            path_before = list(sys.path)
-            self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=True)
-            if self._python_fmu:
-                _keep_host_path_first(path_before)
-        except Exception as exc:  # fmpy raises a bare Exception when it gets NULL
-            raise FMUCallError(self.name, "fmi2Instantiate", start_time, "NULL", str(exc)) from None
-        self.component = self.fmu.component
-        self.component_arg = ctypes.c_void_p(self.component)
-        status = self.raw("fmi2SetupExperiment")(self.component, 0, 0.0, start_time, 1, stop_time)
-        if status:
-            self.check(status, "fmi2SetupExperiment")
-
-    def set_value(self, var, value) -> None:
-        """Set one variable (parameter or start value) of any type."""
-        vr = (c_uint * 1)(var.value_reference)
-        if var.type == "String":
-            status = self.raw("fmi2SetString")(
-                self.component, vr, 1, (c_char_p * 1)(value.encode())
-            )
-        else:
-            ctype = FMI_TYPES[var.type][0]
-            status = self.raw(FMI_TYPES[var.type][3])(self.component, vr, 1, (ctype * 1)(value))
-        if status:
-            self.check(status, f"fmi2Set{var.type}({var.name!r})")
-
-    def enter_initialization_mode(self) -> None:
-        """fmi2EnterInitializationMode."""
-        status = self.raw("fmi2EnterInitializationMode")(self.component)
-        self.initialized = True
-        if status:
-            self.check(status, "fmi2EnterInitializationMode")
-
-    def exit_initialization_mode(self) -> None:
-        """fmi2ExitInitializationMode."""
-        status = self.raw("fmi2ExitInitializationMode")(self.component)
-        if status:
-            self.check(status, "fmi2ExitInitializationMode")
-
-    def do_step(self, t: float, h: float) -> None:
-        """fmi2DoStep from ``t`` over ``h`` [s]; on Discard names the last successful time."""
-        self.time = t
-        status = self._do_step(self.component_arg, c_double(t), c_double(h), 1)
-        if status:
-            detail = ""
-            if status == 2:
-                last = c_double(float("nan"))
-                if (
-                    self.raw("fmi2GetRealStatus")(
-                        self.component, fmi2LastSuccessfulTime, byref(last)
-                    )
-                    == 0
-                ):
-                    detail = f"last successful time {last.value:.9g} s"
-            self.check(status, f"fmi2DoStep(h = {h:.9g} s)", detail)
-
-    def release(self) -> None:
-        """fmi2Terminate (if initialised) and fmi2FreeInstance; never raises. Neither for
-        an instance that returned fmi2Fatal (FMI 2.0): it is only forgotten."""
-        if self.component is not None and self.fatal:
-            log.error(
-                "%s: returned fmi2Fatal; not terminated or freed (FMI 2.0: no further call to it)",
-                self.name,
-            )
-            self.component = None
-            self.initialized = False
-        if self.component is not None:
-            if self.initialized:
-                try:
-                    status = self.raw("fmi2Terminate")(self.component)
-                    if status > 1:
-                        log.error("%s: fmi2Terminate returned %s", self.name, STATUS_NAMES[status])
-                except Exception as exc:  # keep freeing the others
-                    log.error("%s: fmi2Terminate failed: %s", self.name, exc)
-            try:
-                self.fmu.freeInstance()
-            except Exception as exc:
-                log.error("%s: fmi2FreeInstance failed: %s", self.name, exc)
-            self.component = self.component_arg = None
-            self.initialized = False
+from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_fmu_hook: public here)
+    FMUCallError,
+    Slave,
+    TerminationRequest,
+    set_python_fmu_hook,
+    show_fmu_log,
+)
+from orchestrator.cosim.timegrid import TOLERANCE, Grid, check_stop, split
+from orchestrator.cosim.values import checked_value, settable_while_stepping
 
 
 class Execution:
@@ -312,10 +65,25 @@ class Execution:
     recorder : Recorder or None
     order : list of str or None
         Stepping order; default `orchestrator.cosim.algorithm.dependency_order`.
+    stop_time : float or None
+        [s] the experiment's stop time given to fmi2SetupExperiment (no step goes past
+        it); None: the system's.
+
+    Raises
+    ------
+    InputError
+        Before any FMU is instantiated: bad algorithm or order, a stop time that needs a
+        shorter last step some FMU cannot take, a variable that cannot be recorded, a
+        record interval that is not a multiple of the step, a result file not writable.
     """
 
     def __init__(
-        self, system, algorithm: str | None = None, recorder: Recorder | None = None, order=None
+        self,
+        system,
+        algorithm: str | None = None,
+        recorder: Recorder | None = None,
+        order=None,
+        stop_time: float | None = None,
     ):
         algorithm = system.algorithm if algorithm is None else algorithm
         if algorithm not in ALGORITHMS:
@@ -325,29 +93,38 @@ class Execution:
         if sorted(order) != sorted(names):
             raise InputError(f"order = {order}; must list every component once: {names}")
         self.system = system
+        self.stop_time = system.stop_time if stop_time is None else float(stop_time)
+        if not self.stop_time > system.start_time:
+            raise InputError(
+                f"stop_time = {stop_time!r} s must be > start_time = {system.start_time!r} s"
+            )
+        check_stop(system.start_time, self.stop_time, system.step_size, system.fmus)
         self.algorithm = ALGORITHMS[algorithm](order)
         self.recorder = recorder if recorder is not None else Recorder([])
-        for comp, name in self.recorder.variables:
-            var = system.variable(comp, name)
-            if var.type not in FMI_TYPES:
-                raise InputError(
-                    f"cannot record {comp}.{name}: it is a {var.type}; "
-                    f"recordable types: {', '.join(FMI_TYPES)}"
-                )
+        self.recorder.set_types([system.variable(c, v).type for c, v in self.recorder.variables])
+        self.recorder.check(system.step_size)
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
-        self.start_ns = round(system.start_time * 1e9)
-        self.step_ns = system.step_ns
-        self.k = 0  # communication points done since start
+        self.start, self.h = system.start_time, system.step_size
+        self.grid = Grid(self.start, self.h)
+        self.k = 0  # full communication steps done since start
+        self._end = None  # time [s] after a shorter last step or an FMU's end request
+        #: The component that asked to end the simulation (fmi2Discard + fmi2Terminated).
+        self.ended_by: str | None = None
 
     @property
     def time(self) -> float:
         """Current simulated time [s]."""
-        return (self.start_ns + self.k * self.step_ns) / 1e9
+        return self.grid.time(self.k) if self._end is None else self._end
 
     def _require(self, state: str, action: str) -> None:
         if self.state != state:
             raise CosimError(f"cannot {action}: the execution is {self.state}, not {state}")
+        if self._end is not None and action == "step":
+            why = (
+                f"{self.ended_by} asked to end it" if self.ended_by else "its last step was shorter"
+            )
+            raise CosimError(f"cannot step: the run ended at t = {self._end:.9g} s ({why})")
 
     def initialize(self) -> None:
         """Instantiate every FMU and initialise the system (FMI 2.0 sequence)."""
@@ -357,7 +134,7 @@ class Execution:
             with deferred():
                 for comp in system.components:
                     self.slaves[comp.name] = Slave(comp.name, system.fmus[comp.name])
-                    self.slaves[comp.name].instantiate(system.start_time, system.stop_time)
+                    self.slaves[comp.name].instantiate(system.start_time, self.stop_time)
                 for comp in system.components:
                     for name, value in comp.parameters.items():
                         self.slaves[comp.name].set_value(system.variable(comp.name, name), value)
@@ -380,9 +157,14 @@ class Execution:
     def _make_probes(self):
         """The recorded outputs as (component, type) -> value references, and the row."""
         self._recorded: dict[tuple[str, str], list[tuple[int, int]]] = {}
+        self._strings = []  # (slave, variable) of the String columns, in order
         for column, (comp, name) in enumerate(self.recorder.variables):
             var = self.system.variable(comp, name)
-            self._recorded.setdefault((comp, var.type), []).append((var.value_reference, column))
+            kind = exchange_type(var.type)
+            if kind == "String":
+                self._strings.append((self.slaves[comp], var))
+                continue
+            self._recorded.setdefault((comp, kind), []).append((var.value_reference, column))
         self._row = np.zeros(len(self.recorder.variables))
         self._plans = {}
         self._record_reads = self._reads(None)[1]  # until `step` picks a plan
@@ -394,7 +176,7 @@ class Execution:
         watched = {}
         if stop_when is not None:
             var = self.system.variable(*stop_when[:2])
-            watched[stop_when[0], var.type] = [var.value_reference]
+            watched[stop_when[0], exchange_type(var.type)] = [var.value_reference]
         full = dict(watched)
         for key, rows in self._recorded.items():
             full[key] = full.get(key, []) + [vr for vr, _ in rows]
@@ -421,7 +203,11 @@ class Execution:
         if not math.isfinite(self._row.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
             self._not_finite(*self.recorder.variables[bad], self._row[bad])
-        self.recorder.record(self.time, self._row)
+        if self._strings:
+            strings = [slave.get_value(var) for slave, var in self._strings]
+            self.recorder.record_strings(self.time, self._row, strings)
+        else:
+            self.recorder.record(self.time, self._row)
 
     def _check_finite(self) -> None:
         """FMUCallError for the first connected Real output, in stepping order, not finite."""
@@ -445,11 +231,12 @@ class Execution:
             f"output {variable!r} = {value} after the step to t = {self.time:.9g} s",
         )
 
-    def step(self, count: int = 1, stop_when=None) -> None:
-        """Advance ``count`` communication steps.
+    def step(self, count: int = 1, stop_when=None, _last: float | None = None) -> bool:
+        """Advance ``count`` communication steps; returns False if the run ended early.
 
         ``stop_when = (component, variable, value)`` ends the stepping early, after the
-        first step at whose end that output equals ``value``.
+        first step at whose end that output equals ``value``. An FMU's request to end the
+        simulation ends it for good (``ended_by``); the final row is recorded in both cases.
         """
         self._require("running", "step")
         key = None if stop_when is None else tuple(stop_when)
@@ -457,7 +244,7 @@ class Execution:
             self._plans[key] = self._make_plans(stop_when)
         lean, rich, self._record_reads, done = self._plans[key]
         algorithm_step = self.algorithm.step
-        h = self.step_ns / 1e9
+        S, P, Q, h = self.grid.S, self.grid.P, self.grid.Q, self.h
         every = self.recorder.every
         real = self.wiring.stores["Real"]
         try:
@@ -466,11 +253,7 @@ class Execution:
             ):  # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
                 for _ in range(count):
                     recording = (self.k + 1) % every == 0
-                    algorithm_step(
-                        rich if recording else lean,
-                        (self.start_ns + self.k * self.step_ns) / 1e9,
-                        h,
-                    )
+                    algorithm_step(rich if recording else lean, (S + self.k * P) / Q, h)
                     self.k += 1
                     if not math.isfinite(real.sum()):
                         self._check_finite()
@@ -479,24 +262,40 @@ class Execution:
                     if done is not None and done(recording):
                         if not recording:
                             self._record(force=True)  # the final state is always kept
-                        break
+                        return False
                     if PENDING:
                         raise_pending()
+                if _last is not None:  # a shorter last step to the stop time
+                    algorithm_step(rich, (S + self.k * P) / Q, _last)
+                    self._end = self.stop_time
+                    self._check_finite()
+                    self._record(force=True, fetch=False)
+        except TerminationRequest as request:
+            self.ended_by, self._end = request.component, request.time
+            if self.recorder.last_time != self._end:
+                self._record(force=True)
+            return False
         except BaseException as exc:
             self._abort(exc)
+        return True
 
     def _make_plans(self, stop_when):
         """(plan without recording, plan with recording, where its recorded values land,
-        stop test or None) for `step`. ``stop_when = (component, variable, value)``: the stop test tells from
-        the values read in the step whether that output equals ``value``.
+        stop test or None) for `step`. ``stop_when = (component, variable, value)``: the
+        stop test tells from the values read in the step whether that output equals
+        ``value`` (an Enumeration's item name or value).
         """
         if stop_when is not None:
             comp, name, value = stop_when
             var = self.system.variable(comp, name)
-            if var.type not in FMI_TYPES:
+            if exchange_type(var.type) not in FMI_TYPES:
                 raise InputError(
-                    f"stop_when: {comp}.{name} is {var.type}; expected Real, Integer or Boolean"
+                    f"stop_when: {comp}.{name} is {var.type}; "
+                    "expected Real, Integer, Boolean or Enumeration"
                 )
+            value, why = checked_value(var, value)
+            if why is not None:
+                raise InputError(f"stop_when: {comp}.{name} {why}")
         (lean, rich), sources = self._reads(stop_when)
         order = self.algorithm.order
         plans = (
@@ -506,7 +305,7 @@ class Execution:
         )
         if stop_when is None:
             return plans + (None,)
-        get_name = FMI_TYPES[var.type][2]
+        get_name = FMI_TYPES[exchange_type(var.type)][2]
         watch = [next(g for g in reads[comp] if g.get_name == get_name) for reads in (lean, rich)]
         at = [g.position(var.value_reference) for g in watch]
 
@@ -515,14 +314,48 @@ class Execution:
 
         return plans + (done,)
 
-    def run_until(self, stop_time: float, stop_when=None) -> None:
-        """Step until ``stop_time`` [s] (rounded to a whole number of steps) or ``stop_when``."""
-        steps = round((round(stop_time * 1e9) - self.start_ns) / self.step_ns) - self.k
-        if steps < 0:
+    def run_until(self, stop_time: float | None = None, stop_when=None) -> None:
+        """Step until ``stop_time`` [s] (default the execution's stop time), with a shorter
+        last step if it is not a communication point, or until ``stop_when`` (see `step`)
+        or an FMU's request to end. The state at the end is always recorded."""
+        stop_time = self.stop_time if stop_time is None else float(stop_time)
+        if stop_time > self.stop_time + TOLERANCE * self.h:
+            raise InputError(
+                f"stop_time = {stop_time!r} s is after the experiment's stop time "
+                f"{self.stop_time!r} s given to fmi2SetupExperiment; pass it to Execution"
+            )
+        check_stop(self.start, stop_time, self.h, self.system.fmus)
+        n, last = split(self.start, stop_time, self.h)
+        if n < self.k or (n == self.k and self._end is not None):
             raise InputError(
                 f"stop_time = {stop_time!r} s is before the current time {self.time} s"
             )
-        self.step(steps, stop_when)
+        if self.step(n - self.k, stop_when, last or None) and self.recorder.last_time != self.time:
+            self._record(force=True)
+
+    def get(self, component: str, variable: str):
+        """The current value of ``component.variable`` (any type; an Enumeration as int)."""
+        self._require("running", "get a value")
+        return self.slaves[component].get_value(self.system.variable(component, variable))
+
+    def set(self, component: str, variable: str, value) -> None:
+        """Set an input or tunable parameter between steps (checked as a start value)."""
+        self._require("running", "set a value")
+        var = self.system.variable(component, variable)
+        if not settable_while_stepping(var):
+            raise InputError(
+                f"{component}.{variable} has causality {var.causality!r}, variability "
+                f"{var.variability!r}; between steps only inputs and tunable parameters can be set"
+            )
+        if any(con.end == (component, variable) for con in self.system.connections):
+            raise InputError(f"{component}.{variable} is driven by a connection")
+        value, why = checked_value(var, value)
+        if why is not None:
+            raise InputError(f"{component}.{variable} {why}")
+        try:
+            self.slaves[component].set_value(var, value)
+        except BaseException as exc:
+            self._abort(exc)
 
     def terminate(self) -> None:
         """fmi2Terminate and fmi2FreeInstance for every FMU; close the recorder."""
@@ -530,14 +363,14 @@ class Execution:
         self._release()
         self.state = "terminated"
 
-    def _release(self) -> None:
+    def _release(self, failed: bool = False) -> None:
         for slave in self.slaves.values():
-            slave.release()
+            slave.release(failed)
         self.recorder.close()
 
     def _abort(self, exc: BaseException):
         """Free everything, keep the results, and re-raise ``exc``."""
-        self._release()
+        self._release(failed=True)
         self.state = "failed"
         if isinstance(exc, FMUCallError):
             exc.result = self.recorder.result()
@@ -562,18 +395,32 @@ def simulate(
 
     Parameters
     ----------
+    system : System
+        From `orchestrator.cosim.system.build_system` or `orchestrator.cosim.ssp.read_ssp`.
+    algorithm : {"gauss-seidel", "jacobi"} or None
+        None: the system's.
     record : sequence of (component, variable)
-        Variables to record.
+        Variables to record (any type), columns ``component.variable``.
     record_interval : float or None
-        [s], a multiple of the step; None = every step.
+        [s], a multiple of the step; None = every step. The final state is always recorded.
     result_file : path or None
         CSV written incrementally (fmpy.util.read_csv reads it).
+    stop_time : float or None
+        [s] the stop time (given to fmi2SetupExperiment); a shorter last step reaches it
+        if it is not a communication point (FMUs that can take one only).
+    order : list of str or None
+        Stepping order (Gauss-Seidel); default: every component after those that drive it.
     stop_when : (component, variable, value) or None
         Stop early after the first step that ends with this output value.
+
+    Returns
+    -------
+    numpy structured array, ``time`` first. On failure :class:`FMUCallError` carries the
+    rows so far in ``result``.
     """
     recorder = Recorder(record, record_interval, result_file)
-    execution = Execution(system, algorithm, recorder, order)
+    execution = Execution(system, algorithm, recorder, order, stop_time)
     execution.initialize()
-    execution.run_until(system.stop_time if stop_time is None else stop_time, stop_when)
+    execution.run_until(stop_when=stop_when)
     execution.terminate()
     return execution.result()

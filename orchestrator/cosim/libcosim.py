@@ -96,6 +96,12 @@ def run_libcosim(
         log.warning(
             "%s is built for %s; libcosim's fixed-step algorithm is Jacobi", ssd, system.algorithm
         )
+    step_ns = round(system.step_size * 1e9)
+    if abs(system.step_size * 1e9 - step_ns) > 1e-6:
+        raise InputError(
+            f"step_size = {system.step_size!r} s: libcosim's time is integer nanoseconds, "
+            "so it needs a step of whole nanoseconds (this project's master takes any step)"
+        )
     recorder = Recorder(record, record_interval)
     recorder.open(system.step_size)
     n_steps = round((system.stop_time - system.start_time) / system.step_size)
@@ -141,9 +147,7 @@ def run_libcosim(
                 f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns"
             )
         columns.append(np.array(values[:], dtype=np.float64))
-    time_s = (
-        np.arange(count, dtype=np.int64) * system.step_ns + round(system.start_time * 1e9)
-    ) / 1e9
+    time_s = (np.arange(count, dtype=np.int64) * step_ns + round(system.start_time * 1e9)) / 1e9
     data = np.empty(count, dtype=recorder.dtype)
     data["time"] = time_s
     for name, column in zip(recorder.names, columns):

@@ -2,8 +2,9 @@
 
 A :class:`System` is built once, by :func:`build_system`, from plain descriptions
 (:class:`Component`, :class:`Connection`); every problem found (missing file, not FMI 2.0,
-not co-simulation, unknown port, causality or type mismatch, unit mismatch, bad parameter)
-is collected and reported together in one :class:`SystemError` before any FMU is
+not co-simulation, unknown port, causality or type mismatch, unit mismatch, bad parameter or
+start value (type, int32 range, declared min/max, not settable), a stop time that needs a
+shorter last step an FMU cannot take) is collected and reported together in one :class:`SystemError` before any FMU is
 instantiated. The master (`orchestrator.cosim.execution`) only ever receives a valid system.
 
 Nothing here is specific to engines: a system is FMUs, ports and connections.
@@ -11,10 +12,11 @@ Nothing here is specific to engines: a system is FMUs, ports and connections.
 
 from __future__ import annotations
 
-import numbers
+import logging
+import warnings
 import zipfile
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from xml.etree import ElementTree
@@ -23,6 +25,10 @@ import fmpy
 from fmpy.model_description import read_model_description
 
 from orchestrator.cosim.errors import InputError
+from orchestrator.cosim.timegrid import partial_step_problem
+from orchestrator.cosim.values import checked_value, settable_before_initialization
+
+log = logging.getLogger(__name__)
 
 #: Master algorithms (orchestrator.cosim.algorithm); a system names the one it is built for.
 ALGORITHM_NAMES = ("gauss-seidel", "jacobi")
@@ -96,6 +102,13 @@ class Variable:
     variability: str
     unit: str | None = None
     start: object = None
+    initial: str | None = None
+    min: float | None = None
+    max: float | None = None
+    declared_type: str | None = None
+    items: tuple[tuple[str, int], ...] = ()  # Enumeration: (item name, value)
+    #: output: names of the inputs it depends on directly (feedthrough); None: all of them
+    dependencies: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +120,7 @@ class FMUInfo:
     model_identifier: str
     variables: Mapping[str, Variable]
     once_per_process: bool
+    variable_step: bool = False  # canHandleVariableCommunicationStepSize
 
 
 @dataclass(frozen=True)
@@ -120,7 +134,12 @@ class Component:
     source : Path
         The .fmu file.
     parameters : mapping
-        Parameter and start values by variable name, applied before initialisation.
+        Parameter and start values by variable name, applied before initialisation:
+        any variable FMI 2.0 lets a master set then (inputs and every non-constant
+        variable with ``initial`` exact or approx). Values: float, int, bool, str or
+        numpy scalars; an Enumeration takes an item name or its integer value.
+        :func:`build_system` returns the components with the checked values (an
+        Enumeration's as its integer value).
     """
 
     name: str
@@ -133,7 +152,8 @@ class Connection:
     """Output ``start`` of one component drives input ``end`` of another.
 
     ``end = factor * start + offset`` (SSP 1.0 LinearTransformation; Real only). Endpoints
-    are ``(component, variable)`` pairs.
+    are ``(component, variable)`` pairs. Real, Integer, Boolean and String ports connect to
+    ports of the same type, Enumeration ports to ports of the same enumeration type.
     """
 
     start: tuple[str, str]
@@ -159,11 +179,9 @@ class System:
     start_time: float
     stop_time: float
     algorithm: str = "gauss-seidel"
-
-    @property
-    def step_ns(self) -> int:
-        """Communication step [ns]."""
-        return round(self.step_size * 1e9)
+    #: Direct-feedthrough algebraic loops, each as its ``component.variable`` ports; the
+    #: master breaks each with a one-step delay (`orchestrator.cosim.algorithm`).
+    algebraic_loops: tuple[tuple[str, ...], ...] = ()
 
     def component(self, name: str) -> Component:
         """The component called ``name``."""
@@ -208,18 +226,13 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
         return None, [f"FMU file {str(path)!r}: cannot read modelDescription.xml ({exc})"]
     if md.coSimulation is None:
         return None, [f"FMU {path.name!r} does not support co-simulation (no CoSimulation element)"]
-    variables = {
-        v.name: Variable(
-            v.name,
-            int(v.valueReference),
-            v.type,
-            v.causality or "local",
-            v.variability or ("continuous" if v.type == "Real" else "discrete"),
-            v.unit or (v.declaredType.unit if v.declaredType is not None else None),
-            v.start,
-        )
-        for v in md.modelVariables
+    dependencies = {
+        u.variable.name: None
+        if u.dependencies is None
+        else tuple(d.name for d in u.dependencies if d.causality == "input")
+        for u in md.outputs
     }
+    variables = {v.name: _variable(v, dependencies.get(v.name)) for v in md.modelVariables}
     cs = md.coSimulation
     binary = f"binaries/{fmpy.platform}/{cs.modelIdentifier}{fmpy.sharedLibraryExtension}"
     with zipfile.ZipFile(path) as zf:
@@ -231,38 +244,56 @@ def read_fmu_info(path: Path) -> tuple[FMUInfo | None, list[str]]:
         cs.modelIdentifier,
         MappingProxyType(variables),
         bool(cs.canBeInstantiatedOnlyOncePerProcess),
+        bool(cs.canHandleVariableCommunicationStepSize),
     ), []
 
 
-def _fits(value, fmi_type: str) -> bool:
-    """True if ``value`` can be set to a variable of FMI type ``fmi_type``."""
-    if isinstance(value, bool) or fmi_type == "Boolean":
-        return fmi_type == "Boolean" and isinstance(value, bool)
-    if fmi_type == "Real":
-        return isinstance(value, numbers.Real)
-    if fmi_type == "Integer":
-        return isinstance(value, numbers.Integral)
-    return isinstance(value, str)
+def _bound(text):
+    return None if text is None else float(text)
 
 
-def _check_parameters(comp: Component, info: FMUInfo) -> list[str]:
-    problems = []
+def _variable(v, dependencies) -> Variable:
+    """A :class:`Variable` from fmpy's ScalarVariable (declared type's unit, bounds, items)."""
+    declared = v.declaredType
+    start = v.start
+    if start is not None and v.type == "Enumeration":
+        start = int(start)
+    return Variable(
+        v.name,
+        int(v.valueReference),
+        v.type,
+        v.causality or "local",
+        v.variability or ("continuous" if v.type == "Real" else "discrete"),
+        v.unit or (declared.unit if declared is not None else None),
+        start,
+        v.initial,
+        _bound(v.min if v.min is not None else getattr(declared, "min", None)),
+        _bound(v.max if v.max is not None else getattr(declared, "max", None)),
+        declared.name if declared is not None else None,
+        tuple((it.name, int(it.value)) for it in declared.items) if declared is not None else (),
+        dependencies,
+    )
+
+
+def _check_parameters(comp: Component, info: FMUInfo) -> tuple[dict, list[str]]:
+    """The checked parameter and start values of ``comp``, and the problems found."""
+    problems, values = [], {}
     for name, value in comp.parameters.items():
         var = info.variables.get(name)
         where = f"component {comp.name!r}: parameter {name!r}"
         if var is None:
             problems.append(f"{where} is not a variable of {info.path.name!r}")
             continue
-        if var.causality not in ("parameter", "input") or var.variability == "constant":
+        if not settable_before_initialization(var):
             problems.append(
-                f"{where} has causality {var.causality!r}, variability "
-                f"{var.variability!r}; only parameters and inputs can be set"
+                f"{where} has causality {var.causality!r}, variability {var.variability!r}, "
+                f"initial {var.initial!r}; FMI 2.0 lets a master set before initialisation "
+                "only inputs and non-constant variables with initial exact or approx"
             )
-        if not _fits(value, var.type):
-            problems.append(
-                f"{where} = {value!r} is {type(value).__name__}; the variable is {var.type}"
-            )
-    return problems
+        values[name], why = checked_value(var, value)
+        if why is not None:
+            problems.append(f"{where} {why}")
+    return values, problems
 
 
 def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[str]) -> list[str]:
@@ -293,8 +324,11 @@ def _check_connection(con: Connection, fmus: Mapping[str, FMUInfo], names: set[s
             problems.append(f"{label}: type mismatch, {src.type} -> {dst.type}")
         elif src.type != "Real" and not con.is_identity:
             problems.append(f"{label}: a linear transformation needs Real ports, got {src.type}")
-        elif src.type == "String":
-            problems.append(f"{label}: String connections are not supported")
+        elif src.type == "Enumeration" and src.items != dst.items:
+            problems.append(
+                f"{label}: enumeration {src.declared_type!r} -> {dst.declared_type!r} with "
+                f"different items ({dict(src.items)} -> {dict(dst.items)})"
+            )
         if src.unit and dst.unit and src.unit != dst.unit and con.is_identity:
             problems.append(
                 f"{label}: unit mismatch, {src.unit!r} -> {dst.unit!r} without a conversion"
@@ -310,6 +344,7 @@ def build_system(
     stop_time: float,
     start_time: float = 0.0,
     algorithm: str = "gauss-seidel",
+    accept_loop_delay: bool = False,
 ) -> System:
     """Validate a system description and return the :class:`System`.
 
@@ -320,11 +355,18 @@ def build_system(
     components : iterable of Component
     connections : iterable of Connection
     step_size : float
-        Communication step [s], a whole number of nanoseconds.
+        Communication step [s], > 0 (see `orchestrator.cosim.timegrid`).
     stop_time, start_time : float
-        Simulated interval [s].
+        Simulated interval [s]. A stop time that is not a whole number of steps after the
+        start ends with a shorter last step; every FMU must then declare
+        canHandleVariableCommunicationStepSize.
     algorithm : {"gauss-seidel", "jacobi"}
         The master algorithm the system is meant for (the default of an execution).
+    accept_loop_delay : bool
+        A direct-feedthrough algebraic loop (an output that depends on an input at the
+        same time, around a cycle of connections) cannot be solved by a fixed-step master:
+        it is broken with a one-step delay. False (default): warn (`AlgebraicLoopWarning`)
+        and list the loops in ``System.algebraic_loops``; True: accept the delay quietly.
 
     Raises
     ------
@@ -336,19 +378,23 @@ def build_system(
     names = [c.name for c in components]
     for dup in sorted({n for n in names if names.count(n) > 1}):
         problems.append(f"component name {dup!r} is used {names.count(dup)} times")
-    if not (step_size > 0) or abs(step_size * 1e9 - round(step_size * 1e9)) > 1e-6:
-        problems.append(f"step_size = {step_size!r} s; must be > 0 and a whole number of ns")
+    step_size, start_time, stop_time = (_float(x) for x in (step_size, start_time, stop_time))
+    if not (step_size > 0 and step_size < float("inf")):
+        problems.append(f"step_size = {step_size!r} s; must be a finite number > 0")
     if algorithm not in ALGORITHM_NAMES:
         problems.append(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHM_NAMES)}")
     if not (stop_time > start_time):
         problems.append(f"stop_time = {stop_time!r} s must be > start_time = {start_time!r} s")
     fmus: dict[str, FMUInfo] = {}
+    checked: list[Component] = []
     for comp in components:
         info, found = read_fmu_info(comp.source)
         problems.extend(f"component {comp.name!r}: {p}" for p in found)
         if info is not None:
             fmus[comp.name] = info
-            problems.extend(_check_parameters(comp, info))
+            values, found = _check_parameters(comp, info)
+            problems.extend(found)
+            checked.append(Component(comp.name, comp.source, MappingProxyType(values)))
     for path in {c.source for c in components}:
         users = [c.name for c in components if c.source == path and c.name in fmus]
         if len(users) > 1 and fmus[users[0]].once_per_process:
@@ -365,18 +411,87 @@ def build_system(
             problems.append(
                 f"input {end[0]}.{end[1]} is driven by {count} connections; at most one"
             )
+    if step_size > 0 and stop_time > start_time:
+        problem = partial_step_problem(start_time, stop_time, step_size, fmus)
+        problems.extend([problem] if problem else [])
     if problems:
         raise SystemError(name, problems)
-    return System(
+    system = System(
         name,
-        components,
+        tuple(checked),
         connections,
         MappingProxyType(fmus),
-        float(step_size),
-        float(start_time),
-        float(stop_time),
+        step_size,
+        start_time,
+        stop_time,
         algorithm,
     )
+    loops = algebraic_loops(system)
+    if loops and not accept_loop_delay:
+        text = "; ".join(" -> ".join(loop) for loop in loops)
+        message = (
+            f"system {name!r}: direct-feedthrough algebraic loop(s) broken with a one-step "
+            f"delay: {text} (build_system(..., accept_loop_delay=True) accepts the delay)"
+        )
+        log.warning("%s", message)
+        warnings.warn(message, AlgebraicLoopWarning, stacklevel=2)
+    return replace(system, algebraic_loops=loops)
+
+
+class AlgebraicLoopWarning(UserWarning):
+    """A system has a direct-feedthrough algebraic loop, broken with a one-step delay."""
+
+
+def _float(value):
+    """A number as float (numpy scalars included); anything else unchanged, for the message."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return value
+
+
+def algebraic_loops(system: System) -> tuple[tuple[str, ...], ...]:
+    """The direct-feedthrough loops of ``system``: cycles of connections in which every
+    FMU passes an input to the next output at the same time (the output's declared
+    dependencies, all inputs where none are declared). Each loop is listed once, as its
+    ``component.variable`` ports from an output back to it."""
+    edges: dict[str, list[str]] = {}
+    for con in system.connections:
+        out, inp = ".".join(con.start), ".".join(con.end)
+        edges.setdefault(out, []).append(inp)
+    for comp in system.components:
+        for var in system.fmus[comp.name].variables.values():
+            if var.causality != "output":
+                continue
+            for name in (
+                var.dependencies
+                if var.dependencies is not None
+                else (
+                    v.name
+                    for v in system.fmus[comp.name].variables.values()
+                    if v.causality == "input"
+                )
+            ):
+                edges.setdefault(f"{comp.name}.{name}", []).append(f"{comp.name}.{var.name}")
+    loops, seen = [], set()
+
+    def visit(node, path, on_path):
+        for nxt in edges.get(node, ()):
+            if nxt in on_path:
+                cycle = path[path.index(nxt) :]
+                key = frozenset(cycle)
+                if key not in seen:
+                    seen.add(key)
+                    loops.append(tuple(cycle + [nxt]))
+            elif nxt not in done:
+                visit(nxt, path + [nxt], on_path | {nxt})
+        done.add(node)
+
+    done: set[str] = set()
+    for start in sorted(edges):
+        if start not in done:
+            visit(start, [start], {start})
+    return tuple(loops)
 
 
 def with_parameters(system: System, overrides: Mapping[str, Mapping[str, object]]) -> System:
@@ -399,4 +514,5 @@ def with_parameters(system: System, overrides: Mapping[str, Mapping[str, object]
         system.stop_time,
         system.start_time,
         system.algorithm,
+        accept_loop_delay=True,  # warned about when the system was built
     )
