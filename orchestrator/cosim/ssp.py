@@ -4,7 +4,10 @@ A `.ssp` is a zip with ``SystemStructure.ssd`` at its root, the FMUs under
 ``resources/`` and one parameter set ``resources/<component>.ssv`` per component that
 has parameters (bound with ``ssd:ParameterBinding``). Connections carry an optional
 ``ssc:LinearTransformation`` (factor, offset); connectors carry the FMU's units, defined
-in ``ssd:Units``. SSP 1.0 has no element for the communication step, so it is written
+in ``ssd:Units`` (and in ``ssv:Units`` of each .ssv whose values carry a unit);
+Enumeration connectors and values name their type, defined in ``ssd:Enumerations``
+(``ssv:Enumeration value`` is the item name). FMU and parameter set ``source`` URIs are
+percent-encoded when written and decoded when read. SSP 1.0 has no element for the communication step, so it is written
 twice as annotations of ``ssd:DefaultExperiment``: libcosim's
 ``osp:FixedStepAlgorithm baseStepSize`` under ``com.opensimulationplatform`` (so that
 ``libcosimpy.CosimExecution.from_ssp_file`` runs it) and this project's own
@@ -20,9 +23,11 @@ import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+from urllib.parse import quote, unquote
 
 from orchestrator.cosim.errors import InputError
 from orchestrator.cosim.system import UNITS, Component, Connection, build_system
+from orchestrator.cosim.values import item_name
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -69,16 +74,48 @@ def _literal(value) -> str:
     return str(value)
 
 
+def _units_element(parent, tag: str, units) -> None:
+    """``tag`` (ssd:Units or ssv:Units) with an ssc:Unit per unit name, if any."""
+    if not units:
+        return
+    units_el = ET.SubElement(parent, tag)
+    for unit in sorted(units):
+        si, factor, offset = UNITS[unit]
+        unit_el = ET.SubElement(units_el, _q("ssc", "Unit"), name=unit)
+        attrs = {k: str(v) for k, v in SI_EXPONENTS[si].items()}
+        attrs.update(factor=repr(factor), offset=repr(offset))
+        ET.SubElement(unit_el, _q("ssc", "BaseUnit"), attrs)
+
+
+def _enumerations_element(parent, tag: str, variables) -> None:
+    """``tag`` with an ssc:Enumeration per enumeration type of ``variables``, if any."""
+    types = {v.declared_type: v.items for v in variables if v.type == "Enumeration"}
+    if not types:
+        return
+    enums = ET.SubElement(parent, tag)
+    for type_name in sorted(types):
+        enum = ET.SubElement(enums, _q("ssc", "Enumeration"), name=type_name)
+        for item, value in types[type_name]:
+            ET.SubElement(enum, _q("ssc", "Item"), name=item, value=str(value))
+
+
 def _parameter_set(name: str, parameters: dict, variables) -> bytes:
     root = ET.Element(_q("ssv", "ParameterSet"), version="1.0", name=name)
     params = ET.SubElement(root, _q("ssv", "Parameters"))
+    units = set()
     for pname, value in parameters.items():
         var = variables[pname]
         param = ET.SubElement(params, _q("ssv", "Parameter"), name=pname)
-        attrs = {"value": _literal(float(value) if var.type == "Real" else value)}
-        if var.type == "Real" and var.unit:
+        if var.type == "Enumeration":
+            attrs = {"value": item_name(var, value), "name": var.declared_type}
+        else:
+            attrs = {"value": _literal(float(value) if var.type == "Real" else value)}
+        if var.type == "Real" and var.unit in UNITS:
             attrs["unit"] = var.unit
+            units.add(var.unit)
         ET.SubElement(param, _q("ssv", var.type), attrs)
+    _enumerations_element(root, _q("ssv", "Enumerations"), [variables[p] for p in parameters])
+    _units_element(root, _q("ssv", "Units"), units)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
@@ -107,14 +144,14 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
         for comp, var in (con.start, con.end):
             if var not in used[comp]:
                 used[comp].append(var)
-    units = set()
+    units, enumerated = set(), []
     for comp in system.components:
         el = ET.SubElement(
             elements,
             _q("ssd", "Component"),
             name=comp.name,
             type="application/x-fmu-sharedlibrary",
-            source=f"resources/{fmu_names[Path(comp.source)]}",
+            source=quote(f"resources/{fmu_names[Path(comp.source)]}"),
         )
         variables = system.fmus[comp.name].variables
         names = used[comp.name] + [p for p in comp.parameters if p not in used[comp.name]]
@@ -129,13 +166,16 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
                     kind=_KIND.get(var.causality, "inout"),
                 )
                 type_el = ET.SubElement(conn, _q("ssc", var.type))
+                if var.type == "Enumeration":
+                    type_el.set("name", var.declared_type)
+                    enumerated.append(var)
                 if var.type == "Real" and var.unit in UNITS:
                     type_el.set("unit", var.unit)
                     units.add(var.unit)
         if comp.parameters:
             bindings = ET.SubElement(el, _q("ssd", "ParameterBindings"))
             ET.SubElement(
-                bindings, _q("ssd", "ParameterBinding"), source=f"resources/{comp.name}.ssv"
+                bindings, _q("ssd", "ParameterBinding"), source=quote(f"resources/{comp.name}.ssv")
             )
     if system.connections:
         connections = ET.SubElement(sys_el, _q("ssd", "Connections"))
@@ -155,14 +195,8 @@ def system_to_ssd(system, fmu_names: dict[Path, str] | None = None) -> bytes:
                     factor=repr(float(con.factor)),
                     offset=repr(float(con.offset)),
                 )
-    if units:
-        units_el = ET.SubElement(root, _q("ssd", "Units"))
-        for unit in sorted(units):
-            si, factor, offset = UNITS[unit]
-            unit_el = ET.SubElement(units_el, _q("ssc", "Unit"), name=unit)
-            attrs = {k: str(v) for k, v in SI_EXPONENTS[si].items()}
-            attrs.update(factor=repr(factor), offset=repr(offset))
-            ET.SubElement(unit_el, _q("ssc", "BaseUnit"), attrs)
+    _enumerations_element(root, _q("ssd", "Enumerations"), enumerated)
+    _units_element(root, _q("ssd", "Units"), units)
     experiment = ET.SubElement(
         root,
         _q("ssd", "DefaultExperiment"),
@@ -224,13 +258,13 @@ def _value(el, fmi_type: str):
         return int(text)
     if fmi_type == "Boolean":
         return text.strip().lower() in ("true", "1")
-    return text
+    return text  # String; Enumeration: the item name, checked by build_system
 
 
 def _read_parameter_set(root) -> dict:
     values = {}
     for param in root.iterfind("ssv:Parameters/ssv:Parameter", NS):
-        for fmi_type in ("Real", "Integer", "Boolean", "String"):
+        for fmi_type in ("Real", "Integer", "Boolean", "String", "Enumeration"):
             el = param.find(f"ssv:{fmi_type}", NS)
             if el is not None:
                 values[param.get("name")] = _value(el, fmi_type)
@@ -296,7 +330,7 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
         parameters = {}
         for binding in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
             if binding.get("source"):
-                source = base / binding.get("source")
+                source = base / unquote(binding.get("source"))
                 if not source.is_file():
                     raise InputError(
                         f"component {el.get('name')!r}: parameter set "
@@ -306,7 +340,9 @@ def read_ssp(path, step_size: float | None = None, stop_time: float | None = Non
             inline = binding.find("ssd:ParameterValues/ssv:ParameterSet", NS)
             if inline is not None:
                 parameters.update(_read_parameter_set(inline))
-        components.append(Component(el.get("name"), base / el.get("source", ""), parameters))
+        components.append(
+            Component(el.get("name"), base / unquote(el.get("source", "")), parameters)
+        )
     connections = []
     for el in system_el.iterfind("ssd:Connections/ssd:Connection", NS):
         lt = el.find("ssc:LinearTransformation", NS)
