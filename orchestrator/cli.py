@@ -29,6 +29,13 @@ EPILOG = (
 )
 
 
+VERBOSE = dict(
+    action="store_true",
+    default=False,
+    help="show every log message of the FMUs on stderr (warnings and errors show anyway)",
+)
+
+
 class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose usage errors raise instead of exiting, so main() returns 2."""
 
@@ -49,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("-v", "--verbose", **VERBOSE)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     run = sub.add_parser(
@@ -82,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    run.add_argument("-v", "--verbose", **{**VERBOSE, "default": argparse.SUPPRESS})
 
     scen = sub.add_parser(
         "scenarios",
@@ -152,6 +161,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    if args.verbose:
+        from orchestrator.cosim.slave import show_fmu_log
+
+        show_fmu_log()
     try:
         with signals_as_exceptions():
             return COMMANDS[args.command](args)

@@ -201,7 +201,7 @@ def test_after_an_error_in_do_step_the_fmu_is_freed_not_terminated(edge, caplog)
         with pytest.raises(FMUCallError, match="a: fmi2DoStep.* returned Error") as info:
             simulate(system, record=[("a", "x")])
     assert "Illegal call sequence" not in caplog.text
-    assert _calls(caplog, "a")[-2:] == ["fmi2DoStep", "fmi2FreeInstance"]
+    assert _calls(caplog, "a")[-2:] == ["fmi2ExitInitializationMode", "fmi2FreeInstance"]
     assert _calls(caplog, "b")[-2:] == ["fmi2Terminate", "fmi2FreeInstance"]
     assert "freed without fmi2Terminate" in str(info.value)
     np.testing.assert_allclose(info.value.result["time"], [0.0, 0.1, 0.2, 0.3], atol=1e-15)
@@ -294,3 +294,22 @@ def test_ssp_round_trip_with_enumeration_string_units_and_spaces(edge, tmp_path)
     b = simulate(back, record=[("a", "x"), ("b", "mode_out")])
     assert a["b.mode_out"][-1] == 3
     np.testing.assert_array_equal(a, b)
+
+
+def test_fmu_log_messages_are_shown_on_request(edge):
+    import io
+
+    from orchestrator.cli import build_parser
+    from orchestrator.cosim.execution import show_fmu_log
+
+    for argv in (["-v", "run"], ["run", "-v"], ["run", "--verbose"]):
+        assert build_parser().parse_args(argv).verbose is True
+    assert build_parser().parse_args(["run"]).verbose is False
+    stream = io.StringIO()
+    handler = show_fmu_log(stream=stream)
+    try:
+        simulate(alone(edge["var"], 0.1, 0.2))
+    finally:
+        logging.getLogger("orchestrator.cosim.fmu").removeHandler(handler)
+    assert "FMU e [OK] logCalls: fmi2Instantiate" in stream.getvalue()
+    assert "FMU e [OK] logCalls: fmi2FreeInstance" in stream.getvalue()

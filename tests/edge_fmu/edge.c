@@ -21,8 +21,9 @@
  *  16 fail_init Boolean parameter: fmi2ExitInitializationMode returns Error
  *  17 n       Integer output, steps done
  *
- * Every FMI call is logged (category "logCalls") so that a test sees the call sequence;
- * a call the FMI 2.0 state machine forbids logs "Illegal call sequence" and returns Error.
+ * Every lifecycle call (instantiate ... free, not the per-step get/set/doStep) is logged
+ * (category "logCalls") so that a test sees the call sequence; a call the FMI 2.0 state
+ * machine forbids logs "Illegal call sequence" and returns Error.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -44,7 +45,8 @@ static void logf_(Edge *e, fmi2Status s, const char *cat, const char *text) {
 }
 
 static int allowed(Edge *e, const char *call, int ok) {
-    logf_(e, fmi2OK, "logCalls", call);
+    if (strncmp(call, "fmi2Set", 7) && strcmp(call, "fmi2DoStep"))
+        logf_(e, fmi2OK, "logCalls", call);
     if (!ok) {
         char msg[200];
         snprintf(msg, sizeof msg, "%s: Illegal call sequence (state %d)", call, e->state);
