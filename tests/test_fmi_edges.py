@@ -313,3 +313,15 @@ def test_fmu_log_messages_are_shown_on_request(edge):
         logging.getLogger("orchestrator.cosim.fmu").removeHandler(handler)
     assert "FMU e [OK] logCalls: fmi2Instantiate" in stream.getvalue()
     assert "FMU e [OK] logCalls: fmi2FreeInstance" in stream.getvalue()
+
+
+def test_libcosim_refuses_enumerations_up_front_instead_of_aborting(edge, tmp_path):
+    """libcosim's SSP parser calls std::terminate on ssc:Enumeration ("Don't know how to
+    handle Enumeration type!"): the process would die; refuse before loading it."""
+    from orchestrator.cosim.libcosim import run_libcosim
+
+    comps = [Component("a", edge["var"], {"mode": "Boost"}), Component("b", edge["var"])]
+    system = build_system("enum", comps, [], 0.1, 1.0, algorithm="jacobi")
+    ssp = write_ssp(system, tmp_path / "enum.ssp")
+    with pytest.raises(InputError, match=r"libcosim cannot read SSP Enumeration.*a\.mode"):
+        run_libcosim(ssp, record=[("a", "x")])

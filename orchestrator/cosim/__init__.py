@@ -3,9 +3,12 @@
 Modules, one job each:
 
 - `system`: validated components (FMU, parameters, start values) and connections;
+- `values`: which variables may be set, and the checked value to set (types, int32, min/max);
 - `ssp`: SSP 1.0 read and write (SystemStructure.ssd, .ssv parameter sets);
 - `algorithm`: connection wiring and the Gauss-Seidel and Jacobi step orders;
-- `execution`: the FMU lifecycle, simulated time in integer nanoseconds, `simulate`;
+- `timegrid`: the communication points (exact rational ticks, a shorter last step);
+- `slave`: one FMU instance: its FMI calls, the FMI 2.0 state machine, its log messages;
+- `execution`: the run: lifecycle of all FMUs, stepping, recording, `simulate`;
 - `recorder`: the rows of results at a record interval;
 - `signals`: SIGINT/SIGTERM deferred across FMI calls;
 - `libcosim`: the same system run by DNV's libcosim (a second, independent master);
@@ -13,5 +16,6 @@ Modules, one job each:
 - `errors`: `InputError` (bad input, exit 2) and `CosimError` (a failed run, exit 1).
 
 Nothing here imports `models` or `fmus`; tool quirks of in-process Python FMUs reach the
-master through one hook (`execution.set_python_fmu_hook`).
+master through one hook (`slave.set_python_fmu_hook`). The public API is described in
+docs/master-api.md.
 """

@@ -16,14 +16,13 @@ allows (`orchestrator.cosim.slave`), the recorder is closed with the rows so far
 error names the FMU, the FMI call and the simulated time.
 
 FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
-:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point. A
-Discard with the FMU's request to terminate (fmi2Terminated) ends the run cleanly at the
-FMU's last successful time instead: ``Execution.ended_by`` names it and the final row is
-recorded, as in fmpy's `simulate_fmu`. So does a connected or recorded Real output that is
-NaN or infinite after a step (status "NaN", call fmi2GetReal, the output named), before
-that row is recorded. SIGINT/SIGTERM under `orchestrator.cosim.signals.signals_as_exceptions`
-are deferred while FMU code runs and raised between communication steps, then unwind the
-same way.
+:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point; so
+does a connected or recorded Real output that is NaN or infinite after a step (status
+"NaN", call fmi2GetReal), before that row is recorded. A Discard with the FMU's request to
+terminate (fmi2Terminated) ends the run cleanly at its last successful time instead, as
+in fmpy's `simulate_fmu`: ``Execution.ended_by`` names it, the final row is recorded.
+SIGINT/SIGTERM (`orchestrator.cosim.signals`) are deferred while FMU code runs and raised
+between communication steps, then unwind as a failure does.
 """
 
 from __future__ import annotations
@@ -51,7 +50,7 @@ from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_
     show_fmu_log,
 )
 from orchestrator.cosim.timegrid import TOLERANCE, Grid, check_stop, split
-from orchestrator.cosim.values import checked_value, settable_while_stepping
+from orchestrator.cosim.values import checked_value, value_during_run
 
 
 class Execution:
@@ -342,16 +341,7 @@ class Execution:
         """Set an input or tunable parameter between steps (checked as a start value)."""
         self._require("running", "set a value")
         var = self.system.variable(component, variable)
-        if not settable_while_stepping(var):
-            raise InputError(
-                f"{component}.{variable} has causality {var.causality!r}, variability "
-                f"{var.variability!r}; between steps only inputs and tunable parameters can be set"
-            )
-        if any(con.end == (component, variable) for con in self.system.connections):
-            raise InputError(f"{component}.{variable} is driven by a connection")
-        value, why = checked_value(var, value)
-        if why is not None:
-            raise InputError(f"{component}.{variable} {why}")
+        value = value_during_run(self.system, component, var, value)
         try:
             self.slaves[component].set_value(var, value)
         except BaseException as exc:

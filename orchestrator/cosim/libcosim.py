@@ -77,7 +77,7 @@ def run_libcosim(
     path : path
         .ssp archive, unpacked folder or SystemStructure.ssd.
     record : sequence of (component, variable)
-        Real or Integer variables to record.
+        Real, Integer or Enumeration variables to record.
     record_interval : float or None
         [s], a whole multiple of the step; None = every step.
     stop_time : float or None
@@ -96,6 +96,17 @@ def run_libcosim(
         log.warning(
             "%s is built for %s; libcosim's fixed-step algorithm is Jacobi", ssd, system.algorithm
         )
+    enumerated = [
+        f"{comp}.{name}"
+        for comp, name in [e for c in system.connections for e in (c.start, c.end)]
+        + [(c.name, p) for c in system.components for p in c.parameters]
+        if system.variable(comp, name).type == "Enumeration"
+    ]
+    if enumerated:  # libcosim's SSP parser aborts the whole process on them
+        raise InputError(
+            f"libcosim cannot read SSP Enumeration connectors or values "
+            f"({', '.join(sorted(set(enumerated)))}); run this system in this project's master"
+        )
     step_ns = round(system.step_size * 1e9)
     if abs(system.step_size * 1e9 - step_ns) > 1e-6:
         raise InputError(
@@ -112,13 +123,15 @@ def run_libcosim(
     probes = []
     for comp, name in recorder.variables:
         var = system.variable(comp, name)
-        if var.type not in _SAMPLES:
+        kind = "Integer" if var.type == "Enumeration" else var.type
+        if kind not in _SAMPLES:
             raise InputError(
-                f"libcosim can record Real and Integer variables; {comp}.{name} is {var.type}"
+                "libcosim can record Real, Integer and Enumeration variables; "
+                f"{comp}.{name} is {var.type}"
             )
         index = execution.slave_index_from_instance_name(comp)
-        observer.start_time_series(index, var.value_reference, _SAMPLES[var.type][2])
-        probes.append((index, var))
+        observer.start_time_series(index, var.value_reference, _SAMPLES[kind][2])
+        probes.append((index, var.value_reference, kind))
     strings = list(last_strings or ())
     if strings:
         last = CosimObserver.create_last_value()
@@ -135,13 +148,11 @@ def run_libcosim(
     count = n_steps + 1
     steps, times = (c_int64 * count)(), (c_int64 * count)()
     columns = []
-    for index, var in probes:
-        values = (_SAMPLES[var.type][1] * count)()
-        got = _samples_function(var.type)(
-            observer.ptr(), index, var.value_reference, 0, count, values, steps, times
-        )
+    for (index, vr, kind), name in zip(probes, recorder.names):
+        values = (_SAMPLES[kind][1] * count)()
+        got = _samples_function(kind)(observer.ptr(), index, vr, 0, count, values, steps, times)
         if got != count:
-            raise CosimError(f"libcosim returned {got} samples of {var.name}; expected {count}")
+            raise CosimError(f"libcosim returned {got} samples of {name}; expected {count}")
         if times[count - 1] != stop_ns:
             raise CosimError(
                 f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns"

@@ -19,6 +19,8 @@ import numbers
 
 import numpy as np
 
+from orchestrator.cosim.errors import InputError
+
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 
 #: Which variables may be set before initialisation (FMI 2.0, section 3.2.3 and the
@@ -40,6 +42,26 @@ def settable_while_stepping(var) -> bool:
     return var.causality == "input" or (
         var.causality == "parameter" and var.variability == "tunable"
     )
+
+
+def value_during_run(system, component: str, var, value):
+    """The checked ``value`` for ``component``'s variable ``var`` set between steps.
+
+    Raises InputError unless ``var`` is an input or tunable parameter not driven by a
+    connection and ``value`` fits it.
+    """
+    where = f"{component}.{var.name}"
+    if not settable_while_stepping(var):
+        raise InputError(
+            f"{where} has causality {var.causality!r}, variability {var.variability!r}; "
+            "between steps only inputs and tunable parameters can be set"
+        )
+    if any(con.end == (component, var.name) for con in system.connections):
+        raise InputError(f"{where} is driven by a connection")
+    value, why = checked_value(var, value)
+    if why is not None:
+        raise InputError(f"{where} {why}")
+    return value
 
 
 def _plain(value):
