@@ -5,12 +5,10 @@ Inputs: the encoder event slots (``fw_n``, ``fw_t[1..S]``, the same for ``gen``,
 [J] (0 until the first measurement is complete), ``iteration`` (updates applied so far)
 and ``state`` (0 settling, 1 measuring, 2 updating, 3 done; fmus.ports.BALANCER_STATE_CODES).
 
-Per step doStep(t, h) the events set as inputs are handed to ``Balancer.update(t, events)``
-(the events carry their own times; t only closes a measurement window) and the returned
-injections become the outputs. With ``inputs_at_step_end`` (a Gauss-Seidel master that
-steps the encoders first) the events are complete up to t + h and the call is
-``update(t + h, events)``: with the encoders' flag of the same name, such a master
-reproduces the monolithic loop of models.closed_loop step for step.
+Per step doStep(t, h) the events set as inputs (FMI 2.0: the values at t, so the events
+known by t) are handed to ``Balancer.update(t, events)`` (the events carry their own
+times; t only closes a measurement window) and the returned injections become the
+outputs, in every master alike.
 
 Parameters: ``method`` ("diagonal" eq. (17), "full" eq. (14) with A, "orders" the
 frequency-domain law), ``mu``, ``n_iterations``, ``settle_cycles``, ``average_cycles``,
@@ -128,13 +126,6 @@ class PowerBalanceBalancer(Adapter):
                 start=getattr(de, name),
                 description=f"sensor tick geometry: {name} (as in the encoder)",
             )
-        p(
-            "inputs_at_step_end",
-            "Boolean",
-            "parameter",
-            start=False,
-            description="inputs set before doStep(t, h) are the events up to t + h (Gauss-Seidel master)",
-        )
         p(
             "quality",
             "Boolean",
@@ -265,11 +256,10 @@ class PowerBalanceBalancer(Adapter):
             quality=QualityConfig() if v("quality") else None,
         )
         self._published = None
-        self.at_end = bool(v("inputs_at_step_end"))
         self._publish()
 
     def _step(self, t, h):
-        self.balancer.update_times(t + h if self.at_end else t, self._slot_times())
+        self.balancer.update_times(t, self._slot_times())
         self._publish()
 
     def _slot_times(self) -> list:

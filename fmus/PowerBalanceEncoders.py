@@ -1,18 +1,21 @@
 """FMU adapter of the measurement chain (models.sensors.Encoder): shaft angles in, events out.
 
 Inputs: the plant's ``flywheel_angle``, ``flywheel_speed``, ``generator_angle``,
-``generator_speed``. Outputs per channel ``fw`` (flywheel ticks), ``gen`` (generator
+``generator_speed`` and ``shaft_time`` [s], the time those four belong to (the plant's
+output of that name; 0 where no plant drives it). Outputs per channel ``fw`` (flywheel ticks), ``gen`` (generator
 pulses), ``cam`` (cycle reference) and ``idx`` (generator index): the count ``<ch>_n`` of
 events found in the step and their times ``<ch>_t[1..S]`` [s] (unused slots 0). More
 events than S slots in one step is an error naming the channel.
 
-Inputs set before doStep(t, h) are the plant's values at t (FMI semantics, Jacobi masters
-such as libcosim): the encoder starts from the sample of the first step, which reports
-no events, and every later step reports the events crossed between the previous sample
-and this one (`models.sensors.Encoder.update`), one step late. With ``inputs_at_step_end``
-(a Gauss-Seidel master that steps the plant first) they are the values at t + h and the
-encoder starts at exitInitializationMode from the inputs set then, which must be the
-plant's initial outputs; each step then reports the events of (t, t + h].
+Timing (FMI 2.0: inputs set before doStep(t, h) are values at t): each doStep takes the
+four shaft inputs as one sample of the shaft at the time ``shaft_time`` says, or at t
+where ``shaft_time`` is below t (no plant publishes it); a ``shaft_time`` past t + h is an
+error. Every master then gives the encoder true sample times: a Jacobi master (libcosim)
+hands it the plant's outputs at t with shaft_time = t, a Gauss-Seidel one that steps the
+plant first those at t + h with shaft_time = t + h. The encoder starts from the sample of
+its first doStep, which reports no events; every later doStep reports the events crossed
+between the previous sample and this one (`models.sensors.Encoder.update`). A sample at
+zero or negative speed gives no events (a plant that reports zero until its first step).
 
 Flywheel sensor faults (models.faults `FaultyEncoder`): ``sensor_fault`` ("none",
 "missing_ticks", "stuck_timer", "noise") between ``sensor_fault_start`` and
@@ -22,9 +25,16 @@ Flywheel sensor faults (models.faults `FaultyEncoder`): ``sensor_fault`` ("none"
 
 import numpy as np
 
-from fmus.adapter import Adapter, fmi_entry, with_parameter_names
-from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
-from models.errors import SimulationError
+from fmus.adapter import Adapter, with_parameter_names
+from fmus.ports import (
+    ANGLE_SPEED_PORTS,
+    CHANNELS,
+    DEFAULT_SLOTS,
+    SHAFT_TIME_PORT,
+    slot_count,
+    slot_times,
+)
+from models.errors import ModelError, SimulationError
 from models.faults import SENSOR_FAULTS, FaultyEncoder, SensorFault
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
 
@@ -125,13 +135,6 @@ class PowerBalanceEncoders(Adapter):
             description="RMS of random generator mark errors (repeat every revolution)",
         )
         p("mark_seed", "Integer", "parameter", start=0, description="seed of the mark errors")
-        p(
-            "inputs_at_step_end",
-            "Boolean",
-            "parameter",
-            start=False,
-            description="inputs set before doStep(t, h) are values at t + h (Gauss-Seidel master)",
-        )
         f = SensorFault("noise", amount=1.0)
         p(
             "sensor_fault",
@@ -181,7 +184,7 @@ class PowerBalanceEncoders(Adapter):
         self._vr_in = np.array(
             [
                 p(name, "Real", "input", unit=unit, description=desc)
-                for name, unit, desc in ANGLE_SPEED_PORTS
+                for name, unit, desc in (*ANGLE_SPEED_PORTS, SHAFT_TIME_PORT)
             ]
         )
         self._vr_n, self._vr_t = {}, {}
@@ -237,7 +240,6 @@ class PowerBalanceEncoders(Adapter):
             seed=v("seed"),
             slots=self.slots,
         )
-        self.at_end = bool(v("inputs_at_step_end"))
         self.faults = self._faults()
         self.encoder = None
         self._publish(None)
@@ -266,15 +268,16 @@ class PowerBalanceEncoders(Adapter):
         encoder = Encoder(self.config, t, *x)
         return FaultyEncoder(encoder, self.faults) if self.faults else encoder
 
-    @fmi_entry
-    def exit_initialization_mode(self):
-        super().exit_initialization_mode()
-        if self.at_end:
-            self.encoder = self._new_encoder(self._t, self._reals[self._vr_in])
-
     def _step(self, t, h):
-        ts = t + h if self.at_end else t
-        x = self._reals[self._in].tolist()
+        *x, ts = self._reals[self._in].tolist()
+        if ts < t:
+            ts = t  # no shaft_time: the inputs are values at t
+        elif ts > t + h * (1.0 + 1e-9):
+            raise ModelError(
+                f"{type(self).__name__} '{self.instance_name}': shaft_time: "
+                f"{ts!r} s lies past the end of the step ({t!r}, {t + h!r}] s; it must be "
+                "the time [s] of the shaft inputs (the plant's shaft_time output)"
+            )
         if self.encoder is None:
             self.encoder = self._new_encoder(ts, x)
             self._publish(None)

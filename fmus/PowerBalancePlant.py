@@ -2,7 +2,8 @@
 
 Inputs ``u[1..N]``: injection duration per cylinder [s], held over the step.
 Outputs: ``flywheel_angle`` [rad], ``flywheel_speed`` [rad/s], ``generator_angle`` [rad],
-``generator_speed`` [rad/s] (the ports an engine maker's plant offers), and for analysis
+``generator_speed`` [rad/s] (the ports an engine maker's plant offers), ``shaft_time`` [s]
+(the time those four belong to: the start time plus the plant's own time), and for analysis
 ``E_true[1..N]`` (true indicated work of each cylinder's latest completed cycle [J]) and
 ``mean_power`` [W]. ``u_nominal[1..N]`` (calculated parameter) is the injection that gives
 ``load`` with ideal injectors.
@@ -16,13 +17,15 @@ from ``fault_start`` [s] (0: fuel cut), drifting by ``fault_drift`` [1/s] until
 ``load_step`` (fraction, 0: none) from ``load_step_time`` [s].
 
 doStep(t, h) is ``Plant.advance(h, u)`` with the inputs set before it; the outputs are
-then the plant's state at t + h. Outputs do not depend directly on u.
+then the plant's state at t + h, and ``shaft_time`` says so, so that the encoders know
+the time of their samples in every master (docs/architecture.md). Before the first step
+the outputs are the initial state at the start time. Outputs do not depend directly on u.
 """
 
 import numpy as np
 
 from fmus.adapter import Adapter, with_parameter_names
-from fmus.ports import ANGLE_SPEED_PORTS, indexed
+from fmus.ports import ANGLE_SPEED_PORTS, SHAFT_TIME_PORT, indexed
 from models.errors import ModelError
 from models.faults import FaultyPlant, InjectorFault, LoadStep
 from models.plant import Plant
@@ -138,7 +141,7 @@ class PowerBalancePlant(Adapter):
         self._vr_shaft = np.array(
             [
                 p(name, "Real", "output", unit=unit, description=desc)
-                for name, unit, desc in ANGLE_SPEED_PORTS
+                for name, unit, desc in (*ANGLE_SPEED_PORTS, SHAFT_TIME_PORT)
             ]
         )
         self._vr_E = self.ports(
@@ -169,6 +172,7 @@ class PowerBalancePlant(Adapter):
         )
         faults = self._faults()
         self.plant = FaultyPlant(self.core, faults) if faults else self.core
+        self._start_s = self._t  # setupExperiment's start time: the plant's own t is 0 there
         self._reals[self._vr_unom] = self.core.u_nominal_s
         self._work = None  # the plant's indicated_work_J in the E_true ports
         self._publish()
@@ -207,7 +211,7 @@ class PowerBalancePlant(Adapter):
 
     def _publish(self):
         pl, r = self.plant, self._reals
-        r[self._sl_shaft] = pl.shaft_outputs
+        r[self._sl_shaft] = (*pl.shaft_outputs, self._start_s + pl.t)
         work = (
             pl.indicated_work_J
         )  # replaced, never changed in place, when a cycle's work is reported

@@ -25,6 +25,14 @@ ANGLE_SPEED_PORTS = (
     ("generator_speed", "rad/s", "generator rotor speed d(phi_g)/dt"),
 )
 
+#: the time the four outputs above belong to [s]: optional for a plant, read by the
+#: encoder as its sample time (docs/architecture.md, co-simulation contract)
+SHAFT_TIME_PORT = (
+    "shaft_time",
+    "s",
+    "time of the flywheel and generator angles and speeds (the plant's time after its step)",
+)
+
 #: encoder channel prefix -> (models.sensors.Events field, description)
 CHANNELS = {
     "fw": ("flywheel_s", "flywheel timer ticks"),
@@ -78,7 +86,9 @@ def plant_contract(n_cyl: int) -> list[Port]:
     """The ports a plant FMU must have to run in our system with ``n_cyl`` cylinders.
 
     Inputs ``u[1]..u[N]`` (injection duration [s]) and the four angle and speed outputs.
-    ``E_true[n]`` and ``mean_power`` are analysis outputs of our own plant, not required.
+    ``shaft_time`` (SHAFT_TIME_PORT) is optional: without it the encoders take the shaft
+    outputs as values at the start of their step. ``E_true[n]`` and ``mean_power`` are
+    analysis outputs of our own plant, not required.
     """
     if not (isinstance(n_cyl, int) and n_cyl >= 1):
         raise ValueError(f"n_cyl: must be a positive integer, got {n_cyl!r}")

@@ -1,11 +1,16 @@
 """The monolithic closed loop: plant, sensors, estimator and balancer in one process.
 
 This is the reference that the co-simulation must reproduce, so it is written as the
-communication step of docs/architecture.md, repeated:
+communication step of docs/architecture.md (a Gauss-Seidel master: plant, encoders,
+balancer), repeated:
 
-    plant.advance(h, u) -> encoder.update(t + h, plant outputs) -> balancer.update(t + h, events) -> u
+    plant.advance(h, u) -> encoder.update(t + h, plant outputs) -> balancer.update(t, events) -> u
 
-with h the communication step [s]. Time is kept as an integer step count (t = t0 + i h).
+with h the communication step [s]: the encoder's sample time is the plant's time after the
+step (the plant FMU's ``shaft_time``), the balancer's is the step's start t (FMI 2.0: the
+inputs of doStep(t, h) are values at t, so the events known by t). The encoders start from
+the first stepped sample, as the encoder FMU starts at its first doStep. Time is the
+plant's own (integer nanoseconds), as in the FMUs.
 The default case is section 5.1 of the paper: engine "w7l32" at 50 % load, injector
 errors drawn with a fixed seed, four iterations of the balancing algorithm, timer-tick
 sensors.
@@ -143,7 +148,8 @@ def run_closed_loop(
     ----------
     plant : models.plant.Plant (stepping interface of docs/architecture.md); it is advanced
         in place from its current state.
-    encoder_config : models.sensors.EncoderConfig; the encoder starts at the plant's state.
+    encoder_config : models.sensors.EncoderConfig; the encoder starts from the plant's
+        state after the first step.
     balancer_config : BalancerConfig (law, mu, iterations, settle and average cycles,
         limits, estimator configuration).
     h_s : communication step h [s].
@@ -157,25 +163,14 @@ def run_closed_loop(
         bad data or non-steady operation and measures again (models.balancer).
     sensor_faults : models.faults.SensorFault sequence applied to the encoder's events.
     """
-    from models.sensors import Encoder
+    from models.sensors import Events
 
     if not (0.0 < h_s < 0.05):
         raise ModelError(f"h_s: communication step must lie in (0, 0.05) s, got {h_s}")
     cfg = _with_estimator(balancer_config, encoder_config)
     u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
     balancer = Balancer(plant.engine, cfg, u0, quality=quality)
-    encoder = Encoder(
-        encoder_config,
-        plant.t,
-        plant.flywheel_angle,
-        plant.flywheel_speed,
-        plant.generator_angle,
-        plant.generator_speed,
-    )
-    if sensor_faults:
-        from models.faults import FaultyEncoder
-
-        encoder = FaultyEncoder(encoder, sensor_faults)
+    encoder = None  # starts from the first stepped sample
     n_rec = cfg.n_iterations + 1
     n = balancer.n_cyl
     cycle_s = 4.0 * np.pi / float(plant.flywheel_speed)
@@ -200,16 +195,13 @@ def run_closed_loop(
                 f"t = {t0 + i * h_s:.3f} s: balancer not done after {i * h_s:.3f} s "
                 f"(state {balancer.state!r}, iteration {balancer.iteration}{last})"
             )
+        t = plant.t  # the step's start
         plant.advance(h_s, u)
         i += 1
-        t = t0 + i * h_s
-        events = encoder.update(
-            t,
-            plant.flywheel_angle,
-            plant.flywheel_speed,
-            plant.generator_angle,
-            plant.generator_speed,
-        )
+        if encoder is None:
+            encoder, events = _encoder_at(plant, encoder_config, sensor_faults), Events()
+        else:
+            events = encoder.update(plant.t, *_shaft(plant))
         k = balancer.iteration
         measuring = balancer.state == "measuring"
         u = balancer.update(t, events)
@@ -224,7 +216,7 @@ def run_closed_loop(
             if ref is not None:
                 ref.parts = []
         if ref is not None:
-            ref.step(t, plant, events, measuring or balancer.state == "measuring", balancer, k)
+            ref.step(plant, events, measuring or balancer.state == "measuring", balancer, k)
     E = balancer.E_history_J.copy()
     E_true = true_sum / np.maximum(true_cnt, 1)[:, None]
     orders, amps = _order_table(balancer.torque_orders, n)
@@ -252,6 +244,28 @@ def run_closed_loop(
     )
 
 
+def _shaft(plant) -> tuple:
+    """The plant's shaft outputs: flywheel angle and speed, generator angle and speed."""
+    return (
+        plant.flywheel_angle,
+        plant.flywheel_speed,
+        plant.generator_angle,
+        plant.generator_speed,
+    )
+
+
+def _encoder_at(plant, encoder_config, sensor_faults=()):
+    """An encoder started from the plant's sample now (its time and shaft outputs)."""
+    from models.sensors import Encoder
+
+    encoder = Encoder(encoder_config, plant.t, *_shaft(plant))
+    if sensor_faults:
+        from models.faults import FaultyEncoder
+
+        encoder = FaultyEncoder(encoder, sensor_faults)
+    return encoder
+
+
 class _Reference:
     """Ideal sensors beside the real ones: estimates over the balancer's windows.
 
@@ -262,35 +276,23 @@ class _Reference:
     """
 
     def __init__(self, plant, encoder_config, balancer_config, n_rec):
-        from models.sensors import Encoder
-
-        ideal = dataclasses.replace(encoder_config, ideal=True, jitter_s=0.0, slots=None)
-        self.encoder = Encoder(
-            ideal,
-            plant.t,
-            plant.flywheel_angle,
-            plant.flywheel_speed,
-            plant.generator_angle,
-            plant.generator_speed,
-        )
-        self.estimator = dataclasses.replace(balancer_config.estimator, encoder=ideal)
+        self.ideal = dataclasses.replace(encoder_config, ideal=True, jitter_s=0.0, slots=None)
+        self.encoder = None  # started with the sensors' encoder, from the first stepped sample
+        self.estimator = dataclasses.replace(balancer_config.estimator, encoder=self.ideal)
         self.average_cycles = balancer_config.average_cycles
         self.close_margin = balancer_config.close_margin
         self.parts = []  # (ideal events, the real cam events) of the window's steps
         self.E_J = np.full((n_rec, plant.engine.n_cyl), np.nan)
         self.orders = [None] * n_rec
 
-    def step(self, t, plant, events, in_window, balancer, k):
+    def step(self, plant, events, in_window, balancer, k):
         from models.estimator import estimate_work
         from models.sensors import Events
 
-        ev = self.encoder.update(
-            t,
-            plant.flywheel_angle,
-            plant.flywheel_speed,
-            plant.generator_angle,
-            plant.generator_speed,
-        )
+        if self.encoder is None:
+            self.encoder, ev = _encoder_at(plant, self.ideal), Events()
+        else:
+            ev = self.encoder.update(plant.t, *_shaft(plant))
         if in_window:
             self.parts.append((ev, np.sort(np.asarray(events.cam_s, dtype=float))))
         if np.isfinite(balancer.E_history_J[k, 0]) and self.orders[k] is None:

@@ -10,6 +10,11 @@ is the cubic Hermite interpolant of (angle, speed) at both ends, and every targe
 (phi(t_prev), phi(t)] is solved for exactly. An event is reported in the step in which its
 angle is crossed; a step never drops one. Event times are then jittered (Gaussian) and
 quantised down to the timer's count (floor), unless the sensors are ideal.
+
+A shaft that stands or turns backwards gives no events: a sample interval with a zero or
+negative speed at either end yields none on that shaft's channels (a plant at standstill,
+or one that reports zero speed until its first step, docs/architecture.md). Samples with
+positive speeds must describe a shaft turning forward, else the encoder raises.
 """
 
 from __future__ import annotations
@@ -213,8 +218,9 @@ class EncoderConfig:
         return out
 
     def check_timer(self, speed_rad_s: float, t: float | None = None) -> None:
-        """Raise if the timer counts fewer than `min_counts_per_event` between two events."""
-        if self.ideal:
+        """Raise if the timer counts fewer than `min_counts_per_event` between two events
+        (nothing to count at zero or negative speed)."""
+        if self.ideal or speed_rad_s <= 0:
             return
         interval = min(self.dphi_f, self.dphi_g) / speed_rad_s
         counts = interval * self.timer_hz
@@ -354,7 +360,8 @@ def _check_samples(t0, t1, p0, p1, w0, w1, name):
         raise SimulationError(
             f"{name}: at t = {a[1]:.9g} s the samples (angle {a[2]:.9g} -> {a[3]:.9g} rad, speed "
             f"{a[4]:.6g} -> {a[5]:.6g} rad/s, over {a[1] - a[0]:.3g} s) do not describe a shaft "
-            "turning forward; the encoder needs increasing time and angle and positive speed"
+            "turning forward; the encoder needs increasing time, and increasing angle where the "
+            "speeds are positive (a speed <= 0 gives no events)"
         )
     # f'(s) = 3 c3 s^2 + 2 c2 s + alpha > 0 on [0, 1]: f'(0) = alpha, f'(1) = beta are > 0, so
     # only a convex f' (c3 > 0) with its vertex -c2 / (3 c3) inside (0, 1) can dip below zero
@@ -371,6 +378,26 @@ def _check_samples(t0, t1, p0, p1, w0, w1, name):
             "crossings would be ambiguous; the sampling is too coarse for the speed ripple (use a "
             "smaller communication step)"
         )
+
+
+def _shaft_step(t0, t1, p0, p1, w0, w1, targets, timer, name):
+    """`_hermite_crossings_step` for one shaft, with no events where the shaft stands or
+    turns backwards (a speed <= 0 at either end) and `_check_samples`' error where the
+    samples are unusable."""
+    if (w0 <= 0 or w1 <= 0) and t1 > t0:
+        return [[] for _ in targets]
+    times = _hermite_crossings_step(t0, t1, p0, p1, w0, w1, targets, timer)
+    if times is None:
+        _check_samples(t0, t1, p0, p1, w0, w1, name)
+    return times
+
+
+def _turning(t0, t1, p0, p1, w0, w1):
+    """The sample intervals (arrays) without those with a zero or negative speed at either
+    end, which give no events; NaN speeds and non-increasing times stay, for
+    `_check_samples` to refuse."""
+    keep = np.logical_not((w0 <= 0) | (w1 <= 0)) | np.logical_not(t1 > t0)
+    return tuple(x[keep] for x in (t0, t1, p0, p1, w0, w1))
 
 
 class _Channels:
@@ -407,13 +434,16 @@ class _Channels:
         """Events over sample intervals: arrays (batch) or floats (one streaming step)."""
         if not np.ndim(t0):
             return self.encode_step(t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1)
-        _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
-        _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
+        shafts = {
+            "f": _turning(t0, t1, f0, f1, wf0, wf1),
+            "g": _turning(t0, t1, g0, g1, wg0, wg1),
+        }
+        _check_samples(*shafts["f"], "flywheel")
+        _check_samples(*shafts["g"], "generator")
         out = []
         for c in CHANNELS:
             shaft, pitch, offset, errors, emax = self.spec[c]
-            args = (t0, t1, f0, f1, wf0, wf1) if shaft == "f" else (t0, t1, g0, g1, wg0, wg1)
-            times = _hermite_crossings(*args, pitch, offset, errors, emax)
+            times = _hermite_crossings(*shafts[shaft], pitch, offset, errors, emax)
             if not self.config.ideal:
                 if self.config.jitter_s > 0:
                     times = times + self.rng[c].normal(0.0, self.config.jitter_s, size=times.size)
@@ -432,12 +462,11 @@ class _Channels:
 
     def step_times(self, t0, t1, f0, f1, wf0, wf1, g0, g1, wg0, wg1) -> list:
         """The event times of one sample interval as four lists of floats (CHANNELS order):
-        the arithmetic of `encode` in Python floats, numpy only for the jitter draws."""
-        f = _hermite_crossings_step(t0, t1, f0, f1, wf0, wf1, self._targets_f, self._step_timer)
-        g = _hermite_crossings_step(t0, t1, g0, g1, wg0, wg1, self._targets_g, self._step_timer)
-        if f is None or g is None:
-            _check_samples(t0, t1, f0, f1, wf0, wf1, "flywheel")
-            _check_samples(t0, t1, g0, g1, wg0, wg1, "generator")
+        the arithmetic of `encode` in Python floats, numpy only for the jitter draws. A
+        shaft with a zero or negative speed at either end gives no events."""
+        timer = self._step_timer
+        f = _shaft_step(t0, t1, f0, f1, wf0, wf1, self._targets_f, timer, "flywheel")
+        g = _shaft_step(t0, t1, g0, g1, wg0, wg1, self._targets_g, timer, "generator")
         out = [f[0], g[0], f[1], g[1]]
         if self._jitter:
             true_hz, phase, hz = self._timer
@@ -461,7 +490,9 @@ class Encoder:
     """Streaming encoder: plant samples one communication step apart in, events out.
 
     Lifecycle: construct with the initial sample, then call ``update`` once per step with
-    strictly increasing t. ``get_state`` / ``set_state`` save and restore everything
+    strictly increasing t. A sample at zero or negative speed is accepted anywhere (the
+    interval to or from it gives no events on that shaft), so an encoder may start from a
+    plant that stands or reports zero speed before its first step. ``get_state`` / ``set_state`` save and restore everything
     (last sample and noise generators) for FMU rollback.
     """
 

@@ -2,11 +2,13 @@
 
 Roles and their FMUs (fmus/build.py builds ours): ``plant`` (inputs ``u[1..N]`` [s],
 outputs ``flywheel_angle`` [rad], ``flywheel_speed`` [rad/s], ``generator_angle`` [rad],
-``generator_speed`` [rad/s]), ``encoders`` (those four as inputs, event slots out) and
-``balancer`` (event slots in, ``u[1..N]`` out); docs/architecture.md has the contract.
-Connections are made by name: every encoder input from the plant output of that name,
-every balancer input from the encoder output of that name, every plant input ``u[n]``
-from the balancer output ``u[n]``.
+``generator_speed`` [rad/s], optionally ``shaft_time`` [s]), ``encoders`` (those as inputs,
+event slots out) and ``balancer`` (event slots in, ``u[1..N]`` out); docs/architecture.md
+has the contract. Connections are made by name: every encoder input from the plant
+output of that name (``shaft_time`` only where the plant has it), every balancer input
+from the encoder output of that name, every plant input ``u[n]`` from the balancer
+output ``u[n]``. Every FMU takes its inputs as values at t (FMI 2.0), so the system is
+the same for every master and algorithm.
 
 A third-party plant with its own names and units drops in through a :class:`PortMap`:
 contract name -> the plant's variable name. Units are converted on the connections
@@ -21,6 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fmus.ports import SHAFT_TIME_PORT
 from orchestrator.cosim.ssp import write_ssp
 from orchestrator.cosim.system import (
     Component,
@@ -32,9 +35,6 @@ from orchestrator.cosim.system import (
 )
 
 ROLES = ("plant", "encoders", "balancer")
-
-#: Boolean parameter of our encoders and balancer FMUs: inputs are values at t + h
-TIMING_PARAMETER = "inputs_at_step_end"
 
 #: default communication step [s] (the co-simulation contract, docs/architecture.md)
 DEFAULT_STEP_S = 0.004
@@ -100,11 +100,9 @@ def default_system(
     port_map : PortMap, mapping or None
         Renames and unit conversions for a third-party plant (a mapping is the names).
     algorithm : {"gauss-seidel", "jacobi"}
-        The master algorithm the system is for. Our encoders and balancer FMUs take their
-        inputs as values at t (Jacobi, FMI semantics) unless their Boolean parameter
-        ``TIMING_PARAMETER`` is set, which Gauss-Seidel (plant -> encoders -> balancer,
-        inputs at t + h) needs; it is set here unless ``parameters`` set it.
-        libcosim and other SSP tools run Jacobi: write their systems with "jacobi".
+        The algorithm this project's master runs the system with (an annotation of the
+        SSP; the FMUs and their parameters do not depend on it: libcosim and other SSP
+        tools run any of these systems, Jacobi).
 
     Raises
     ------
@@ -142,6 +140,8 @@ def default_system(
     for var in enc.values():
         if var.causality == "input":
             source = port_map.plant_name(var.name)
+            if source not in plant and var.name == SHAFT_TIME_PORT[0] == source:
+                continue  # optional: the encoders then take the shaft at t
             if source not in plant:
                 problems.append(f"plant has no output {source!r} for encoders.{var.name}")
                 continue
@@ -174,12 +174,9 @@ def default_system(
     ]
     if problems:
         raise SystemError(name, problems)
-    components = []
-    for role in ROLES:
-        values = dict(parameters.get(role, {}))
-        if TIMING_PARAMETER in infos[role].variables:
-            values.setdefault(TIMING_PARAMETER, algorithm == "gauss-seidel")
-        components.append(Component(role, Path(fmus[role]), values))
+    components = [
+        Component(role, Path(fmus[role]), dict(parameters.get(role, {}))) for role in ROLES
+    ]
     return build_system(name, components, connections, step_size, stop_time, algorithm=algorithm)
 
 

@@ -16,7 +16,7 @@ ROLE_FMUS = {
 }
 
 
-def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) -> dict:
+def fmu_parameters(case: Case, sensitivity_file: Path | None) -> dict:
     """Parameters of the three FMUs (role -> {variable: value}) for `case`."""
     sc = case.scenario
     sen, c = sc.sensors, sc.controller
@@ -39,7 +39,6 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
         flywheel_mark_error_rms=sen.mark_error_rms_rad,
         generator_mark_error_rms=sen.mark_error_rms_rad,
         mark_seed=sen.seed,
-        inputs_at_step_end=algorithm == "gauss-seidel",
     )
     balancer = dict(
         geometry,

@@ -102,7 +102,7 @@ def run_cosim(
     stop = round((expected + 2 * e.cycle_s) / h) * h
     if faults:  # time for discarded windows measured again (one per measurement)
         stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
-    params = fmu_parameters(case, algorithm, write_sensitivity_file(case, out_dir))
+    params = fmu_parameters(case, write_sensitivity_file(case, out_dir))
     system = default_system(
         fmus, stop, params, step_size=h, port_map=port_map, name=scenario.name, algorithm=algorithm
     )

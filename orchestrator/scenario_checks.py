@@ -86,9 +86,14 @@ def _check_faults(faults: FaultsSection, n_cyl: int, problems: list[str]) -> Non
 
 
 def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) -> None:
-    from fmus.ports import check_ports, plant_contract  # lazy: the CLI imports this at start-up
+    from fmus.ports import (  # lazy: the CLI imports this at start-up
+        SHAFT_TIME_PORT,
+        check_ports,
+        plant_contract,
+    )
 
-    contract = [p.name for p in plant_contract(n_cyl)] + plant_analysis_ports(n_cyl)
+    contract = [p.name for p in plant_contract(n_cyl)] + [SHAFT_TIME_PORT[0]]
+    contract += plant_analysis_ports(n_cyl)
     for port in plant.ports:
         if port not in contract:
             problems.append(

@@ -42,7 +42,9 @@ def test_ports_follow_the_contract_and_the_engine():
     outs = [(s.name, s.type) for s in enc.specs if s.causality == "output"]
     ins = [(s.name, s.type) for s in bal.specs if s.causality == "input"]
     assert outs == ins == [(p.name, p.type) for p in event_ports(8, "input")]
-    assert [s.name for s in enc.specs if s.causality == "input"] == SHAFT
+    assert [s.name for s in enc.specs if s.causality == "input"] == SHAFT + ["shaft_time"]
+    plant_outputs = [s.name for s in plant.specs if s.causality == "output"]
+    assert plant_outputs[:5] == SHAFT + ["shaft_time"]
     assert [s.name for s in bal.specs if s.causality == "output"][-2:] == ["iteration", "state"]
 
 
@@ -70,14 +72,16 @@ def test_plant_step_is_plant_advance():
         plant.do_step(t, 0.002)
         ref.advance(0.002, u)
         t += 0.002
-    got = plant.get_real(vrs(plant, SHAFT + ["mean_power"]))
+    got = plant.get_real(vrs(plant, SHAFT + ["shaft_time", "mean_power"]))
     assert got == [
         ref.flywheel_angle,
         ref.flywheel_speed,
         ref.generator_angle,
         ref.generator_speed,
+        ref.t,
         ref.mean_power_W,
     ]
+    assert ref.t == 5 * 0.002
     assert plant.get_real(vrs(plant, ["u_nominal[1]"])) == [ref.u_nominal_s[0]]
 
 
@@ -100,20 +104,30 @@ def test_encoder_reports_the_events_of_the_previous_sample_interval():
     assert 780 < total < 830  # 5 revolutions: 200 ticks, 600 pulses, 2-3 cam, 5 index events
 
 
-def test_encoder_inputs_at_step_end_take_the_sample_time_t_plus_h():
-    enc = PowerBalanceEncoders(instance_name="e")
-    enc.setup_experiment(0.0)
-    enc.vars[enc._by_name["inputs_at_step_end"]].setter(True)
-    enc.enter_initialization_mode()
-    enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))  # the plant's initial outputs
-    enc.exit_initialization_mode()
-    ref = Encoder(EncoderConfig(), 0.0, *shaft_trajectory(0.0))
-    for t in np.arange(50) * 0.002:
-        enc.set_real(vrs(enc, SHAFT), shaft_trajectory(t + 0.002))
-        enc.do_step(t, 0.002)
-        ev = ref.update(t + 0.002, *shaft_trajectory(t + 0.002))
+def test_encoder_takes_the_plants_shaft_time_as_the_sample_time():
+    """What a Gauss-Seidel master that steps the plant first sets before doStep(t, h): the
+    plant's outputs at t + h with shaft_time = t + h. The encoder starts from that first
+    sample and then reports the events of (t, t + h] in the step itself."""
+    enc = initialised(PowerBalanceEncoders(instance_name="e"))
+    h = 0.002
+    ref = Encoder(EncoderConfig(), h, *shaft_trajectory(h))
+    for k, t in enumerate(np.arange(50) * h):
+        enc.set_real(vrs(enc, SHAFT + ["shaft_time"]), [*shaft_trajectory(t + h), t + h])
+        enc.do_step(t, h)
         n = enc.get_integer(vrs(enc, ["gen_n"]))[0]
-        assert n > 0 and enc.get_real(vrs(enc, slot_times("gen", 8)))[:n] == ev.generator_s.tolist()
+        if k:
+            ev = ref.update(t + h, *shaft_trajectory(t + h))
+            assert n > 0
+            assert enc.get_real(vrs(enc, slot_times("gen", 8)))[:n] == ev.generator_s.tolist()
+        else:
+            assert n == 0
+
+
+def test_encoder_shaft_time_past_the_step_end_is_an_error():
+    enc = initialised(PowerBalanceEncoders(instance_name="e"))
+    enc.set_real(vrs(enc, SHAFT + ["shaft_time"]), [*shaft_trajectory(0.0), 4.0])  # ms, not s
+    with pytest.raises(ModelError, match=r"shaft_time: 4.0 s lies past the end of the step"):
+        enc.do_step(0.0, 0.004)
 
 
 def test_encoder_slot_overflow_names_the_channel():
@@ -229,7 +243,7 @@ def test_fmu_state_restores_exactly_any_number_of_times(cls):
     def step():
         nonlocal t
         if cls is PowerBalanceEncoders:
-            a.set_real(ins, shaft_trajectory(t))
+            a.set_real(ins, [*shaft_trajectory(t), t])  # the shaft and its time
         else:
             a.set_real(ins, u)
         a.do_step(t, 0.002)

@@ -318,11 +318,12 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
 
 
 @pytest.mark.slow
-def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(built_fmus):
+def test_gauss_seidel_reproduces_the_monolithic_loop(built_fmus):
     """Plant, then encoders, then balancer, each fed its predecessor's outputs at t + h
-    (``inputs_at_step_end`` on encoders and balancer): the same per-step calls as
-    models.closed_loop.run_closed_loop, so the same result to the last bit. The step is a
-    binary fraction so that t + h in the FMU equals the loop's t0 + i h exactly."""
+    (the encoders also the plant's shaft_time = t + h), every FMU with its FMI 2.0 timing:
+    the same per-step calls as models.closed_loop.run_closed_loop, so the same result to
+    the last bit. The step is a binary fraction so that this loop's sum t + h equals the
+    plant's time in integer nanoseconds exactly."""
     from models.closed_loop import injector_errors, run_closed_loop
 
     h = 2.0**-9  # 1.953125 ms
@@ -349,10 +350,9 @@ def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(bui
     enc = Slave(built_fmus["PowerBalanceEncoders"], "enc")
     bal = Slave(built_fmus["PowerBalanceBalancer"], "bal")
     plant.initialise(dict(zip(names("injector_gain", 7), gain)))
-    enc.initialise({"inputs_at_step_end": True}, dict(zip(SHAFT, plant.real(SHAFT))))
+    enc.initialise()
     bal.initialise(
         {
-            "inputs_at_step_end": True,
             "settle_cycles": 0,
             "average_cycles": 1,
             "n_iterations": 1,
@@ -364,7 +364,7 @@ def test_gauss_seidel_with_inputs_at_step_end_reproduces_the_monolithic_loop(bui
     while bal.integer(["state"])[0] != 3:
         plant.set_values(dict(zip(names("u", 7), bal.real(names("u", 7)))))
         plant.step(h)
-        enc.set_values(dict(zip(SHAFT, plant.real(SHAFT))))
+        enc.set_values(dict(zip(SHAFT + ["shaft_time"], plant.real(SHAFT + ["shaft_time"]))))
         enc.step(h)
         bal.set_values(
             {

@@ -192,6 +192,36 @@ def test_samples_that_do_not_describe_a_forward_turning_shaft_are_errors():
         enc.update(2e-3, -1e-3, OMEGA, OMEGA * 2e-3, OMEGA)
 
 
+def test_a_shaft_at_zero_or_negative_speed_gives_no_events():
+    """Standstill, reverse rotation and a plant that reports zero speed and angle until
+    its first step: no events and no error; from the first sample with positive speeds on
+    the encoder reports exactly what one started there reports."""
+    t = np.arange(0, 0.2 + 1e-12, 2e-3)
+    traj = constant_speed(t)
+    zero = (0.0, 0.0, 0.0, 0.0)
+    for first in (zero, (1.0, -OMEGA, 0.5, -OMEGA), (2.0, 0.0, 1.9, 0.0)):
+        enc = Encoder(EncoderConfig(), t[0], *first)
+        assert all(x.size == 0 for x in vars(enc.update(t[1], *(x[1] for x in traj))).values())
+        late = Events.concatenate(enc.update(t[i], *(x[i] for x in traj)) for i in range(2, t.size))
+        ref = stream(EncoderConfig(), t[1:], *(x[1:] for x in traj))
+        for c in ("flywheel_s", "generator_s", "cam_s", "generator_index_s"):
+            np.testing.assert_array_equal(getattr(late, c), getattr(ref, c))
+        assert late.flywheel_s.size > 20
+    enc = Encoder(EncoderConfig(), 0.0, *zero)
+    for k in range(1, 5):  # standing still: every step empty
+        ev = enc.update(k * 2e-3, *zero)
+        assert ev.flywheel_s.size == ev.generator_s.size == 0
+    with pytest.raises(SimulationError, match="turning forward"):
+        enc.update(8e-3, *zero)  # time must still increase
+    stopping = [x.copy() for x in traj]
+    stopping[1][50:] = 0.0  # the flywheel stands from sample 50 (generator turns on)
+    batch = encode_trajectory(EncoderConfig(), t, *stopping)
+    assert batch.flywheel_s.max() < t[49] and batch.generator_s.max() > t[-2]
+    ref = stream(EncoderConfig(), t, *stopping)
+    np.testing.assert_array_equal(batch.flywheel_s, ref.flywheel_s)
+    np.testing.assert_array_equal(batch.generator_s, ref.generator_s)
+
+
 def test_bad_configuration_names_the_field():
     with pytest.raises(ModelError, match="every"):
         EncoderConfig(holes=120, every=7)

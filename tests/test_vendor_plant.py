@@ -120,7 +120,8 @@ def test_balancing_converges_on_the_vendor_plant(setup):
         }
     }
     system = default_system(fmus, 8.0, params, port_map=port_map(7))  # Gauss-Seidel
-    assert system.component("encoders").parameters["inputs_at_step_end"] is True
+    # the vendor plant publishes no shaft_time: the encoders take its outputs as values at t
+    assert ("encoders", "shaft_time") not in [c.end for c in system.connections]
     work = [("plant", f"Cyl{n}_Wi") for n in range(1, 8)]
     res = simulate(system, record=work + [("balancer", "state")], record_interval=0.02)
     W = np.column_stack([res[f"plant.Cyl{n}_Wi"] for n in range(1, 8)])
