@@ -60,6 +60,17 @@ def test_the_default_runs_system_ssp_runs_unchanged_in_libcosim_with_the_same_E(
     np.testing.assert_allclose(E_lib, E_run, rtol=1e-9)
     np.testing.assert_allclose(u_lib, [it["u"] for it in fmpy_run["iterations"]], rtol=1e-12)
 
+    # fmpy's experimental simulate_ssp (Jacobi, every connection 0 before the first step,
+    # no .ssv parameter sets: the FMUs' start values) runs the same file: 40 ticks per
+    # revolution at 750 rpm over 0.5 s, but the first two steps (a zero sample)
+    from fmpy.ssp.simulation import simulate_ssp
+
+    alone = simulate_ssp(str(out / "system.ssp"), stop_time=0.5, step_size=H)
+    assert (
+        alone["encoders.fw_n"][:2].tolist() == [0, 0] and 240 < alone["encoders.fw_n"].sum() <= 250
+    )
+    assert np.all(np.abs(alone["plant.flywheel_speed"] / (750 * np.pi / 30) - 1) < 0.01)
+
     _, mono = _run(tmp_path, "monolithic")
     for a, b in zip(mono["iterations"], fmpy_run["iterations"]):
         assert a["E_J"] == b["E_J"] and a["u"] == b["u"] and a["E_true_J"] == b["E_true_J"]
