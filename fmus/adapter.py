@@ -27,6 +27,8 @@ from __future__ import annotations
 import ctypes
 import functools
 import json
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
@@ -44,12 +46,14 @@ from pythonfmu import (
 )
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmus.exit_guard import guard_exit
-from models.engine_data import DEFAULT_ENGINE, load_engine
+from models.engine_data import DEFAULT_ENGINE, ENGINE_DIR, load_engine
 from models.errors import ModelError
 
 #: file in an FMU's resources/ written by fmus.build with the build-time choices
 BUILD_CONFIG_FILE = "powerbalance_build.json"
+
+#: the package fmus.build bundled this module into ("" when run from the source tree)
+BUNDLE = __name__.removesuffix(".fmus.adapter") if __name__.endswith(".fmus.adapter") else ""
 
 #: communication step of the co-simulation contract [s]
 DEFAULT_STEP_S = 0.004
@@ -92,8 +96,17 @@ def read_build_config(resources) -> dict:
     if resources:
         path = Path(resources) / BUILD_CONFIG_FILE
         if path.is_file():
-            return json.loads(path.read_text())
+            return json.loads(path.read_text(encoding="utf-8"))
     return {"engine": DEFAULT_ENGINE}
+
+
+def shipped_engine_dir(resources) -> Path:
+    """The shipped engines of this instance: the copy in its own resources folder (not the
+    folder of the first instance of this build in the process, which its host may have
+    deleted), or models/data/engines when run from the source tree."""
+    if BUNDLE and resources:
+        return Path(resources) / BUNDLE / "models" / "data" / "engines"
+    return ENGINE_DIR
 
 
 def resolve_engine(value: str, resources):
@@ -101,7 +114,7 @@ def resolve_engine(value: str, resources):
     shipped engine name or a path."""
     if resources and value and (Path(resources) / value).is_file():
         return load_engine(Path(resources) / value)
-    return load_engine(value)
+    return load_engine(value, shipped_engine_dir(resources))
 
 
 def with_parameter_names(make, parameters: dict, *args, unknown: str | None = None):
@@ -146,11 +159,31 @@ def fmi_entry(method):
 
 def _keep_alive(adapter, exc):
     """The extra references of `fmi_entry` for the exception `exc` on its way to the C
-    layer: once per exception, however many guarded frames it leaves."""
+    layer: once per exception, however many guarded frames it leaves. An `Exception`
+    other than MemoryError leaves the interpreter intact: our loader is told so and the
+    call returns fmi2Error (this instance failed), not fmi2Fatal (all are unusable)."""
     if adapter._hosted and not getattr(exc, "_powerbalance_kept", False):
         exc._powerbalance_kept = True
         for obj in (adapter, type(adapter), adapter.log_queue):
             ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+        if adapter._recoverable and isinstance(exc, Exception) and not isinstance(exc, MemoryError):
+            adapter._recoverable()
+
+
+def _recoverable_marker(resources, model_identifier: str):
+    """``powerbalance_error_is_recoverable`` of our loader (fmus/fmi2_shim.c) in the FMU
+    binary of this resources folder if the process has it loaded, else None (a Python
+    host of pythonfmu's bare library, an adapter constructed directly)."""
+    if not (resources and sys.platform.startswith("linux")):
+        return None
+    binary = Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    try:
+        library = ctypes.CDLL(str(binary), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        marker = library.powerbalance_error_is_recoverable
+    except (OSError, AttributeError):
+        return None
+    marker.restype, marker.argtypes = None, []
+    return marker
 
 
 class Adapter(Fmi2Slave):
@@ -164,8 +197,7 @@ class Adapter(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._hosted = "logger" in kwargs  # constructed by pythonfmu's C layer, not by Python
-        if self._hosted and self.resources:
-            guard_exit(self.resources, type(self).__name__)
+        self._recoverable = _recoverable_marker(self.resources, type(self).__name__)
         self.build_config = read_build_config(self.resources)
         self.specs: list[PortSpec] = []
         self._values: list = []  # start values, by value reference

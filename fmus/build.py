@@ -3,16 +3,26 @@
 ``python -m fmus.build --out DIR [--engine NAME_OR_PATH] [--slots S] [--cache-dir DIR]``
 
 Each FMU is built with pythonfmu from its adapter script in fmus/ and carries in its
-resources/ the `models` package (with models/data), the adapter base (fmus/adapter.py,
-fmus/ports.py) and `powerbalance_build.json` (engine, event slots): it needs only a Python
-with numpy and scipy. The port count is fixed here: ``u[1]..u[N]`` follow the engine's
-cylinders and the encoder/balancer event slots follow ``slots``.
+resources/ the build's own package ``powerbalance_<key>`` (the `models` package with
+models/data and the `fmus` adapters, imports rewritten to that name, `bundle_sources`),
+a slave module ``<ModelIdentifier>_<key>.py`` that imports only from it, and
+`powerbalance_build.json` (engine, event slots): two builds, or another maker's Python
+FMU bundling a package named `models`, never share a module in one process. It needs
+only a Python with numpy and scipy. The port count is fixed here: ``u[1]..u[N]`` follow
+the engine's cylinders and the encoder/balancer event slots follow ``slots``.
+
+Its linux64 binary is our loader (fmus/fmi2_shim.c, compiled here with the system C
+compiler against fmpy's FMI 2.0 headers and this Python's headers) in front of
+pythonfmu's library: it loads libpython when the host has none, checks the GUID, gives
+log messages a category and '%'-safe text, returns fmi2Error for recoverable misuse and
+makes the process exit cleanly (docs/hosts.md).
 
 Reproducible: the archive is rewritten with sorted entries and fixed timestamps, the
 model description has no generation date and its GUID is derived from the content key.
 Cached: the key is a SHA-256 of every bundled source file, this build script, the
-pythonfmu version and the build choices; FMUs for a known key are reused from the cache
-folder (default ``~/.cache/powerbalance/fmus/<key>``) and rebuilt when any source changes.
+pythonfmu version, the Python the loader is built for and the build choices; FMUs for a
+known key are reused from the cache folder (default ``~/.cache/powerbalance/fmus/<key>``)
+and rebuilt when any source changes.
 """
 
 from __future__ import annotations
@@ -34,6 +44,8 @@ import pythonfmu
 from pythonfmu.builder import FmuBuilder
 
 from fmus.adapter import BUILD_CONFIG_FILE
+from fmus.bundle import package_name, slave_script, write_package
+from fmus.loader import SHIM_SOURCE, compile_loader, inner_library, python_runtime
 from fmus.ports import DEFAULT_SLOTS
 from models.engine_data import DEFAULT_ENGINE, list_engines, load_engine
 from models.errors import ModelError
@@ -42,7 +54,7 @@ from models.plant import Plant, nominal_injection_and_gain
 ADAPTERS = ("PowerBalancePlant", "PowerBalanceEncoders", "PowerBalanceBalancer")
 FMUS_DIR = Path(__file__).resolve().parent
 MODELS_DIR = FMUS_DIR.parent / "models"
-BUNDLED_FMUS_FILES = ("__init__.py", "adapter.py", "exit_guard.py", "ports.py")
+BUNDLED_FMUS_FILES = ("__init__.py", "adapter.py", "ports.py", *(f"{n}.py" for n in ADAPTERS))
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 DEFAULT_LOAD = 0.5  # section 5 of the paper
 
@@ -53,16 +65,23 @@ def default_cache_dir() -> Path:
     return Path(base) / "powerbalance" / "fmus"
 
 
-def _source_files() -> list[tuple[str, Path]]:
-    """(archive-relative name, path) of every file bundled into or shaping the FMUs."""
+def bundle_sources() -> list[tuple[str, Path]]:
+    """(name in the bundled package, path) of the sources the FMUs carry: `models` with its
+    data and the adapters of `fmus`."""
     files = [
         (f"models/{p.relative_to(MODELS_DIR).as_posix()}", p)
         for p in sorted(MODELS_DIR.rglob("*"))
         if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc"
     ]
-    files += [(f"fmus/{n}", FMUS_DIR / n) for n in BUNDLED_FMUS_FILES]
-    files += [(f"{n}.py", FMUS_DIR / f"{n}.py") for n in ADAPTERS]
-    files.append(("build.py", Path(__file__).resolve()))
+    return files + [(f"fmus/{n}", FMUS_DIR / n) for n in BUNDLED_FMUS_FILES]
+
+
+def _source_files() -> list[tuple[str, Path]]:
+    """(name, path) of every file bundled into or shaping the FMUs."""
+    files = bundle_sources()
+    for name in ("build.py", "bundle.py", "loader.py"):
+        files.append((name, FMUS_DIR / name))
+    files.append((SHIM_SOURCE.name, SHIM_SOURCE))
     return files
 
 
@@ -100,6 +119,7 @@ def content_key(config: dict, engine_file: Path | None) -> str:
     """SHA-256 of the sources, the pythonfmu version and the build choices."""
     h = hashlib.sha256()
     h.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
+    h.update(json.dumps(python_runtime(), sort_keys=True).encode())
     h.update(json.dumps(config, sort_keys=True).encode())
     items = _source_files() + ([("engine", engine_file)] if engine_file else [])
     for name, path in items:
@@ -110,23 +130,29 @@ def content_key(config: dict, engine_file: Path | None) -> str:
 
 
 @contextmanager
-def _import_state_kept():
-    """pythonfmu's builder imports the script as a top-level module and extends sys.path;
-    undo both so that building leaves the calling process as it was."""
+def _import_state_kept(stage: Path, package: str):
+    """pythonfmu's builder imports the script and the bundled package from the staging
+    folder `stage` and extends sys.path; undo both so that building leaves the calling
+    process as it was (and no module points into a folder deleted after the build)."""
     path, modules = list(sys.path), set(sys.modules)
     try:
         yield
     finally:
         sys.path[:] = path
         for name in set(sys.modules) - modules:
-            if name in ADAPTERS:
+            file = getattr(sys.modules[name], "__file__", None) or ""
+            if file.startswith(str(stage)) or name.split(".")[0] == package:
                 del sys.modules[name]
 
 
-def _normalise(raw: Path, dest: Path, guid: str) -> None:
-    """Rewrite a pythonfmu archive: sorted entries, fixed dates and modes, fixed GUID."""
+def _normalise(raw: Path, dest: Path, guid: str, name: str, loader: Path) -> None:
+    """Rewrite a pythonfmu archive: sorted entries, fixed dates and modes, fixed GUID, and
+    our loader as the linux64 binary with pythonfmu's library beside it."""
     with zipfile.ZipFile(raw) as z:
         entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
+    binary = f"binaries/linux64/{name}.so"
+    entries[f"binaries/linux64/{inner_library(name)}"] = entries.pop(binary)
+    entries[binary] = loader.read_bytes()
     md = entries["modelDescription.xml"].decode("utf-8")
     md, n = re.subn(r'guid="[^"]*"', f'guid="{guid}"', md, count=1)
     if n != 1:
@@ -141,30 +167,29 @@ def _normalise(raw: Path, dest: Path, guid: str) -> None:
 
 
 def _build_one(name: str, config: dict, engine_file: Path | None, key: str, work: Path, dest: Path):
-    stage = work / name
-    shutil.copytree(
-        MODELS_DIR, stage / "models", ignore=shutil.ignore_patterns("__pycache__", "*.pyc")
-    )
-    (stage / "fmus").mkdir()
-    for n in BUNDLED_FMUS_FILES:
-        shutil.copyfile(FMUS_DIR / n, stage / "fmus" / n)
-    shutil.copyfile(FMUS_DIR / f"{name}.py", stage / f"{name}.py")
-    (stage / BUILD_CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=True) + "\n")
-    project = [stage / "models", stage / "fmus", stage / BUILD_CONFIG_FILE]
+    package = package_name(key)
+    stage = work / f"{package}.{name}"
+    modules = write_package(stage, package, bundle_sources(), key)
+    script = stage / f"{name}_{key[:16]}.py"
+    script.write_text(slave_script(name, package, modules), encoding="utf-8")
+    config_text = json.dumps(config, indent=1, sort_keys=True) + "\n"
+    (stage / BUILD_CONFIG_FILE).write_text(config_text, encoding="utf-8")
+    project = [stage / package, stage / BUILD_CONFIG_FILE]
     if engine_file is not None:
         shutil.copyfile(engine_file, stage / config["engine"])
         project.append(stage / config["engine"])
     raw_dir = work / f"{name}.raw"
-    with _import_state_kept():
+    with _import_state_kept(stage, package):
         raw = FmuBuilder.build_FMU(
-            stage / f"{name}.py",
+            script,
             dest=raw_dir,
             project_files=project,
             canGetAndSetFMUstate=True,
             canHandleVariableCommunicationStepSize=True,
         )
     guid = str(uuid.UUID(hashlib.sha256(f"{key}/{name}".encode()).hexdigest()[:32]))
-    _normalise(Path(raw), dest / f"{name}.fmu", guid)
+    loader = compile_loader(name, guid, work / f"{name}.loader.so")
+    _normalise(Path(raw), dest / f"{name}.fmu", guid, name, loader)
 
 
 def build_fmus(

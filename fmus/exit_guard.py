@@ -13,6 +13,11 @@ The remedy: from a Python `atexit` handler, which runs before any of that, call
 and both later resets do nothing. Only in a Python host (an interpreter started with a
 command line): when pythonfmu started the interpreter itself (a non-Python host), it ends
 it from inside that very function, where a second call would deadlock.
+
+Our own FMUs need none of this: their loader (fmus/fmi2_shim.c) makes the same call from
+a C ``atexit`` handler in every host, Python or not. This guard is for the other pythonfmu
+FMUs a Python host loads (orchestrator.pythonfmu_host applies it to each); for one of ours
+it finds no ``finalizePythonInterpreter`` in the binary and does nothing.
 """
 
 from __future__ import annotations

@@ -428,13 +428,18 @@ def _check_type(kind, value):
     return all(_check_type(kind[:-2], v) for v in value)
 
 
-def list_engines() -> list[str]:
-    """Names of the shipped engine data files."""
-    return sorted(p.stem for p in ENGINE_DIR.glob("*.toml"))
+def list_engines(engine_dir: Path = ENGINE_DIR) -> list[str]:
+    """Names of the shipped engine data files (in `engine_dir`, default `ENGINE_DIR`)."""
+    return sorted(p.stem for p in Path(engine_dir).glob("*.toml"))
 
 
-def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
+def load_engine(
+    name_or_path: str | Path = DEFAULT_ENGINE, engine_dir: Path = ENGINE_DIR
+) -> EngineData:
     """Load and validate an engine: a shipped name (see `list_engines`) or a TOML path.
+
+    The file is read as UTF-8 whatever the locale. `engine_dir` is the folder of the
+    shipped engines (an FMU passes its own resources copy).
 
     Raises
     ------
@@ -442,13 +447,15 @@ def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
         Unknown or missing sections and fields, wrong types, non-positive inertias or
         stiffnesses, a firing order that is not a permutation, disagreeing lengths.
     """
-    text = str(name_or_path)
-    path = ENGINE_DIR / f"{text}.toml" if text in list_engines() else Path(text)
+    text, shipped = str(name_or_path), list_engines(engine_dir)
+    path = Path(engine_dir) / f"{text}.toml" if text in shipped else Path(text)
     if not path.is_file():
-        raise EngineDataError(f"{path}: no such engine file; shipped engines: {list_engines()}")
+        raise EngineDataError(f"{path}: no such engine file; shipped engines: {shipped}")
     src = str(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise EngineDataError(f"{src}: not UTF-8 text: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise EngineDataError(f"{src}: not valid TOML: {exc}") from None
     unknown = sorted(set(raw) - set(_SCHEMA))

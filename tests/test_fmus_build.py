@@ -48,12 +48,18 @@ def test_build_is_reproducible_byte_for_byte(built_fmus, tmp_path):
         assert [i.filename for i in infos] == sorted(i.filename for i in infos)
         assert {i.date_time for i in infos} == {build.ZIP_DATE}
         names = set(z.namelist())
+        module = z.read("resources/slavemodule.txt").decode()
+    package = f"powerbalance_{module.rpartition('_')[2]}"  # the build's own package
+    assert module.startswith("PowerBalanceBalancer_") and len(package) == len("powerbalance_") + 16
     assert {
-        "resources/models/plant.py",
-        "resources/models/data/engines/w7l32.toml",
-        "resources/fmus/adapter.py",
-        "resources/PowerBalanceBalancer.py",
+        f"resources/{package}/models/plant.py",
+        f"resources/{package}/models/data/engines/w7l32.toml",
+        f"resources/{package}/fmus/adapter.py",
+        f"resources/{module}.py",
+        "binaries/linux64/PowerBalanceBalancer.so",  # our loader (fmus/fmi2_shim.c)
+        "binaries/linux64/PowerBalanceBalancer_pythonfmu.so",
     } <= names
+    assert not any(n.startswith(("resources/models/", "resources/fmus/")) for n in names)
     assert not any("__pycache__" in n for n in names)
 
 
@@ -135,7 +141,8 @@ def test_command_line_builds_into_a_folder(tmp_path):
 
 def test_fmu_runs_on_its_bundled_models_only(built_fmus, tmp_path):
     """In a fresh process that cannot import the repository's packages, the plant FMU
-    imports `models` from its own resources/ and steps."""
+    imports its build's own package from its resources/, steps, and leaves the names
+    `models` and `fmus` unused."""
     script = textwrap.dedent(f"""
         import sys
         sys.meta_path = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
@@ -143,8 +150,8 @@ def test_fmu_runs_on_its_bundled_models_only(built_fmus, tmp_path):
         from fmpy import simulate_fmu
         r = simulate_fmu({str(built_fmus["PowerBalancePlant"])!r}, stop_time=0.01, output_interval=0.002,
                          output=["flywheel_speed"])
-        import models
-        print(models.__file__)
+        assert not {{"models", "fmus"}} & set(sys.modules), sorted(sys.modules)
+        print(next(m.__file__ for n, m in sys.modules.items() if n.endswith(".models.plant")))
         print(len(r), r["flywheel_speed"][-1])
     """)
     run = subprocess.run(
@@ -152,7 +159,7 @@ def test_fmu_runs_on_its_bundled_models_only(built_fmus, tmp_path):
     )
     assert run.returncode == 0, run.stderr
     where, result = run.stdout.splitlines()[-2:]
-    assert where.endswith("/resources/models/__init__.py")
+    assert "/resources/powerbalance_" in where and where.endswith("/models/plant.py")
     assert not where.startswith(str(build.FMUS_DIR.parent))
     n, speed = result.split()
     assert int(n) == 6 and 70 < float(speed) < 85

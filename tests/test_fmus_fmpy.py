@@ -277,7 +277,6 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
     script = textwrap.dedent(f"""
         import gc
         from fmpy.fmi1 import FMICallException
-        import models.plant
         from tests.fmu_helpers import Slave
 
         class Interrupting:
@@ -303,13 +302,17 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
             gc.collect()
             s = Slave({str(built_fmus["PowerBalancePlant"])!r}, f"step{{k}}")
             s.initialise()
-            advance, models.plant.Plant.advance = models.plant.Plant.advance, interrupted
+            instance = next(o for o in gc.get_objects()
+                            if type(o).__name__ == "PowerBalancePlant" and o.instance_name == f"step{{k}}")
+            plant = type(instance.core)  # the FMU's own (bundled) models.plant.Plant
+            advance, plant.advance = plant.advance, interrupted
             try:
                 s.step(0.004)
                 raise SystemExit("doStep did not fail")
             except FMICallException:
                 s.fmu.freeInstance()
-            models.plant.Plant.advance = advance
+            plant.advance = advance
+            del instance
             gc.collect()
     """)
     _assert_host_survives(script)

@@ -11,7 +11,8 @@ STDLIB = set(sys.stdlib_module_names)
 
 ALLOWED = {
     "models": {"models", "numpy", "scipy"},
-    "fmus": {"models", "fmus", "pythonfmu", "numpy"},
+    # fmpy: only fmus.loader, at build time, for the FMI 2.0 headers its C loader is built with
+    "fmus": {"models", "fmus", "pythonfmu", "numpy", "fmpy"},
     "orchestrator": {
         "orchestrator",
         "models",
