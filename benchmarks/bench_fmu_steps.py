@@ -6,7 +6,8 @@ Runs the default case (the three FMUs of fmus/build.py, Gauss-Seidel, 4 ms step,
 benchmarks/bench_master.py) until the balancer is done (at most --seconds of simulated
 time) with the adapters' do_step,
 get_real, set_real, get_integer and set_integer wrapped in time.perf_counter
-accumulators per FMU class (the FMUs import fmus.adapter from this interpreter), and
+accumulators per FMU class (on the FMUs' own bundled adapter module, imported here from
+the plant FMU's resources before the FMUs load: the three share it), and
 prints the mean time per step of each, initialisation excluded, less the wrapper's own
 cost (measured on an empty method; printed, add it back per call to compare with
 figures taken without that correction). This is the FMUs' own work that every master
@@ -29,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import fmus.adapter as adapter
+import fmus.adapter as adapter  # replaced in main by the FMUs' bundled copy
 import orchestrator.pythonfmu_host  # noqa: F401  (the pythonfmu hook, as in a run)
 from fmus.build import build_fmus
 from fmus.ports import CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
@@ -47,6 +48,20 @@ from orchestrator.cosim.ssp import read_ssp
 from orchestrator.default_system import write_default_ssp
 
 METHODS = ("do_step", "get_real", "set_real", "get_integer", "set_integer")
+
+
+def bundled_adapter(fmu: Path, folder: Path):
+    """The FMU's own fmus.adapter module (powerbalance_<key>.fmus.adapter), imported from
+    its extracted resources; the FMUs of that build loaded later in this process use it."""
+    import importlib
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(folder)
+        module = z.read("resources/slavemodule.txt").decode()
+    package = "powerbalance_" + module.rpartition("_")[2]
+    sys.path.insert(0, str(folder / "resources"))
+    return importlib.import_module(f"{package}.fmus.adapter")
 
 
 def instrument(totals, counts):
@@ -136,6 +151,8 @@ def main(argv=None) -> int:
             "balancer": built["PowerBalanceBalancer"],
         }
         ssp = write_default_ssp(Path(tmp) / "gs.ssp", fmus, args.seconds, params, h)
+        global adapter
+        adapter = bundled_adapter(fmus["plant"], Path(tmp) / "bundled")
         overhead = wrapper_cost()
         instrument(totals, counts)
         t0, c0 = time.perf_counter(), time.thread_time()

@@ -56,6 +56,7 @@ static fmi2Status settle(fmi2Status status)
     return status;
 }
 
+/* The declared LogCategory (pythonfmu's list) of a message with this status. */
 static const char *category_of(fmi2Status status)
 {
     switch (status) {
@@ -63,7 +64,6 @@ static const char *category_of(fmi2Status status)
     case fmi2Discard: return "logStatusDiscard";
     case fmi2Error: return "logStatusError";
     case fmi2Fatal: return "logStatusFatal";
-    case fmi2Pending: return "logStatusPending";
     default: return "logAll";
     }
 }
@@ -182,11 +182,12 @@ static int start_python(void)
     }
     if (p_Py_IsInitialized()) return 0; /* a Python host: its interpreter runs the FMU */
     const char *version = p_Py_GetVersion();
+    int version_length = (int)strcspn(version, " "); /* "3.11.7 (main, ...)": "3.11.7" */
     if (strncmp(version, PB_PY_VERSION, strlen(PB_PY_VERSION)) != 0) {
         snprintf(load_error, sizeof load_error,
-                 "the loaded libpython is Python %.20s but this FMU was built for %sx; set "
+                 "the loaded libpython is Python %.*s but this FMU was built for %sx; set "
                  "POWERBALANCE_LIBPYTHON to a Python %sx shared library",
-                 version, PB_PY_VERSION, PB_PY_VERSION);
+                 version_length, version, PB_PY_VERSION, PB_PY_VERSION);
         return -1;
     }
     PyConfig config;
@@ -204,10 +205,10 @@ static int start_python(void)
     p_PyConfig_Clear(&config);
     if (p_PyStatus_Exception(status)) {
         snprintf(load_error, sizeof load_error,
-                 "Python %.20s could not start (%s%s%s). Set PYTHONHOME to the prefix of that "
+                 "Python %.*s could not start (%s%s%s). Set PYTHONHOME to the prefix of that "
                  "Python installation, or POWERBALANCE_PYTHON to the python executable of an "
                  "environment with numpy and scipy",
-                 version, status.func ? status.func : "", status.func ? ": " : "",
+                 version_length, version, status.func ? status.func : "", status.func ? ": " : "",
                  status.err_msg ? status.err_msg : "unknown error");
         return -1;
     }
