@@ -3,6 +3,7 @@ logger, several builds and another maker's Python FMU in one process (issue 15).
 
 import math
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -98,6 +99,28 @@ def test_c_host_exits_0_run_after_run(c_case):
     handler resets its interpreter state first (benchmarks/bench_c_host.py: 20 runs)."""
     statuses = [run_c_host(c_case).returncode for _ in range(4)]
     assert statuses == [0] * 4
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
+def test_c_host_exit_reads_no_freed_memory(c_case, tmp_path):
+    """Without the loader's atexit handler valgrind reports pythonfmu's library destructor
+    reading the freed interpreter state, once per FMU (fmus/fmi2_shim.c)."""
+    exe, plan, _ = c_case
+    short = tmp_path / "short.txt"
+    short.write_text(re.sub(r"^stop .*$", "stop 0.02", plan.read_text(), flags=re.M))
+    run = subprocess.run(
+        ["valgrind", "--num-callers=8", str(exe), str(short)],
+        capture_output=True,
+        text=True,
+        env=BARE_ENV,
+        timeout=900,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr[-3000:]
+    assert "us_per_step" in run.stdout
+    freed = [block for block in run.stderr.split("\n==") if "finalizePythonInterpreter" in block]
+    assert not freed, "\n".join(freed)
 
 
 @needs_cc
@@ -293,8 +316,6 @@ def test_two_builds_of_different_code_each_run_their_own_in_one_process(
     instances side by side (and A again after B) each run their own build's code."""
     src = tmp_path / "src"
     (src / "fmus").mkdir(parents=True)
-    import shutil
-
     shutil.copytree(build.MODELS_DIR, src / "models", ignore=shutil.ignore_patterns("__pycache__"))
     for path in build.FMUS_DIR.glob("*.py"):
         shutil.copyfile(path, src / "fmus" / path.name)
