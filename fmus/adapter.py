@@ -12,7 +12,8 @@ exitInitializationMode -> doStep(t, h) with t = previous t + h. The model is bui
 the parameters when initial outputs are first read in initialisation mode and again at
 exitInitializationMode if a parameter changed since; a bad parameter raises `ModelError`
 naming the FMU variable (pythonfmu reports every Python exception as fmi2Fatal with the
-message logged). Fixed parameters cannot be set after initialisation.
+message logged; our loader, fmus/fmi2_shim.c, turns it into fmi2Error when `_keep_alive`
+says the interpreter is intact). Fixed parameters cannot be set after initialisation.
 
 Outputs change only in `_build` and `_step`, never when an input is set: no output depends
 directly on an input, which is what the generated ModelStructure declares.
