@@ -23,7 +23,14 @@ Flywheel sensor faults (models.faults `FaultyEncoder`): ``sensor_fault`` ("none"
 import numpy as np
 
 from fmus.adapter import Adapter, fmi_entry, with_parameter_names
-from fmus.ports import ANGLE_SPEED_PORTS, CHANNELS, DEFAULT_SLOTS, slot_count, slot_times
+from fmus.ports import (
+    ANGLE_SPEED_PORTS,
+    CHANNELS,
+    DEFAULT_SLOTS,
+    model_time,
+    slot_count,
+    slot_times,
+)
 from models.errors import SimulationError
 from models.faults import SENSOR_FAULTS, FaultyEncoder, SensorFault
 from models.sensors import Encoder, EncoderConfig, random_mark_errors
@@ -247,14 +254,13 @@ class PowerBalanceEncoders(Adapter):
         v = self.value
         if v("sensor_fault") == "none":
             return ()
-        end = v("sensor_fault_end")
         return (
             with_parameter_names(
                 SensorFault,
                 _FAULT_PARAMETERS,
                 v("sensor_fault"),
                 v("sensor_fault_start"),
-                end if end != 0.0 else np.inf,
+                model_time(v("sensor_fault_end")),
                 v("sensor_fault_every"),
                 v("sensor_fault_noise"),
                 v("sensor_fault_seed"),

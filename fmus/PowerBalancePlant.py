@@ -22,7 +22,7 @@ then the plant's state at t + h. Outputs do not depend directly on u.
 import numpy as np
 
 from fmus.adapter import Adapter, with_parameter_names
-from fmus.ports import ANGLE_SPEED_PORTS, indexed
+from fmus.ports import ANGLE_SPEED_PORTS, indexed, model_time
 from models.errors import ModelError
 from models.faults import FaultyPlant, InjectorFault, LoadStep
 from models.plant import Plant
@@ -178,7 +178,6 @@ class PowerBalancePlant(Adapter):
         v = self.value
         faults = []
         if v("fault_cylinder") != 0:
-            end = v("fault_end")
             faults.append(
                 with_parameter_names(
                     InjectorFault,
@@ -187,7 +186,7 @@ class PowerBalancePlant(Adapter):
                     v("fault_start"),
                     v("fault_factor"),
                     v("fault_drift"),
-                    end if end != 0.0 else np.inf,
+                    model_time(v("fault_end")),
                 )
             )
             if v("fault_cylinder") > self.n_cyl:

@@ -45,14 +45,12 @@ from pythonfmu import (
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmus.exit_guard import guard_exit
+from models.closed_loop import DEFAULT_STEP_S  # the co-simulation contract's step [s]
 from models.engine_data import DEFAULT_ENGINE, load_engine
 from models.errors import ModelError
 
 #: file in an FMU's resources/ written by fmus.build with the build-time choices
 BUILD_CONFIG_FILE = "powerbalance_build.json"
-
-#: communication step of the co-simulation contract [s]
-DEFAULT_STEP_S = 0.004
 
 #: SI base-unit exponents of the units our ports use (FMI 2.0 UnitDefinitions)
 UNITS = {

@@ -11,7 +11,22 @@ a third-party plant FMU against `plant_contract` without loading our models.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+#: an FMU time parameter of 0.0 means "never" (models.faults.NEVER_S, an absent scenario key)
+FMI_NEVER = 0.0
+
+
+def fmi_time(t_s: float | None) -> float:
+    """A model or scenario end time [s] as an FMU parameter: never (None, inf) -> 0.0."""
+    return FMI_NEVER if t_s is None or math.isinf(t_s) else float(t_s)
+
+
+def model_time(value_s: float) -> float:
+    """An FMU end-time parameter [s] as a model time: 0.0 -> never (inf, models.faults.NEVER_S)."""
+    return math.inf if value_s == FMI_NEVER else value_s
+
 
 #: plant outputs that any engine maker's plant FMU offers (and the encoder reads), with units
 ANGLE_SPEED_PORTS = (

@@ -26,7 +26,13 @@ from models.measurement_window import window_end_s
 #: Default communication step [s] (architecture contract; chosen from benchmarks/bench_master.py:
 #: E per iteration within 0.06 % of E_bar of the 2 ms run, twice the speed).
 DEFAULT_STEP_S = 4e-3
-#: Injector errors of the default case: zero-mean gains with this standard deviation, seed.
+#: Injector gains of the paper case (section 5.1, W7L32): the initial estimated work E_n
+#: (eq. (4)) is off by 3 to 6 % of E_bar in every cylinder, with the total fuel unchanged;
+#: solved and checked by studies/paper_injector_gains.py. The `paper` scenario's
+#: `injectors.gain` and studies/paper_table.py use them.
+PAPER_INJECTOR_GAIN = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)
+#: Seeded random injector errors of the tests and studies that need any N (not the paper
+#: case): zero-mean gains with this standard deviation, seed.
 DEFAULT_GAIN_STD = 0.05
 DEFAULT_SEED = 7
 #: Discarded windows (bad data, not steady) the default time budget allows per measurement.

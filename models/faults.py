@@ -37,6 +37,11 @@ from models.sensors import Events
 SENSOR_FAULTS = ("missing_ticks", "stuck_timer", "noise")
 
 
+#: "never" for every end time of a fault [s]; the scenario writes it as an absent key, the
+#: FMUs as 0.0 (fmus.ports.fmi_time / model_time map it across the FMI boundary)
+NEVER_S = np.inf
+
+
 def _check_time(name: str, value: float) -> None:
     if not (np.isfinite(value) and value >= 0.0):
         raise ModelError(f"{name}: must be a finite time >= 0 s, got {value!r}")
@@ -51,7 +56,7 @@ class InjectorFault:
     start_s: float = 0.0
     factor: float = 1.0
     drift_per_s: float = 0.0
-    end_s: float = np.inf
+    end_s: float = NEVER_S
 
     def __post_init__(self):
         if not isinstance(self.cylinder, (int, np.integer)) or self.cylinder < 1:
@@ -84,7 +89,7 @@ class SensorFault:
 
     kind: str
     start_s: float = 0.0
-    end_s: float = np.inf
+    end_s: float = NEVER_S
     every: int = 10
     amount: float = 0.0
     seed: int = 0

@@ -1,1 +1,5 @@
-"""FMI co-simulation master, SSP systems, scenarios, results and the command line."""
+"""The engine application (scenarios, runs, results, figures, sweeps, the command line) and,
+in `orchestrator.cosim`, a generic FMI 2.0 co-simulation master."""
+
+#: the masters a run can use: this project's fmpy master, libcosim, the models in one process
+MASTERS = ("fmpy", "libcosim", "monolithic")

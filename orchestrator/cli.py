@@ -11,6 +11,7 @@ import faulthandler
 import sys
 from pathlib import Path
 
+from orchestrator import MASTERS
 from orchestrator.cosim.signals import (
     Terminated,
     exit_status,
@@ -19,8 +20,6 @@ from orchestrator.cosim.signals import (
 )
 from orchestrator.errors import CosimError, InputError
 from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main
-
-MASTERS = ("fmpy", "libcosim", "monolithic")
 
 EPILOG = (
     "Exit status: 0 success, 2 usage or input error, 1 simulation failure,\n"

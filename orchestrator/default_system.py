@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from models.closed_loop import DEFAULT_STEP_S
 from orchestrator.cosim.ssp import write_ssp
 from orchestrator.cosim.system import (
     Component,
@@ -35,9 +36,6 @@ ROLES = ("plant", "encoders", "balancer")
 
 #: Boolean parameter of our encoders and balancer FMUs: inputs are values at t + h
 TIMING_PARAMETER = "inputs_at_step_end"
-
-#: default communication step [s] (the co-simulation contract, docs/architecture.md)
-DEFAULT_STEP_S = 0.004
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,11 @@
 """Scenario -> parameters of the three FMUs (plant, encoders, balancer) and the balancer's
-sensitivity file."""
+sensitivity file.
+
+The sensor and balancer parameters are read from the case's model objects
+(`models.sensors.EncoderConfig`, `models.balancer.BalancerConfig`), not from the scenario:
+the scenario's names are mapped to the models' once (`orchestrator.scenario_sections`,
+`orchestrator.run_case`), and the models' to the FMUs' parameter names here, the inverse of
+what the adapters in `fmus/` do."""
 
 from __future__ import annotations
 
@@ -7,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.run_case import LAWS, Case
+from fmus.ports import fmi_time
+from orchestrator.run_case import Case
 
 ROLE_FMUS = {
     "plant": "PowerBalancePlant",
@@ -19,23 +26,23 @@ ROLE_FMUS = {
 def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) -> dict:
     """Parameters of the three FMUs (role -> {variable: value}) for `case`."""
     sc = case.scenario
-    sen, c = sc.sensors, sc.controller
+    sen, enc, bal = sc.sensors, case.encoder, case.balancer
     geometry = dict(
-        holes=sen.holes,
-        every=sen.every,
-        generator_pulses=sen.generator_pulses,
-        downsample=sen.downsample,
+        holes=enc.holes,
+        every=enc.every,
+        generator_pulses=enc.generator_pulses,
+        downsample=enc.downsample,
     )
     plant = {"load": sc.engine.load}
     plant.update({f"injector_gain[{i + 1}]": float(g) for i, g in enumerate(case.gains)})
     plant.update({f"injector_offset[{i + 1}]": float(o) for i, o in enumerate(case.offsets_kg)})
     encoders = dict(
         geometry,
-        timer_hz=sen.timer_hz,
-        timer_error_ppm=sen.timer_error_ppm,
-        jitter=sen.jitter_s,
-        ideal=sen.ideal,
-        seed=sen.seed,
+        timer_hz=enc.timer_hz,
+        timer_error_ppm=enc.timer_error_ppm,
+        jitter=enc.jitter_s,
+        ideal=enc.ideal,
+        seed=enc.seed,
         flywheel_mark_error_rms=sen.mark_error_rms_rad,
         generator_mark_error_rms=sen.mark_error_rms_rad,
         mark_seed=sen.seed,
@@ -43,12 +50,12 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
     )
     balancer = dict(
         geometry,
-        method=LAWS[c.method],
-        mu=c.mu,
-        n_iterations=c.iterations,
-        settle_cycles=c.settle_cycles,
-        average_cycles=c.average_cycles,
-        cutoff_order=c.cutoff_order,
+        method=bal.law,
+        mu=bal.mu,
+        n_iterations=bal.n_iterations,
+        settle_cycles=bal.settle_cycles,
+        average_cycles=bal.average_cycles,
+        cutoff_order=bal.estimator.cutoff_order,
         a=case.a_J_per_s,
         sensitivity_file=str(sensitivity_file) if sensitivity_file else "",
     )
@@ -60,14 +67,14 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
             fault_factor=f.factor,
             fault_drift=f.drift_per_s,
             fault_start=f.start_s,
-            fault_end=f.end_s or 0.0,
+            fault_end=fmi_time(f.end_s),
             load_step_time=f.load_step_s or 0.0,
             load_step=f.load_step if f.load_step_s is not None else 0.0,
         )
         encoders.update(
             sensor_fault=f.sensor,
             sensor_fault_start=f.sensor_start_s,
-            sensor_fault_end=f.sensor_end_s or 0.0,
+            sensor_fault_end=fmi_time(f.sensor_end_s),
             sensor_fault_every=f.sensor_every,
             sensor_fault_noise=f.sensor_noise_s if f.sensor == "noise" else 0.0,
         )

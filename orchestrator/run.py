@@ -19,14 +19,13 @@ import numpy as np
 import orchestrator.pythonfmu_host  # noqa: F401  (the master calls pythonfmu FMUs in-process)
 from fmus.build import build_fmus as build
 from models.errors import ModelError, SimulationError
+from orchestrator import MASTERS
 from orchestrator.errors import CosimError, InputError
 from orchestrator.partial_results import clear_partial, write_partial
 from orchestrator.results import RunResult, write_results
 from orchestrator.run_cosim import run_cosim
 from orchestrator.run_monolithic import run_monolithic
 from orchestrator.scenario_sections import Scenario
-
-MASTERS = ("fmpy", "libcosim", "monolithic")
 
 
 def run_scenario(

@@ -10,13 +10,12 @@ import numpy as np
 
 from models.balancer import BalancerConfig
 from models.cylinder import cylinder_tables
-from models.engine_data import load_engine
+from models.engine_data import EngineData, load_engine
 from models.estimator import EstimatorConfig
 from models.plant import nominal_injection_and_gain
-from models.sensitivity import model_sensitivity
-from orchestrator.scenario_sections import Scenario
-
-LAWS = {"diagonal": "diagonal", "full-A": "full", "frequency": "orders"}
+from models.sensitivity import Sensitivity, model_sensitivity
+from models.sensors import EncoderConfig
+from orchestrator.scenario_sections import METHOD_LAWS, Scenario
 
 
 @dataclass(frozen=True)
@@ -31,15 +30,15 @@ class Case:
     """
 
     scenario: Scenario
-    engine: object
+    engine: EngineData
     engine_file: Path
     gains: np.ndarray
     offsets_kg: np.ndarray
-    encoder: object
-    balancer: object
+    encoder: EncoderConfig
+    balancer: BalancerConfig
     u0_s: np.ndarray
     a_J_per_s: float
-    sensitivity: object
+    sensitivity: Sensitivity | None
     orders: tuple[float, ...]
 
 
@@ -63,7 +62,7 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
         extra["orders"] = orders
         extra["S_orders"] = sens.S_orders[[round(2 * o) for o in orders]]
     config = BalancerConfig(
-        law=LAWS[c.method],
+        law=METHOD_LAWS[c.method],
         mu=c.mu,
         a_J_per_s=a,
         n_iterations=c.iterations,

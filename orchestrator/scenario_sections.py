@@ -11,16 +11,20 @@ from pathlib import Path
 import numpy as np
 
 from models.balancer import BalancerConfig
+from models.closed_loop import DEFAULT_STEP_S, PAPER_INJECTOR_GAIN, injector_errors
+from models.data_quality import QualityConfig
+from models.engine_data import load_engine
+from models.faults import NEVER_S, InjectorFault, LoadStep, SensorFault
 from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
 
-METHODS = ("diagonal", "full-A", "frequency")
+#: scenario `controller.method` -> models.balancer law (BalancerConfig.law and the balancer
+#: FMU's `method`): the one place the user's names are mapped to the models' names
+METHOD_LAWS = {"diagonal": "diagonal", "full-A": "full", "frequency": "orders"}
+METHODS = tuple(METHOD_LAWS)
+#: orchestrator.cosim.system.ALGORITHM_NAMES, spelled out: that module imports fmpy, which the
+#: CLI does not load at start-up (tests/test_scenario.py checks that the two agree)
 ALGORITHMS = ("gauss-seidel", "jacobi")
-
-# Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
-# 6 % of E_bar in every cylinder (section 5.1), with the total fuel unchanged; solved and
-# checked by studies/paper_injector_gains.py.
-PAPER_INJECTOR_GAIN = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)
 
 
 def _opt(
@@ -66,9 +70,6 @@ class EngineSection:
         """The engine TOML to run: the data file itself, or a variant written into `folder`
         with `speed_rpm` and the crankshaft stiffness applied (so that the FMUs, which
         bundle an engine file, and the monolithic run use the same data)."""
-
-        from models.engine_data import load_engine  # lazy: the CLI imports this at start-up
-
         source = Path(load_engine(self.data).source)
         if not self.modified:
             return source
@@ -78,9 +79,6 @@ class EngineSection:
 
     def engine_data(self):
         """The models.engine_data.EngineData to run (speed and stiffness applied)."""
-
-        from models.engine_data import load_engine  # lazy: the CLI imports this at start-up
-
         if not self.modified:
             return load_engine(self.data)
         with tempfile.TemporaryDirectory(prefix="powerbalance-engine-") as tmp:
@@ -108,9 +106,6 @@ class InjectorSection:
 
     def gains(self, n_cyl: int) -> np.ndarray:
         """Injector gain per cylinder 1..N [-] (drawn with `seed` if `spread` is set)."""
-
-        from models.closed_loop import injector_errors  # lazy: the CLI imports this at start-up
-
         if self.spread is not None:
             return injector_errors(n_cyl, self.seed, self.spread)
         return np.asarray(self.gain if self.gain is not None else np.ones(n_cyl), float)
@@ -126,10 +121,17 @@ class SensorSection:
     Keys are those of models.sensors.EncoderConfig."""
 
     ideal: bool = _opt(False, "bool", "exact event times (no timer quantisation, no jitter)")
-    holes: int = _opt(120, "int", "holes on the flywheel rim", lo=1, hi=10000)
-    every: int = _opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
+    holes: int = _opt(EncoderConfig.holes, "int", "holes on the flywheel rim", lo=1, hi=10000)
+    every: int = _opt(
+        EncoderConfig.every, "int", "a timer tick every so many holes", lo=1, hi=10000
+    )
     timer_hz: float = _opt(
-        167e3, "float", "capture timer clock, nominal [Hz]", lo=0.0, hi=1e12, lo_open=True
+        EncoderConfig.timer_hz,
+        "float",
+        "capture timer clock, nominal [Hz]",
+        lo=0.0,
+        hi=1e12,
+        lo_open=True,
     )
     timer_error_ppm: float = _opt(
         EncoderConfig.timer_error_ppm,
@@ -142,11 +144,13 @@ class SensorSection:
         hi_open=True,
     )
     generator_pulses: int = _opt(
-        7200, "int", "generator encoder pulses per revolution", lo=1, hi=10_000_000
+        EncoderConfig.generator_pulses, "int", "generator pulses per revolution", lo=1, hi=10**7
     )
-    downsample: int = _opt(60, "int", "keep every so many generator pulses", lo=1, hi=10_000_000)
+    downsample: int = _opt(
+        EncoderConfig.downsample, "int", "keep every so many generator pulses", lo=1, hi=10_000_000
+    )
     jitter_s: float = _opt(
-        0.0, "float", "RMS timing jitter before quantisation [s]", lo=0.0, hi=1e-3
+        EncoderConfig.jitter_s, "float", "RMS jitter before quantisation [s]", lo=0.0, hi=1e-3
     )
     mark_error_rms_rad: float = _opt(
         0.0,
@@ -192,7 +196,7 @@ class ControllerSection:
 
     method: str = _opt("diagonal", "choice", "balancing law", choices=METHODS)
     mu: float = _opt(
-        1.0,
+        BalancerConfig.mu,
         "float",
         "step length mu, convergence for 0 < mu < 2 [-]",
         lo=0.0,
@@ -214,9 +218,11 @@ class ControllerSection:
         lo=1,
         hi=10000,
     )
-    iterations: int = _opt(4, "int", "balancing iterations (updates of u)", lo=0, hi=100)
+    iterations: int = _opt(
+        BalancerConfig.n_iterations, "int", "balancing iterations (updates of u)", lo=0, hi=100
+    )
     cutoff_order: float = _opt(
-        3.0,
+        3.0,  # EstimatorConfig.cutoff_order (models.estimator imports scipy: not at CLI start-up)
         "float",
         "low-pass cut-off of the torque estimate (stage 2) [order]",
         lo=0.0,
@@ -244,7 +250,7 @@ class CosimSection:
     """Co-simulation master settings."""
 
     step_s: float = _opt(
-        4e-3,
+        DEFAULT_STEP_S,
         "float",
         "communication step h [s] (the contract's default)",
         lo=0.0,
@@ -329,9 +335,6 @@ class FaultsSection:
 
     def plant_faults(self) -> tuple:
         """models.faults InjectorFault / LoadStep of this section."""
-
-        from models.faults import InjectorFault, LoadStep  # lazy: the CLI imports this at start-up
-
         faults = []
         if self.cylinder > 0:
             faults.append(
@@ -340,7 +343,7 @@ class FaultsSection:
                     self.start_s,
                     self.factor,
                     self.drift_per_s,
-                    np.inf if self.end_s is None else self.end_s,
+                    NEVER_S if self.end_s is None else self.end_s,
                 )
             )
         if self.load_step_s is not None:
@@ -349,16 +352,13 @@ class FaultsSection:
 
     def sensor_faults(self) -> tuple:
         """models.faults SensorFault of this section."""
-
-        from models.faults import SensorFault  # lazy: the CLI imports this at start-up
-
         if self.sensor == "none":
             return ()
         return (
             SensorFault(
                 self.sensor,
                 self.sensor_start_s,
-                np.inf if self.sensor_end_s is None else self.sensor_end_s,
+                NEVER_S if self.sensor_end_s is None else self.sensor_end_s,
                 self.sensor_every,
                 self.sensor_noise_s,
             ),
@@ -366,9 +366,6 @@ class FaultsSection:
 
     def quality(self):
         """The balancer's models.data_quality.QualityConfig, or None when inactive."""
-
-        from models.data_quality import QualityConfig  # lazy: the CLI imports this at start-up
-
         return QualityConfig() if self.active else None
 
 

@@ -37,12 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator import MASTERS
 from orchestrator import scenario as scn
 from orchestrator.errors import InputError
 from orchestrator.scenario_schema import did_you_mean
 
 SWEEP_DIR = Path(str(resources.files("orchestrator") / "sweeps"))
-MASTERS = ("fmpy", "libcosim", "monolithic")
 DEFAULT_MASTER = "fmpy"
 
 

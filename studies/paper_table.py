@@ -1,7 +1,8 @@
 """The examples of section 5 of the paper, reproduced in one process (no FMI), as a table.
 
-Default case (section 5.1): engine w7l32 at 50 % load, injector gain errors with a fixed
-seed, four iterations, quantised timer-tick sensors (167 kHz, 40 flywheel ticks and 120
+Default case (section 5.1, the `paper` scenario's injectors): engine w7l32 at 50 % load,
+injector gains models.closed_loop.PAPER_INJECTOR_GAIN (or, with --seed, seeded random gain
+errors of std DEFAULT_GAIN_STD), four iterations, quantised timer-tick sensors (167 kHz, 40 flywheel ticks and 120
 generator pulses per revolution), settle 3 cycles, average 120 cycles per measurement
 (BalancerConfig defaults; 120 cycles for the timer's quantisation, studies/noise_floor.py).
 Prints:
@@ -16,6 +17,9 @@ Prints:
 4. the checks the issue asks for, PASS or FAIL.
 
     python studies/paper_table.py [--average 120] [--settle 3] [--seed 7]
+
+The sensitivity A is identified on the plant here; the `paper` scenario takes it from the
+model (models.sensitivity.model_sensitivity), so its figures differ slightly.
 """
 
 from __future__ import annotations
@@ -30,13 +34,14 @@ from models.balancer import BalancerConfig
 from models.balancing import diagonal_convergence_factor, diagonal_mu_limit
 from models.closed_loop import (
     DEFAULT_GAIN_STD,
-    DEFAULT_SEED,
     DEFAULT_STEP_S,
+    PAPER_INJECTOR_GAIN,
     default_encoder,
     default_plant,
     run_closed_loop,
 )
 from models.engine_data import load_engine
+from models.plant import Plant
 from models.sensitivity import identify_on_plant, model_sensitivity, sensitivity_structure
 
 LOAD = 0.5
@@ -118,7 +123,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--settle", type=int, default=BalancerConfig.settle_cycles)
     ap.add_argument("--average", type=int, default=BalancerConfig.average_cycles)
-    ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    ap.add_argument(
+        "--seed", type=int, default=None, help="seeded random gains instead of the paper's"
+    )
     ap.add_argument("--iterations", type=int, default=4)
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -131,11 +138,23 @@ def main(argv=None):
         u_min_s=e.u_min_s,
         u_max_s=e.u_max_s,
     )
-    plant0 = default_plant(e, seed=a.seed)
+
+    def plant(engine):
+        """The plant of the case: the paper's injector gains, or seeded ones with --seed."""
+        if a.seed is None:
+            return Plant(engine, LOAD, injector_gain=PAPER_INJECTOR_GAIN)
+        return default_plant(engine, LOAD, seed=a.seed)
+
+    plant0 = plant(e)
     u_nom = float(plant0.u_nominal_s[0])
+    gains = (
+        "of the paper case"
+        if a.seed is None
+        else f"1 + e_n (std {DEFAULT_GAIN_STD:g}, seed {a.seed})"
+    )
     print(
-        f"Engine {e.name}, {e.speed_rpm:g} rpm, load {LOAD:.0%}, injector gains 1 + e_n "
-        f"(std {DEFAULT_GAIN_STD:g}, seed {a.seed}): {np.round(plant0.gain, 4).tolist()}"
+        f"Engine {e.name}, {e.speed_rpm:g} rpm, load {LOAD:.0%}, injector gains {gains}: "
+        f"{np.round(plant0.gain, 4).tolist()}"
     )
     print(
         f"u_nominal = {u_nom * 1e3:.4f} ms; settle {a.settle} cycles, average {a.average} "
@@ -202,13 +221,13 @@ def main(argv=None):
             False,
         ),
     ):
-        r = run_closed_loop(default_plant(e, seed=a.seed), default_encoder(ideal=ideal), cfg)
+        r = run_closed_loop(plant(e), default_encoder(ideal=ideal), cfg)
         runs[key] = r
         print_run(title, r)
 
     # ---------------------------------------------------------------- 3. linear plant
     lin = dataclasses.replace(e, oscillating_mass_kg=1e-6)
-    plant_lin = default_plant(lin, seed=a.seed)
+    plant_lin = plant(lin)
     sens_lin = identify(plant_lin)
     mu = 0.5
     r_lin = run_closed_loop(
@@ -223,14 +242,12 @@ def main(argv=None):
 
     # ---------------------------------------------------------------- 4. rigid shaft
     rigid = e.with_rigid_crankshaft(100.0)
-    sens_rigid = identify(default_plant(rigid, seed=a.seed))
+    sens_rigid = identify(plant(rigid))
     print_A("A identified on the rigid-shaft variant", sens_rigid.A_J_per_s, firing, u_nom)
-    r_rig = run_closed_loop(
-        default_plant(rigid, seed=a.seed), default_encoder(), config("diagonal", sens_rigid, **cyc)
-    )
+    r_rig = run_closed_loop(plant(rigid), default_encoder(), config("diagonal", sens_rigid, **cyc))
     print_run("Rigid-shaft variant, identical cylinders, diagonal law", r_rig)
     r_rig_i = run_closed_loop(
-        default_plant(rigid, seed=a.seed),
+        plant(rigid),
         default_encoder(ideal=True),
         config("diagonal", sens_rigid, **cyc),
     )

@@ -253,3 +253,75 @@ def test_a_one_cycle_window_runs_with_its_ideal_sensor_reference(tmp_path, settl
     )
     rows = json.loads((out / "summary.json").read_text())["iterations"]
     assert len(rows) == 2 and all(np.all(np.isfinite(r["E_J"])) for r in rows)
+
+
+def test_scenario_defaults_are_the_models_defaults():
+    """One default per setting: the scenario's paper case is the models' defaults."""
+    from models.balancer import BalancerConfig
+    from models.closed_loop import DEFAULT_STEP_S
+    from models.estimator import EstimatorConfig
+    from models.sensors import EncoderConfig
+    from orchestrator.cosim.algorithm import ALGORITHMS as MASTER_ALGORITHMS
+    from orchestrator.cosim.system import ALGORITHM_NAMES
+    from orchestrator.scenario_sections import ALGORITHMS
+
+    s = Scenario()
+    enc = EncoderConfig()
+    for key in ("ideal", "holes", "every", "timer_hz", "timer_error_ppm", "generator_pulses"):
+        assert getattr(s.sensors, key) == getattr(enc, key), key
+    assert (s.sensors.downsample, s.sensors.jitter_s, s.sensors.seed) == (
+        enc.downsample,
+        enc.jitter_s,
+        enc.seed,
+    )
+    bal = BalancerConfig(a_J_per_s=1.0)
+    c = s.controller
+    assert (c.mu, c.iterations, c.settle_cycles, c.average_cycles) == (
+        bal.mu,
+        bal.n_iterations,
+        bal.settle_cycles,
+        bal.average_cycles,
+    )
+    assert c.cutoff_order == EstimatorConfig().cutoff_order
+    assert s.cosim.step_s == DEFAULT_STEP_S
+    assert ALGORITHMS == ALGORITHM_NAMES == tuple(MASTER_ALGORITHMS)
+
+
+def test_each_method_maps_to_a_law_of_the_models_once():
+    from models.balancer import LAWS
+    from orchestrator.scenario_sections import METHOD_LAWS, METHODS
+
+    assert METHODS == tuple(METHOD_LAWS)
+    assert sorted(METHOD_LAWS.values()) == sorted(LAWS)  # one to one, every law reachable
+
+
+def test_fmu_parameters_carry_the_model_configs_values(tmp_path):
+    """Scenario -> models once (run_case), models -> FMU parameter names once (fmu_parameters)."""
+    from orchestrator.fmu_parameters import fmu_parameters
+    from orchestrator.run_case import build_case
+
+    s = scenario_from_dict(
+        {
+            "sensors": {"jitter_s": 2e-6, "seed": 3},
+            "controller": {"iterations": 2, "mu": 0.5},
+            "faults": {"cylinder": 2, "factor": 0.9, "sensor": "noise", "sensor_noise_s": 1e-6},
+        }
+    )
+    case = build_case(s, tmp_path)
+    p = fmu_parameters(case, "gauss-seidel", None)
+    enc, bal = p["encoders"], p["balancer"]
+    assert (enc["jitter"], enc["seed"]) == (2e-6, 3) == (case.encoder.jitter_s, case.encoder.seed)
+    assert (bal["method"], bal["mu"], bal["n_iterations"]) == ("diagonal", 0.5, 2)
+    assert bal["n_iterations"] == case.balancer.n_iterations
+    # "never": an absent end time is inf in the models and 0.0 in the FMUs
+    assert s.faults.end_s is None and s.faults.plant_faults()[0].end_s == np.inf
+    assert p["plant"]["fault_end"] == 0.0 and p["encoders"]["sensor_fault_end"] == 0.0
+
+
+def test_never_crosses_the_fmi_boundary_both_ways():
+    from fmus.ports import fmi_time, model_time
+    from models.faults import NEVER_S
+
+    assert fmi_time(None) == fmi_time(NEVER_S) == 0.0
+    assert model_time(0.0) == NEVER_S and model_time(fmi_time(NEVER_S)) == NEVER_S
+    assert fmi_time(12.5) == 12.5 and model_time(12.5) == 12.5
