@@ -33,6 +33,7 @@ import numpy as np
 
 from models.errors import ModelError
 from models.sensors import Events
+from models.stepping import PLANT_OUTPUTS, forwards
 
 SENSOR_FAULTS = ("missing_ticks", "stuck_timer", "noise")
 
@@ -122,11 +123,15 @@ def fuel_factors(faults, t: float, n_cyl: int) -> np.ndarray:
     return f
 
 
+@forwards("plant", PLANT_OUTPUTS)
 class FaultyPlant:
-    """A Plant whose injectors deliver `fuel_factors` times their fuel (see the module)."""
+    """A Plant whose injectors deliver `fuel_factors` times their fuel (see the module).
+
+    A `models.stepping.SteppablePlant`: advance() applies the faults, every other member is
+    the wrapped plant's (``.plant``)."""
 
     def __init__(self, plant, faults):
-        self._plant = plant
+        self.plant = plant
         self.faults = tuple(faults)
         bad = [f for f in self.faults if not isinstance(f, (InjectorFault, LoadStep))]
         if bad:
@@ -134,37 +139,36 @@ class FaultyPlant:
         fuel_factors(self.faults, np.inf, plant.engine.n_cyl)  # cylinder numbers
         self.u_applied_s = None
 
-    def __getattr__(self, name):
-        return getattr(self._plant, name)
-
     def advance(self, h: float, u_s) -> None:
         """Advance with the commands ``u_s`` as the faulty injectors see them."""
-        e = self._plant.engine
+        e = self.plant.engine
         u = np.asarray(u_s, dtype=float)
-        f = fuel_factors(self.faults, self._plant.t, e.n_cyl)
+        f = fuel_factors(self.faults, self.plant.t, e.n_cyl)
         dead = e.injector_dead_time_s
         applied = np.where(u > dead, dead + f * (u - dead), u)
         self.u_applied_s = np.clip(applied, e.u_min_s, e.u_max_s)
-        self._plant.advance(h, self.u_applied_s)
+        self.plant.advance(h, self.u_applied_s)
 
 
+@forwards("encoder", ("config",))
 class FaultyEncoder:
-    """An Encoder whose flywheel events suffer `SensorFault`s (see the module)."""
+    """An Encoder whose flywheel events suffer `SensorFault`s (see the module).
+
+    A `models.stepping.EventEncoder` (update, get_state, set_state apply or keep the faults;
+    ``config`` is the wrapped encoder's, ``.encoder``). It has no ``update_times``: the
+    faults act on arrays of events."""
 
     def __init__(self, encoder, faults):
-        self._encoder = encoder
+        self.encoder = encoder
         self.faults = tuple(faults)
         self._count = 0  # flywheel ticks seen (for missing_ticks)
         self._last = -np.inf  # last time the timer captured
         self._rng = {id(f): np.random.default_rng(f.seed) for f in self.faults}
 
-    def __getattr__(self, name):
-        return getattr(self._encoder, name)
-
     def get_state(self) -> dict:
         """The wrapped encoder's state (`Encoder.get_state`) and the faults' own (a copy)."""
         return {
-            "encoder": self._encoder.get_state(),
+            "encoder": self.encoder.get_state(),
             "count": self._count,
             "last": self._last,
             "rng": [self._rng[id(f)].bit_generator.state for f in self.faults],
@@ -172,14 +176,14 @@ class FaultyEncoder:
 
     def set_state(self, state: dict) -> None:
         """Restore a state returned by `get_state`."""
-        self._encoder.set_state(state["encoder"])
+        self.encoder.set_state(state["encoder"])
         self._count, self._last = state["count"], state["last"]
         for f, rng in zip(self.faults, state["rng"]):
             self._rng[id(f)].bit_generator.state = rng
 
     def update(self, t, phi_f, w_f, phi_g, w_g) -> Events:
         """The encoder's events of (t_prev, t] with the faults applied."""
-        ev = self._encoder.update(t, phi_f, w_f, phi_g, w_g)
+        ev = self.encoder.update(t, phi_f, w_f, phi_g, w_g)
         fw = np.asarray(ev.flywheel_s, dtype=float).copy()
         keep = np.ones(fw.size, dtype=bool)
         index = self._count + np.arange(fw.size)

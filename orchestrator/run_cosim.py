@@ -50,24 +50,21 @@ def _record_list(system, n_cyl: int, faults: bool = False) -> list[tuple[str, st
     return wanted
 
 
-class _WatchingRecorder:
-    """Wraps an orchestrator.cosim.recorder.Recorder: reports progress and notices the end of
-    the balancing (the balancer's `state` output reaching done)."""
+class _WatchingRecorder(Recorder):
+    """An orchestrator.cosim.recorder.Recorder (in memory) that also reports progress and
+    notices the end of the balancing (the balancer's `state` output reaching done)."""
 
-    def __init__(self, recorder, progress: Progress):
-        self._recorder, self._progress = recorder, progress
-        names = recorder.names
+    def __init__(self, variables, progress: Progress):
+        super().__init__(variables, None)
+        self._progress = progress
         self._i_iter, self._i_state = (
-            names.index("balancer.iteration"),
-            names.index("balancer.state"),
+            self.names.index("balancer.iteration"),
+            self.names.index("balancer.state"),
         )
         self.done_time = None
 
-    def __getattr__(self, name):
-        return getattr(self._recorder, name)
-
     def record(self, time, values) -> None:
-        self._recorder.record(time, values)
+        super().record(time, values)
 
         state = BALANCER_STATE_CODES.get(int(values[self._i_state]), "?")
         if state == "done" and self.done_time is None:
@@ -149,7 +146,7 @@ def _run_in_fmpy(
     into it."""
 
     done = {name: code for code, name in BALANCER_STATE_CODES.items()}["done"]
-    recorder = _WatchingRecorder(Recorder(record, None), bar)
+    recorder = _WatchingRecorder(record, bar)
     ex = Execution(system, algorithm, recorder)
     try:
         ex.initialize()

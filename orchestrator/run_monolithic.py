@@ -11,6 +11,7 @@ import numpy as np
 from models.closed_loop import run_closed_loop
 from models.faults import FaultyPlant
 from models.plant import Plant
+from models.stepping import PLANT_OUTPUTS, forwards
 from orchestrator.results import RunResult
 from orchestrator.run_case import build_case
 from orchestrator.run_progress import Progress, expected_duration_s
@@ -18,10 +19,11 @@ from orchestrator.run_result import assemble_result, fault_report
 from orchestrator.scenario_sections import Scenario
 
 
+@forwards("plant", PLANT_OUTPUTS)
 class _ProgressPlant:
-    """A Plant that records its outputs every `record_interval_s` (the monolithic
-    timeseries) and reports its time and the balancing iteration (the number of changes
-    of u seen so far) to a Progress."""
+    """A `models.stepping.SteppablePlant` that records the outputs of the plant it wraps every
+    `record_interval_s` (the monolithic timeseries) and reports its time and the balancing
+    iteration (the number of changes of u seen so far) to a Progress."""
 
     COLUMNS = (
         "flywheel_angle",
@@ -32,24 +34,21 @@ class _ProgressPlant:
     )
 
     def __init__(self, plant, progress: Progress, record_interval_s: float, h_s: float):
-        self._plant, self._progress = plant, progress
+        self.plant, self._progress = plant, progress
         self._every = max(1, round(record_interval_s / h_s))
         self._i = 0
         self._k = 0
         self._u = None
         self.rows = []
 
-    def __getattr__(self, name):
-        return getattr(self._plant, name)
-
     def advance(self, h, u):
-        self._plant.advance(h, u)
+        self.plant.advance(h, u)
         self._i += 1
         if self._u is not None and not np.array_equal(u, self._u):
             self._k += 1
         self._u = np.array(u, dtype=float)
         if self._i % self._every == 0:
-            p = self._plant
+            p = self.plant
             self.rows.append((p.t, *(getattr(p, c) for c in self.COLUMNS), *p.indicated_work_J, *u))
             self._progress(p.t, self._k)
 

@@ -202,3 +202,21 @@ def test_bad_fault_options_are_refused_with_their_key(tmp_path, capsys, text, me
     path.write_text(text)
     assert main(["scenarios", "--show", str(path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_faulty_plant_is_a_steppable_plant_that_forwards_only_the_interface():
+    """models.stepping: the wrapper offers the plant's interface and nothing more."""
+    from models.stepping import PLANT_OUTPUTS, SteppablePlant
+
+    inner = default_plant()
+    plant = FaultyPlant(inner, [InjectorFault(3, 0.0, 0.5)])
+    assert isinstance(inner, SteppablePlant) and isinstance(plant, SteppablePlant)
+    plant.advance(0.004, inner.u_nominal_s)
+    for name in PLANT_OUTPUTS[:-2]:  # the outputs, after a step, are the wrapped plant's
+        np.testing.assert_array_equal(getattr(plant, name), getattr(inner, name))
+    assert plant.t == 0.004
+    assert not hasattr(plant, "crank_angles")  # beyond the interface: ask plant.plant
+    state = plant.get_state()
+    plant.advance(0.004, inner.u_nominal_s)
+    plant.set_state(state)
+    assert plant.t == 0.004

@@ -149,3 +149,14 @@ def test_balancer_holds_injections_during_a_sensor_fault_then_balances(fault, re
     np.testing.assert_array_equal(r.u_s[0], plant.u_nominal_s)  # nothing acted on bad data
     assert r.window_s[0][0] > fault.end_s  # E(0) measured afterwards
     assert 1 - r.std_J[-1] / r.std_J[0] > 0.6  # two iterations
+
+
+def test_faulty_encoder_is_an_event_encoder_without_the_fault_free_fast_path():
+    from models.stepping import EventEncoder
+
+    plant = default_plant()
+    inner = Encoder(default_encoder(), plant.t, *plant.shaft_outputs)
+    enc = FaultyEncoder(inner, [SensorFault("missing_ticks", every=2)])
+    assert isinstance(inner, EventEncoder) and isinstance(enc, EventEncoder)
+    assert enc.config is inner.config
+    assert not hasattr(enc, "update_times")  # it would bypass the faults
