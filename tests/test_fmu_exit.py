@@ -50,6 +50,8 @@ def test_the_guard_is_registered_once_per_fmu_binary(built_fmus):
     for name in ("PowerBalanceBalancer", "PowerBalanceEncoders"):
         info, problems = read_fmu_info(built_fmus[name])
         assert not problems
+        # exit_guard._guarded (private): what the guard does shows only at process exit, under
+        # valgrind (test_exit_after_an_fmu_run_reads_no_freed_memory); here: that it is registered once
         before = set(exit_guard._guarded)
         slaves = [Slave(f"{name}-{k}", info) for k in range(2)]
         for s in slaves:

@@ -16,7 +16,9 @@ SHAFT = ["flywheel_angle", "flywheel_speed", "generator_angle", "generator_speed
 
 
 def vrs(adapter, names):
-    return [adapter._by_name[n] for n in names]
+    """Value references of `names`, from pythonfmu's public variable table."""
+    by_name = {v.name: vr for vr, v in adapter.vars.items()}
+    return [by_name[n] for n in names]
 
 
 def initialised(adapter, reals=None, ints=None, strings=None):
@@ -26,7 +28,7 @@ def initialised(adapter, reals=None, ints=None, strings=None):
     for name, v in (ints or {}).items():
         adapter.set_integer(vrs(adapter, [name]), [v])
     for name, v in (strings or {}).items():
-        adapter.vars[adapter._by_name[name]].setter(v)
+        adapter.vars[vrs(adapter, [name])[0]].setter(v)
     adapter.enter_initialization_mode()
     adapter.exit_initialization_mode()
     return adapter
@@ -103,7 +105,7 @@ def test_encoder_reports_the_events_of_the_previous_sample_interval():
 def test_encoder_inputs_at_step_end_take_the_sample_time_t_plus_h():
     enc = PowerBalanceEncoders(instance_name="e")
     enc.setup_experiment(0.0)
-    enc.vars[enc._by_name["inputs_at_step_end"]].setter(True)
+    enc.vars[vrs(enc, ["inputs_at_step_end"])[0]].setter(True)
     enc.enter_initialization_mode()
     enc.set_real(vrs(enc, SHAFT), shaft_trajectory(0.0))  # the plant's initial outputs
     enc.exit_initialization_mode()
@@ -189,11 +191,11 @@ def test_fast_path_keeps_every_check_and_the_values():
         enc.set_real(shaft, x)
         assert enc.get_real(shaft) == x
         enc.do_step(0.002 * k, 0.002)
-        assert enc.get_real(slots) == enc._reals[slots].tolist()
-        assert (
-            enc.get_integer(vrs(enc, ["gen_n", "fw_n"]))
-            == enc._ints[vrs(enc, ["gen_n", "fw_n"])].tolist()
-        )
+        # against pythonfmu's own per-variable getters (the path the fast one replaces)
+        assert enc.get_real(slots) == [enc.vars[vr].getter() for vr in slots]
+        counts = vrs(enc, ["gen_n", "fw_n"])
+        assert enc.get_integer(counts) == [enc.vars[vr].getter() for vr in counts]
+    # private on purpose: that a list is cached is a speed property, invisible in the values
     assert tuple(shaft) in enc._set_index["Real"] and tuple(slots) in enc._get_index["Real"]
     with pytest.raises(TypeError, match="not Real"):
         enc.get_real(shaft + vrs(enc, ["fw_n"]))
@@ -223,7 +225,7 @@ def test_fmu_state_restores_exactly_any_number_of_times(cls):
     a = initialised(cls(instance_name="s"), {"jitter": 1e-6} if cls is PowerBalanceEncoders else {})
     ins = vrs(a, [s.name for s in a.specs if s.causality == "input"])
     outs = vrs(a, [s.name for s in a.specs if s.causality == "output" and s.type == "Real"])
-    u = np.asarray(a._reals[ins])
+    u = np.asarray(a.get_real(ins))
     t = 0.0
 
     def step():

@@ -66,7 +66,7 @@ def test_cache_is_reused_and_a_changed_source_rebuilds(tmp_path, monkeypatch):
     assert first["PowerBalancePlant"].stat().st_mtime_ns == stamp  # not rebuilt
     extra = tmp_path / "note.py"
     extra.write_text("A = 1\n")
-    sources = build._source_files()
+    sources = build._source_files()  # patched (private): a changed source without editing ours
     monkeypatch.setattr(build, "_source_files", lambda: sources + [("models/note.py", extra)])
     second = build_fmus(cache_dir=cache)
     assert second["PowerBalancePlant"].parent != first["PowerBalancePlant"].parent

@@ -295,7 +295,7 @@ def test_host_survives_a_keyboard_interrupt_inside_an_fmu(built_fmus):
             s.step(0.004)
             instance = next(o for o in gc.get_objects()
                             if type(o).__name__ == "PowerBalancePlant" and o.instance_name == f"get{{k}}")
-            instance._reals = Interrupting()          # the getReal fast path raises
+            instance._reals = Interrupting()          # the getReal fast path raises (fault injection)
             try:
                 s.real(["flywheel_angle"])
                 raise SystemExit("getReal did not fail")

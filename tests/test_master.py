@@ -187,7 +187,8 @@ def test_stop_when_ends_the_run_after_the_first_matching_step(fmus):
 
 def test_one_get_call_per_fmu_and_type_reads_connected_recorded_and_watched(fmus, monkeypatch):
     """Per step each FMU gets its connected, recorded and stop_when outputs of one type in
-    one fmi2Get call, and the recorded values are those of separate reads."""
+    one fmi2Get call, and the recorded values are those of separate reads. (Counting calls by
+    patching Slave.bare is on purpose: the number of FMI calls is a speed property.)"""
     from orchestrator.cosim import execution as ex_module
 
     calls = []

@@ -252,6 +252,8 @@ def test_blocks_cut_each_cycle_at_the_same_points(stationary):
     cycle_ns = round(E.cycle_s * 1e9)
     allowed = {round(k * 0.03e9) for k in range(6)}
     starts, sweeps = [], []
+    # private on purpose (p._blk): where blocks are cut sets the sweeps per block, a speed
+    # property of the solver that the outputs do not show (they agree to 1e-9 either way)
     for k in range(int(round(4 * E.cycle_s / 4e-3))):
         before = p._blk
         p.advance(4e-3, u1 if k == 50 else u)  # one step with another command
@@ -302,7 +304,7 @@ def test_few_sweeps_after_a_command_change_and_reference_accuracy(stationary):
     per = int(round(E.cycle_s / H))
     sweeps = []
 
-    def step():
+    def step():  # p._blk (private): sweeps per block are a speed property, see above
         blk = p._blk
         p.advance(H, u)
         if p._blk is not blk:

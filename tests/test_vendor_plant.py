@@ -163,5 +163,5 @@ def test_python_fmus_are_called_holding_the_gil_and_c_fmus_releasing_it(setup):
         info, problems = read_fmu_info(fmus[name])
         assert not problems, problems
         slave = Slave(name, info)
-        assert type(slave._dll) is kind, name
+        assert type(slave._dll) is kind, name  # private: GIL handling is not observable here
         assert type(slave.raw("fmi2DoStep")) is type(slave._dll.fmi2DoStep)
