@@ -31,6 +31,7 @@ from fmus.ports import (
     CHANNELS,
     DEFAULT_SLOTS,
     SHAFT_TIME_PORT,
+    model_time,
     slot_count,
     slot_times,
 )
@@ -249,14 +250,13 @@ class PowerBalanceEncoders(Adapter):
         v = self.value
         if v("sensor_fault") == "none":
             return ()
-        end = v("sensor_fault_end")
         return (
             with_parameter_names(
                 SensorFault,
                 _FAULT_PARAMETERS,
                 v("sensor_fault"),
                 v("sensor_fault_start"),
-                end if end != 0.0 else np.inf,
+                model_time(v("sensor_fault_end")),
                 v("sensor_fault_every"),
                 v("sensor_fault_noise"),
                 v("sensor_fault_seed"),

@@ -25,7 +25,7 @@ the outputs are the initial state at the start time. Outputs do not depend direc
 import numpy as np
 
 from fmus.adapter import Adapter, with_parameter_names
-from fmus.ports import ANGLE_SPEED_PORTS, SHAFT_TIME_PORT, indexed
+from fmus.ports import ANGLE_SPEED_PORTS, SHAFT_TIME_PORT, indexed, model_time
 from models.errors import ModelError
 from models.faults import FaultyPlant, InjectorFault, LoadStep
 from models.plant import Plant
@@ -182,7 +182,6 @@ class PowerBalancePlant(Adapter):
         v = self.value
         faults = []
         if v("fault_cylinder") != 0:
-            end = v("fault_end")
             faults.append(
                 with_parameter_names(
                     InjectorFault,
@@ -191,7 +190,7 @@ class PowerBalancePlant(Adapter):
                     v("fault_start"),
                     v("fault_factor"),
                     v("fault_drift"),
-                    end if end != 0.0 else np.inf,
+                    model_time(v("fault_end")),
                 )
             )
             if v("fault_cylinder") > self.n_cyl:

@@ -47,6 +47,7 @@ from pythonfmu import (
 )
 from pythonfmu.default_experiment import DefaultExperiment
 
+from models.closed_loop import DEFAULT_STEP_S  # the co-simulation contract's step [s]
 from models.engine_data import DEFAULT_ENGINE, ENGINE_DIR, load_engine
 from models.errors import ModelError
 
@@ -55,9 +56,6 @@ BUILD_CONFIG_FILE = "powerbalance_build.json"
 
 #: the package fmus.build bundled this module into ("" when run from the source tree)
 BUNDLE = __name__.removesuffix(".fmus.adapter") if __name__.endswith(".fmus.adapter") else ""
-
-#: communication step of the co-simulation contract [s]
-DEFAULT_STEP_S = 0.004
 
 #: SI base-unit exponents of the units our ports use (FMI 2.0 UnitDefinitions)
 UNITS = {

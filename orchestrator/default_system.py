@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fmus.ports import SHAFT_TIME_PORT
+from models.closed_loop import DEFAULT_STEP_S
 from orchestrator.cosim.ssp import write_ssp
 from orchestrator.cosim.system import (
     Component,
@@ -35,9 +36,6 @@ from orchestrator.cosim.system import (
 )
 
 ROLES = ("plant", "encoders", "balancer")
-
-#: default communication step [s] (the co-simulation contract, docs/architecture.md)
-DEFAULT_STEP_S = 0.004
 
 
 @dataclass(frozen=True)
