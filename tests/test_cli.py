@@ -218,8 +218,9 @@ def test_the_paper_run_reduces_the_unbalance_by_at_least_82_percent(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["scenario"] == "paper" and len(s["iterations"]) == 5
     assert s["std_reduction"] >= 0.82
-    E0 = np.array(s["iterations"][0]["E_J"])
-    dev = np.abs(E0 / E0.mean() - 1)
-    assert np.all((dev > 0.03) & (dev < 0.06))  # section 5.1: 3 to 6 % of E_bar
     T = [np.array(it["E_true_J"]) for it in s["iterations"]]
+    # E is the shaft-corrected estimate by default (issue 13): it is the cylinders' true work
+    # (the paper's 3 to 6 % of the flywheel estimate: tests/test_flexible_shaft.py)
+    E0 = np.array(s["iterations"][0]["E_J"])
+    np.testing.assert_allclose(E0, T[0], rtol=0, atol=0.003 * T[0].mean())
     assert abs(T[-1].sum() / T[0].sum() - 1) < 0.01  # decoupling: E_tot kept

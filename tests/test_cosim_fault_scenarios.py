@@ -74,7 +74,13 @@ def test_a_sensor_fault_scenario_runs_in_libcosim(tmp_path):
     and reports the discarded window as the monolithic master does."""
     cosim, mono = summary(tmp_path, "sensor", "libcosim"), summary(tmp_path, "sensor", "monolithic")
     assert cosim["master"] == "libcosim"
-    assert [d["k"] for d in cosim["faults"]["discarded"]] == [0]
+    # k = 0 holds the missing ticks; with the shaft-corrected estimate (the default since
+    # issue 13) the first update is larger and this short window (8 cycles, settle 3) after
+    # it is also discarded as not steady, in both masters alike
+    assert [d["k"] for d in cosim["faults"]["discarded"]][0] == 0
+    assert [d["k"] for d in cosim["faults"]["discarded"]] == [
+        d["k"] for d in mono["faults"]["discarded"]
+    ]
     assert cosim["faults"]["discarded"][0]["reason"].startswith("missing ticks")
     assert [d["reason"] for d in cosim["faults"]["discarded"]] == [
         d["reason"] for d in mono["faults"]["discarded"]
@@ -184,13 +190,15 @@ def test_encoder_fmu_with_a_sensor_fault_is_the_faulty_encoder_and_restores_its_
 
 
 def test_balancer_fmu_quality_outputs():
-    bal = initialised(PowerBalanceBalancer(instance_name="b"), {"a": 1.0e6})
+    bal = initialised(
+        PowerBalanceBalancer(instance_name="b"), {"a": 1.0e6}, strings={"estimate": "flywheel"}
+    )
     assert bal.balancer.quality is None
     names = [s.name for s in bal.specs if s.causality == "output"]
     assert {"discarded", "saturated[7]", "discarded_windows"} <= set(names)
     bal = PowerBalanceBalancer(instance_name="b")
     bal.set_boolean(vrs(bal, ["quality"]), [True])
-    bal = initialised(bal, {"a": 1.0e6})
+    bal = initialised(bal, {"a": 1.0e6}, strings={"estimate": "flywheel"})
     assert bal.balancer.quality is not None
     assert bal.get_integer(vrs(bal, ["discarded"])) == [0]
     assert bal.value("discarded_windows") == "[]"

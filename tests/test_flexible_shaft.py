@@ -57,6 +57,19 @@ def test_unequal_injectors_corrected_within_0p3_percent_of_the_true_work():
     np.testing.assert_allclose(corr.corrected_work(E), W, rtol=0, atol=0.003 * W.mean())
 
 
+def test_paper_gains_flywheel_off_by_3_to_6_percent_corrected_is_the_true_work():
+    """The paper case (section 5.1): its injector gains (+-10 %) put the flywheel estimate 3
+    to 6 % off E_bar per cylinder; the corrected estimate is the true work within 0.3 %."""
+    e = load_engine("w7l32")
+    cfg = estimator_for_engine(e, IDEAL)
+    gain = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)  # scenario "paper"
+    E, W = _estimate(e, cfg, gain)
+    dev = np.abs(E / E.mean() - 1)
+    assert np.all((dev > 0.03) & (dev < 0.06))
+    corr = shaft_correction(e, LOAD, cfg)
+    np.testing.assert_allclose(corr.corrected_work(E), W, rtol=0, atol=0.003 * W.mean())
+
+
 def test_rigid_shaft_identical_cylinders_correction_is_zero():
     rigid = load_engine("w7l32").with_rigid_crankshaft(100.0)
     cfg = estimator_for_engine(rigid, IDEAL)

@@ -116,6 +116,10 @@ def test_balancing_converges_on_the_vendor_plant(setup):
             "average_cycles": 6,
             "n_iterations": 4,
             "a": a,
+            # the vendor's crank group is rigid and our shaft model is not its shaft: the
+            # paper's flywheel estimate (unbiased on a rigid crank group), not the
+            # correction computed for w7l32's flexible crankshaft
+            "estimate": "flywheel",
             **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)},
         }
     }
