@@ -25,6 +25,7 @@ from models.sensitivity import model_sensitivity
 
 def run(engine, A, encoder, settle, average, iterations):
     cfg = BalancerConfig(
+        estimate="flywheel",  # the paper's estimate, eq. (4) (docs/flexible-shaft.md)
         law="diagonal",
         mu=1.0,
         A=A,

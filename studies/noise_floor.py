@@ -231,7 +231,12 @@ def closed_loop_seeds(seeds, lengths):
         for c in lengths:
             for law in ("diagonal", "full"):
                 cfg = BalancerConfig(
-                    law=law, A=A, average_cycles=c, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s
+                    estimate="flywheel",  # the paper's estimate, eq. (4)
+                    law=law,
+                    A=A,
+                    average_cycles=c,
+                    u_min_s=ENGINE.u_min_s,
+                    u_max_s=ENGINE.u_max_s,
                 )
                 r = run_closed_loop(default_plant(ENGINE, seed=seed), enc, cfg, reference=False)
                 std0 = r.std_J[0] / r.E_J[0].mean()
@@ -265,7 +270,9 @@ def closed_loop_timers(ppms, seed=7):
     for ppm in ppms:
         row = []
         for law in ("diagonal", "full"):
-            cfg = BalancerConfig(law=law, A=A, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s)
+            cfg = BalancerConfig(
+                estimate="flywheel", law=law, A=A, u_min_s=ENGINE.u_min_s, u_max_s=ENGINE.u_max_s
+            )
             r = run_closed_loop(
                 default_plant(ENGINE, seed=seed),
                 default_encoder(timer_error_ppm=ppm),

@@ -29,6 +29,7 @@ def reduction(average_cycles: int, seed: int, jitter_s: float) -> tuple[float, f
     engine = load_engine("w7l32")
     a = engine.injector_rate_kg_s * cylinder_tables(engine, 0.5).work_comb_J_per_kg
     cfg = BalancerConfig(
+        estimate="flywheel",  # the paper's estimate, eq. (4) (docs/flexible-shaft.md)
         law="diagonal",
         mu=0.8,
         a_J_per_s=a,

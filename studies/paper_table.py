@@ -110,7 +110,13 @@ def _limits(r):
 def config(law, sens, mu=1.0, orders=LOW, **kw):
     k = [int(round(2 * o)) for o in orders]
     return BalancerConfig(
-        law=law, mu=mu, A=sens.A_J_per_s, S_orders=sens.S_orders[k], orders=tuple(orders), **kw
+        estimate="flywheel",  # the paper's estimate, eq. (4) (docs/flexible-shaft.md)
+        law=law,
+        mu=mu,
+        A=sens.A_J_per_s,
+        S_orders=sens.S_orders[k],
+        orders=tuple(orders),
+        **kw,
     )
 
 
