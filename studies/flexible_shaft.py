@@ -76,7 +76,18 @@ def run(engine, method, gains, model=None):
 
 
 def compare(engines):
+    from models.engine_settings import estimator_for_engine
+    from models.shaft_correction import shaft_correction
+
     print("1. side by side, same plant and sensors; spread = std(E - E_bar)/E_bar [%]")
+    for name in engines:
+        e = load_engine(name)
+        c = shaft_correction(e, LOAD, estimator_for_engine(e, default_encoder()))
+        print(
+            f"   {name}: identical injectors, flywheel estimate / true work per cylinder "
+            + " ".join(f"{x:.3f}" for x in c.E0_J / c.T0_J)
+            + f" (spread {100 * np.std(c.E0_J) / np.mean(c.E0_J):.2f} %, true 0)"
+        )
     print(
         f"   {'engine':6} {'method':17} {'est k=0':>7} {'k=4':>6} {'red.':>6} | "
         f"{'true k=0':>8} {'k=4':>6} {'red.':>6} | {'dE_tot':>6} | {'wall [s]':>8}"
