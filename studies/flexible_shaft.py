@@ -170,7 +170,7 @@ def robust(engines):
 
 def faults():
     from models.faults import FaultyPlant
-    from orchestrator.run import build_case
+    from orchestrator.run_case import build_case
     from orchestrator.scenario import load_scenario, scenario_names
 
     print(
