@@ -7,6 +7,14 @@ for each channel ``<ch>``.
 
 This module imports nothing but the standard library, so that the orchestrator can check
 a third-party plant FMU against `plant_contract` without loading our models.
+
+Start-up contract of a plant (what it outputs before its first step): after
+fmi2ExitInitializationMode the four shaft outputs should already be the state at the start
+time (angles absolute, speeds near nominal), as our plant does. A plant that reports zero
+(or any other placeholder) until its first doStep is allowed: the encoders take no event
+from a sample before the first stepped one (they start from the sample after the first
+step), so what a plant outputs before its first step never reaches the balancer. From the
+first step on, every output must be the plant's state at the end of that step.
 """
 
 from __future__ import annotations
@@ -23,6 +31,22 @@ ANGLE_SPEED_PORTS = (
     ("flywheel_speed", "rad/s", "flywheel speed d(phi_f)/dt"),
     ("generator_angle", "rad", "absolute generator rotor angle phi_g (same zero as phi_f)"),
     ("generator_speed", "rad/s", "generator rotor speed d(phi_g)/dt"),
+)
+
+#: per-cylinder command kinds a plant may take on its inputs ``u[1..N]``: kind -> (SI units
+#: the balancer may work in, description). The balancer's ``u`` is in the SI unit of the
+#: vendor variable's unit (a port map converts, e.g. ms -> s, % -> fraction, mm -> m).
+COMMANDS = {
+    "injection_duration": (("s",), "injection duration per cylinder [s]"),
+    "fuel_index": (("1",), "fuel index per cylinder, a fraction of full-load fuel [-]"),
+    "load_fraction": (("1",), "fuel as a fraction of full load per cylinder [-]"),
+    "rack_position": (("m", "1"), "fuel rack position per cylinder [m] or fraction of travel"),
+}
+
+#: optional plant analysis outputs (our plant's; a vendor plant's through a port map)
+ANALYSIS_PORTS = (
+    ("E_true", "J", "true indicated work of cylinder n's latest completed cycle"),
+    ("mean_power", "W", "grid power averaged over the latest cycle"),
 )
 
 #: encoder channel prefix -> (models.sensors.Events field, description)
@@ -74,17 +98,25 @@ def event_ports(slots: int, causality: str) -> list[Port]:
     return ports
 
 
-def plant_contract(n_cyl: int) -> list[Port]:
+def plant_contract(n_cyl: int, command_unit: str = "s") -> list[Port]:
     """The ports a plant FMU must have to run in our system with ``n_cyl`` cylinders.
 
-    Inputs ``u[1]..u[N]`` (injection duration [s]) and the four angle and speed outputs.
-    ``E_true[n]`` and ``mean_power`` are analysis outputs of our own plant, not required.
+    Inputs ``u[1]..u[N]`` (the per-cylinder command in SI, ``command_unit``: an injection
+    duration [s] by default, see `COMMANDS`) and the four angle and speed outputs.
+    ``E_true[n]`` and ``mean_power`` (`plant_analysis_contract`) are optional.
     """
     if not (isinstance(n_cyl, int) and n_cyl >= 1):
         raise ValueError(f"n_cyl: must be a positive integer, got {n_cyl!r}")
-    ports = [Port(name, "Real", "input", "s") for name in indexed("u", n_cyl)]
+    ports = [Port(name, "Real", "input", command_unit) for name in indexed("u", n_cyl)]
     ports += [Port(name, "Real", "output", unit) for name, unit, _ in ANGLE_SPEED_PORTS]
     return ports
+
+
+def plant_analysis_contract(n_cyl: int) -> list[Port]:
+    """The optional analysis outputs: ``E_true[1..N]`` [J] and ``mean_power`` [W]."""
+    (e_true, e_unit, _), (power, p_unit, _) = ANALYSIS_PORTS
+    ports = [Port(name, "Real", "output", e_unit) for name in indexed(e_true, n_cyl)]
+    return ports + [Port(power, "Real", "output", p_unit)]
 
 
 def check_ports(contract, variables, port_map=None) -> list[str]:

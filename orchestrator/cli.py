@@ -80,6 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="cache folder of the built FMUs (default: ~/.cache/powerbalance/fmus)",
     )
+    run.add_argument(
+        "--sensitivity",
+        type=Path,
+        metavar="FILE",
+        help="a vendor plant's sensitivity.json from an earlier run, reused instead of "
+        "measuring dE/du on the plant (as plant_fmu.sensitivity)",
+    )
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
 
@@ -197,6 +204,7 @@ def cmd_run(args) -> int:
         fmu_cache=args.fmu_cache,
         figures=not args.no_figures,
         progress=not args.quiet,
+        sensitivity=args.sensitivity,
     )
     if not args.quiet:
         print_table(result)

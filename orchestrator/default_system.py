@@ -8,19 +8,21 @@ Connections are made by name: every encoder input from the plant output of that 
 every balancer input from the encoder output of that name, every plant input ``u[n]``
 from the balancer output ``u[n]``.
 
-A third-party plant with its own names and units drops in through a :class:`PortMap`:
-contract name -> the plant's variable name. Units are converted on the connections
-(SSP LinearTransformation) from the units the FMUs declare (e.g. the plant's ``rpm``
-to the encoder's ``rad/s``, the balancer's ``s`` to the plant's ``ms``); a plant that
-declares no units can be given them in the map.
+A third-party plant with its own names and units drops in through a
+:class:`orchestrator.port_map.PortMap`: contract name -> the plant's variable name, and
+per port an optional conversion to the contract's SI value. Units are converted on the
+connections (SSP LinearTransformation): by the map's conversion where it gives one, else
+from the units the FMUs declare (e.g. the plant's ``rpm`` to the encoder's ``rad/s``, the
+balancer's ``s`` to the plant's ``ms``). The map may also name the plant's analysis
+outputs (``E_true[n]``, ``mean_power``), which are recorded, not connected.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
+from fmus.ports import plant_analysis_contract
 from orchestrator.cosim.ssp import write_ssp
 from orchestrator.cosim.system import (
     Component,
@@ -30,6 +32,9 @@ from orchestrator.cosim.system import (
     read_fmu_info,
     unit_conversion,
 )
+from orchestrator.port_map import PortMap
+
+__all__ = ["DEFAULT_STEP_S", "ROLES", "TIMING_PARAMETER", "PortMap", "default_system"]
 
 ROLES = ("plant", "encoders", "balancer")
 
@@ -40,28 +45,6 @@ TIMING_PARAMETER = "inputs_at_step_end"
 DEFAULT_STEP_S = 0.004
 
 
-@dataclass(frozen=True)
-class PortMap:
-    """Rename a plant's ports to the contract's.
-
-    Parameters
-    ----------
-    names : mapping
-        Contract port (``u[1]``, ``flywheel_speed``, ...) -> the plant's variable name.
-        Ports not named keep their contract name.
-    units : mapping
-        The plant's variable name -> its unit, for plants whose modelDescription declares
-        none (declared units are used otherwise).
-    """
-
-    names: Mapping[str, str] = field(default_factory=dict)
-    units: Mapping[str, str] = field(default_factory=dict)
-
-    def plant_name(self, contract_name: str) -> str:
-        """The plant's name of a contract port."""
-        return self.names.get(contract_name, contract_name)
-
-
 def _unit(variable, port_map: PortMap, is_plant: bool):
     if is_plant and variable.name in port_map.units:
         return port_map.units[variable.name]
@@ -69,7 +52,14 @@ def _unit(variable, port_map: PortMap, is_plant: bool):
 
 
 def _transformed(start, end, start_var, end_var, port_map, start_is_plant) -> Connection:
-    """A connection with the unit conversion between the two variables' units."""
+    """A connection with the port map's conversion of that contract port (SI = f x + o on
+    the plant's value), else the conversion between the two variables' declared units."""
+    port = end[1] if start_is_plant else start[1]
+    conv = port_map.conversions.get(port)
+    if conv is not None:
+        if start_is_plant:
+            return Connection(start, end, conv.factor, conv.offset)
+        return Connection(start, end, 1.0 / conv.factor, -conv.offset / conv.factor)
     u_from = _unit(start_var, port_map, start_is_plant)
     u_to = _unit(end_var, port_map, not start_is_plant)
     factor, offset = (1.0, 0.0) if not (u_from and u_to) else unit_conversion(u_from, u_to)
@@ -130,9 +120,12 @@ def default_system(
     if problems:
         raise SystemError(name, problems)
     plant, enc, bal = (infos[r].variables for r in ROLES)
-    contract = {v.name for v in enc.values() if v.causality == "input"} | {
-        v.name for v in bal.values() if v.causality == "output"
-    }
+    n_cyl = sum(1 for v in bal.values() if v.causality == "output" and v.name.startswith("u["))
+    contract = (
+        {v.name for v in enc.values() if v.causality == "input"}
+        | {v.name for v in bal.values() if v.causality == "output"}
+        | {p.name for p in plant_analysis_contract(max(n_cyl, 1))}
+    )
     problems += [
         f"port map: {k!r} is not a contract port; contract ports: {', '.join(sorted(contract))}"
         for k in port_map.names

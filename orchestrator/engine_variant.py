@@ -11,12 +11,23 @@ from orchestrator.toml_text import toml_value
 
 
 def write_engine_variant(
-    source: Path, speed_rpm: float | None, stiffness_factor: float, folder: Path
+    source: Path,
+    speed_rpm: float | None,
+    stiffness_factor: float,
+    folder: Path,
+    command_range: tuple[float, float] | None = None,
 ) -> Path:
     """Write the engine TOML `source` into `folder` with `speed_rpm` (None: unchanged) and the
-    crankshaft segment stiffnesses multiplied by `stiffness_factor`; its path."""
+    crankshaft segment stiffnesses multiplied by `stiffness_factor`; its path.
+
+    `command_range` (min, max): the range the balancer may command, written as the
+    injector's u_min_s, u_max_s, which the balancer FMU takes as its limits (a vendor
+    plant's command in its own SI unit: a fraction, a rack position)."""
     raw = tomllib.loads(source.read_text(encoding="utf-8"))
     suffix = []
+    if command_range is not None:
+        raw["injector"]["u_min_s"], raw["injector"]["u_max_s"] = map(float, command_range)
+        suffix.append("cmd")
     if speed_rpm is not None:
         raw["engine"]["speed_rpm"] = speed_rpm
         suffix.append(f"{speed_rpm:g}rpm")

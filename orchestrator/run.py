@@ -36,8 +36,10 @@ def run_scenario(
     progress: bool = True,
     figures: bool = True,
     fmu_cache: Path | None = None,
+    sensitivity: Path | None = None,
 ) -> RunResult:
-    """Run `scenario` in `master` and write its results folder `out_dir`.
+    """Run `scenario` in `master` and write its results folder `out_dir`; `sensitivity`:
+    a vendor plant's sensitivity.json to reuse instead of measuring it.
 
     Raises
     ------
@@ -50,6 +52,11 @@ def run_scenario(
     """
     if master not in MASTERS:
         raise InputError(f"master: must be one of {', '.join(MASTERS)}, got {master!r}")
+    if master == "monolithic" and scenario.plant_fmu.path is not None:
+        raise InputError(
+            "master: monolithic runs the project's plant model; a vendor plant "
+            "(plant_fmu.path) runs in fmpy or libcosim"
+        )
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -60,7 +67,9 @@ def run_scenario(
                 if master == "monolithic":
                     result = run_monolithic(scenario, progress, Path(work))
                 else:
-                    result = run_cosim(scenario, master, progress, fmu_cache, Path(work), out_dir)
+                    result = run_cosim(
+                        scenario, master, progress, fmu_cache, Path(work), out_dir, sensitivity
+                    )
             except SimulationError as exc:
                 raise CosimError(str(exc)) from exc
             except ModelError as exc:

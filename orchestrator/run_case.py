@@ -28,6 +28,10 @@ class Case:
     a_J_per_s : diagonal sensitivity dE_n/du_n for eq. (17) [J/s].
     sensitivity : models.sensitivity.Sensitivity from the model (full-A, frequency) or None.
     orders : the torque orders the frequency-domain law drives to zero.
+    vendor : orchestrator.vendor_plant.VendorPlant of a vendor plant, else None; then u0_s,
+        a_J_per_s and the limits are in the SI unit of its command (vendor.command_unit).
+    measured : orchestrator.plant_sensitivity.PlantSensitivity the balancer uses (a vendor
+        plant's), or None: for a vendor plant the case is then only good for measuring it.
     """
 
     scenario: Scenario
@@ -41,10 +45,14 @@ class Case:
     a_J_per_s: float
     sensitivity: object
     orders: tuple[float, ...]
+    vendor: object = None
+    measured: object = None
 
 
-def build_case(scenario: Scenario, work_dir: Path) -> Case:
-    """Engine, injectors, sensors and balancer configuration of `scenario`."""
+def build_case(scenario: Scenario, work_dir: Path, measured=None) -> Case:
+    """Engine, injectors, sensors and balancer configuration of `scenario`; for a vendor
+    plant the balancer's start command and range are the plant's and its sensitivity is
+    `measured` (orchestrator.plant_sensitivity; a placeholder a = 1 if None)."""
 
     engine_file = scenario.engine.engine_file(work_dir)
     engine = load_engine(engine_file)
@@ -52,18 +60,31 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
     c = scenario.controller
     encoder = scenario.sensors.encoder_config()
     estimator = EstimatorConfig(cutoff_order=c.cutoff_order, encoder=encoder)
-    # Plant.u_nominal_s and eq. (17)'s a = k W_comb (as fmus.build's start values)
-    u0, a = nominal_injection_and_gain(engine, cylinder_tables(engine, scenario.engine.load))
-    sens, orders, extra = None, (), {}
-    if c.method != "diagonal":
-        sens = model_sensitivity(engine, scenario.engine.load, estimator)
+    vendor, sens, orders, extra = None, None, (), {}
+    if scenario.plant_fmu.path is not None:
+        from orchestrator.engine_variant import write_engine_variant
+        from orchestrator.vendor_plant import vendor_plant
+
+        vendor = vendor_plant(scenario.plant_fmu, engine, (engine.u_min_s, engine.u_max_s))
+        engine_file = write_engine_variant(engine_file, None, 1.0, work_dir, vendor.u_range)
+        engine = load_engine(engine_file)
+        u0, a = vendor.u0, 1.0 if measured is None else measured.a_J_per_unit
+        if measured is not None and c.method != "diagonal":
+            sens = _as_sensitivity(measured)
+    else:
+        # Plant.u_nominal_s and eq. (17)'s a = k W_comb (as fmus.build's start values)
+        u0, a = nominal_injection_and_gain(engine, cylinder_tables(engine, scenario.engine.load))
+        if c.method != "diagonal":
+            sens = model_sensitivity(engine, scenario.engine.load, estimator)
+    if sens is not None:
         extra["A"] = sens.A_J_per_s
-    if c.method == "frequency":
-        orders = c.frequency_orders(n)
-        extra["orders"] = orders
-        extra["S_orders"] = sens.S_orders[[round(2 * o) for o in orders]]
+        if c.method == "frequency":
+            orders = c.frequency_orders(n)
+            extra["orders"] = orders
+            extra["S_orders"] = sens.S_orders[[round(2 * o) for o in orders]]
+    law = LAWS[c.method] if vendor is None or measured is not None else "diagonal"
     config = BalancerConfig(
-        law=LAWS[c.method],
+        law=law,
         mu=c.mu,
         a_J_per_s=a,
         n_iterations=c.iterations,
@@ -86,4 +107,15 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
         a,
         sens,
         orders,
+        vendor,
+        measured,
+    )
+
+
+def _as_sensitivity(measured):
+    """A measured PlantSensitivity as models.sensitivity.Sensitivity (A, S_orders)."""
+    from models.sensitivity import Sensitivity
+
+    return Sensitivity(
+        measured.A, measured.S_orders, None, np.asarray(measured.u0), np.asarray(measured.du)
     )

@@ -4,6 +4,7 @@ project's fmpy master (orchestrator.cosim.execution) or in libcosim."""
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -14,9 +15,10 @@ from fmus.ports import BALANCER_STATE_CODES
 from orchestrator.cosim.execution import Execution
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.ssp import write_ssp
-from orchestrator.default_system import PortMap, default_system
+from orchestrator.default_system import default_system
 from orchestrator.errors import InputError
 from orchestrator.fmu_parameters import ROLE_FMUS, fmu_parameters, write_sensitivity_file
+from orchestrator.port_map import add_columns
 from orchestrator.results import RunResult
 from orchestrator.run_case import build_case
 from orchestrator.run_orders import orders_from_record
@@ -76,12 +78,20 @@ class _WatchingRecorder:
 
 
 def run_cosim(
-    scenario: Scenario, master: str, progress: bool, fmu_cache, work: Path, out_dir: Path
+    scenario: Scenario,
+    master: str,
+    progress: bool,
+    fmu_cache,
+    work: Path,
+    out_dir: Path,
+    sensitivity_file: Path | None = None,
 ) -> RunResult:
     """Run the scenario's system of three FMUs in the fmpy master or in libcosim.
 
     The balancer's sensitivity file (full-A, frequency) is written into `out_dir`, where
-    the system.ssp that names it stays valid."""
+    the system.ssp that names it stays valid. For a vendor plant the balancer's
+    sensitivity is read from `sensitivity_file` (or plant_fmu.sensitivity) or measured on
+    the plant first (orchestrator.plant_sensitivity); it goes to out_dir/sensitivity.json."""
 
     faults = scenario.faults.active
     if faults and scenario.plant_fmu.path is not None and scenario.faults.plant_faults():
@@ -90,14 +100,23 @@ def run_cosim(
             "a vendor plant (plant_fmu.path) cannot take them"
         )
     algorithm = scenario.cosim.algorithm if master == "fmpy" else "jacobi"
+    h = scenario.cosim.step_s
     case = build_case(scenario, work)
-    e, h = case.engine, scenario.cosim.step_s
+    if sensitivity_file is not None and case.vendor is None:
+        raise InputError(
+            "--sensitivity: reuses a vendor plant's measured dE/du; this scenario runs "
+            "the project's plant (no plant_fmu.path)"
+        )
+    if case.vendor is not None:
+        case = build_case(scenario, work, _sensitivity(case, sensitivity_file, h, progress))
+        case.measured.write(out_dir)
+    e = case.engine
     built = build(None, case.engine_file, cache_dir=fmu_cache)
     fmus = {role: built[name] for role, name in ROLE_FMUS.items()}
     port_map = None
-    if scenario.plant_fmu.path is not None:
-        fmus["plant"] = Path(scenario.plant_fmu.path)
-        port_map = PortMap(names=dict(scenario.plant_fmu.ports))
+    if case.vendor is not None:
+        fmus["plant"] = case.vendor.path
+        port_map = case.vendor.port_map
     expected = expected_duration_s(scenario, e.cycle_s)
     stop = round((expected + 2 * e.cycle_s) / h) * h
     if faults:  # time for discarded windows measured again (one per measurement)
@@ -108,6 +127,8 @@ def run_cosim(
     )
     ssp = write_ssp(system, work / "system.ssp")
     record = _record_list(system, e.n_cyl, faults)
+    if case.vendor is not None:
+        record += case.vendor.recorded
     bar = Progress(
         f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress
     )
@@ -126,6 +147,13 @@ def run_cosim(
     finally:
         bar.close()
     wall = time.perf_counter() - start
+    if case.vendor is not None:  # its analysis outputs in the contract's names and SI
+        v = case.vendor
+        data = add_columns(
+            data,
+            {f"plant.{p}": (f"plant.{v.vendor(p)}", c) for p, c in v.analysis.items()}
+            | {f"plant.{k}": (f"plant.{n}", c) for k, (n, c) in v.extra.items()},
+        )
     E, E_true, u, t_done, windows = iterations_from_record(
         data, e.n_cyl, scenario.controller.iterations
     )
@@ -139,6 +167,20 @@ def run_cosim(
     return assemble_result(
         case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
     )
+
+
+def _sensitivity(case, sensitivity_file, step_s: float, progress: bool):
+    """The vendor plant's sensitivity: from the file given, else measured on the plant."""
+    from orchestrator.plant_sensitivity import measure_sensitivity, read_sensitivity
+
+    path = sensitivity_file or case.scenario.plant_fmu.sensitivity
+    v = case.vendor
+    if path is not None:
+        method = case.scenario.controller.method
+        return read_sensitivity(path, method, v.n_cyl, v.command, v.command_unit)
+    if progress:
+        print(f"{case.scenario.name}: measuring dE/du on the plant ...", file=sys.stderr)
+    return measure_sensitivity(case, v, step_s)
 
 
 def _run_in_fmpy(

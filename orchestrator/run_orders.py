@@ -10,6 +10,7 @@ from models.estimator import estimate_work
 from models.measurement_window import window_end_s
 from models.orders import orders_below_ignition
 from models.sensors import encode_trajectory
+from orchestrator.errors import CosimError
 from orchestrator.run_case import Case
 
 
@@ -36,13 +37,29 @@ def orders_from_record(case: Case, data: np.ndarray, windows):
         ev = encode_trajectory(case.encoder, data["time"][sl], *(data[n][sl] for n in names))
         # the opening cam event is the one reported in the step of the first measuring
         # sample (its timer-quantised time may lie just after that sample)
-        cams = ev.cam_s[np.argmin(np.abs(ev.cam_s - data["time"][idx[0]])) :]
-        start = cams[0]
-        end = window_end_s(cams[cfg.average_cycles], cams[cfg.average_cycles - 1], cfg.close_margin)
-        kept = [
-            x[(x >= start) & (x <= end)]
-            for x in (ev.flywheel_s, ev.generator_s, ev.cam_s, ev.generator_index_s)
-        ]
-        est = estimate_work(type(ev)(*kept), case.engine, cfg.estimator)
+        est = estimate_from_cam(
+            case,
+            ev,
+            int(np.argmin(np.abs(ev.cam_s - data["time"][idx[0]]))),
+            cfg.average_cycles,
+        )
         rows.append(orders_below_ignition(np.asarray(est.torque_orders), case.engine.n_cyl))
     return rows[0][0], np.array([rows[0][1], rows[1][1]])
+
+
+def estimate_from_cam(case: Case, events, first_cam: int, cycles: int):
+    """models.estimator.WorkEstimate over the balancer's window: from cam event `first_cam`
+    of `events` to close_margin of a cycle after the `cycles`-th cam event after it."""
+    cams = events.cam_s[first_cam:]
+    if len(cams) <= cycles:
+        raise CosimError(
+            f"a measurement window of {cycles} cycles needs {cycles + 1} cam events; "
+            f"the recording has {len(cams)} after t = {events.cam_s[first_cam]:.4f} s"
+        )
+    start = cams[0]
+    end = window_end_s(cams[cycles], cams[cycles - 1], case.balancer.close_margin)
+    kept = [
+        x[(x >= start) & (x <= end)]
+        for x in (events.flywheel_s, events.generator_s, events.cam_s, events.generator_index_s)
+    ]
+    return estimate_work(type(events)(*kept), case.engine, case.balancer.estimator)

@@ -7,9 +7,9 @@ import dataclasses
 from pathlib import Path
 
 from models.errors import ModelError
-from orchestrator.errors import InputError
+from orchestrator.scenario_plant_fmu import PlantFmuSection, plant_analysis_ports
 from orchestrator.scenario_schema import did_you_mean
-from orchestrator.scenario_sections import FaultsSection, PlantFmuSection, plant_analysis_ports
+from orchestrator.scenario_sections import FaultsSection
 
 
 def check_injector_mode(table, problems: list[str]) -> None:
@@ -55,7 +55,7 @@ def check_cross(sections: dict, problems: list[str]) -> None:
             problems.append(f"sensors.{exc}")
     n = engine.n_cyl
     inj = sections["injectors"]
-    for key in ("gain", "offset_kg"):
+    for key in ("gain", "offset_kg") if sections["plant_fmu"].path is None else ():
         values = getattr(inj, key)
         if values is not None and len(values) != n:
             problems.append(
@@ -86,18 +86,33 @@ def _check_faults(faults: FaultsSection, n_cyl: int, problems: list[str]) -> Non
 
 
 def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) -> None:
-    from fmus.ports import check_ports, plant_contract  # lazy: the CLI imports this at start-up
+    from fmus.ports import plant_analysis_contract, plant_contract  # lazy: CLI start-up
 
-    contract = [p.name for p in plant_contract(n_cyl)] + plant_analysis_ports(n_cyl)
+    contract = plant_contract(n_cyl, plant.command_si_unit())
+    analysis = plant_analysis_contract(n_cyl)
+    names = [p.name for p in contract] + plant_analysis_ports(n_cyl) + ["u[n]", "E_true[n]"]
     for port in plant.ports:
-        if port not in contract:
+        if port not in names:
             problems.append(
-                f"plant_fmu.ports.{port}: not a plant port of the contract"
-                f"{did_you_mean(port, contract)}"
+                f"plant_fmu.ports.{port}: not a plant port of the contract{did_you_mean(port, names)}"
+            )
+    for key, allowed in (("nominal", (1, n_cyl)), ("command_range", (2,))):
+        values = getattr(plant, key)
+        if values is not None and len(values) not in allowed:
+            problems.append(
+                f"plant_fmu.{key}: has {len(values)} values; expected "
+                + (f"1 or {n_cyl} (engine cylinders)" if key == "nominal" else "2, [min, max]")
+            )
+    if plant.command_range is not None and len(plant.command_range) == 2:
+        lo, hi = plant.command_range
+        if not lo < hi:
+            problems.append(
+                f"plant_fmu.command_range: must be [min, max] with min < max, got {[lo, hi]}"
             )
     if plant.path is None:
-        if plant.ports:
-            problems.append("plant_fmu.ports: given without plant_fmu.path")
+        for key in ("ports", "analysis", "nominal", "command_range", "sensitivity"):
+            if getattr(plant, key):
+                problems.append(f"plant_fmu.{key}: given without plant_fmu.path")
         return
     from fmpy import read_model_description  # fmpy and the master: ~80 ms, only with plant_fmu.path
 
@@ -112,21 +127,38 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
     except Exception as exc:  # fmpy raises several types for a broken archive
         problems.append(f"plant_fmu.path: not a readable FMU ({exc})")
         return
-    required = {k: v for k, v in plant.ports.items() if k in contract}
-    unitless = [dataclasses.replace(p, unit="") for p in plant_contract(n_cyl)]
     problems += [
-        f"plant_fmu: {p}"
-        for p in check_ports(unitless, variables, required)
-        if not p.startswith("port_map:")
+        f"plant_fmu: {p}" for p in port_problems(plant, n_cyl, variables, contract, analysis)
     ]
-    # units are converted on the connections: they need only measure the same quantity
-    from orchestrator.cosim.system import unit_conversion  # as read_fmu_info above
 
+
+def port_problems(plant: PlantFmuSection, n_cyl: int, variables, contract, analysis) -> list[str]:
+    """Problems of a vendor FMU's variables against the contract through the scenario's port
+    map: each contract port (and each mapped analysis port) present with the right causality
+    and type, and a unit conversion that the map or the declared unit gives (the two agreeing)."""
+    from fmus.ports import Port, check_ports
+    from orchestrator.port_map import port_map_of, resolve_conversion
+
+    port_map = port_map_of(plant.ports, n_cyl)
+    mapped_analysis = [p for p in analysis if p.name in port_map.names]
+    extra = port_map_of(plant.analysis, n_cyl)
+    wanted = contract + mapped_analysis
+    wanted += [Port(label, "Real", "output", "") for label in extra.names]
+    names = {**port_map.names, **extra.names}
+    unitless = [dataclasses.replace(p, unit="") for p in wanted]
+    problems = [p for p in check_ports(unitless, variables, names) if not p.startswith("port_map:")]
     by_name = {v.name: v for v in variables}
-    for port in plant_contract(n_cyl):
-        v = by_name.get(required.get(port.name, port.name))
-        if v is not None and v.unit:
-            try:
-                unit_conversion(v.unit, port.unit)
-            except InputError as exc:
-                problems.append(f"plant_fmu.ports.{port.name}: {v.name!r} [{v.unit}]: {exc}")
+    for port in contract + mapped_analysis:
+        v = by_name.get(port_map.plant_name(port.name))
+        if v is None:
+            continue
+        conversion, problem = resolve_conversion(port, v, port_map)
+        if problem:
+            problems.append(f"ports.{problem}")
+        elif conversion is None and port.name in port_map.names:
+            problems.append(
+                f"ports.{port.name} (mapped to {v.name}): the FMU declares no unit and the map "
+                f'gives none; write {{ name = "{v.name}", unit = "..." }} (unit = '
+                f'"{port.unit or "1"}" if it is SI already) or scale and offset'
+            )
+    return problems

@@ -7,7 +7,18 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+from dataclasses import field
 from pathlib import Path
+
+
+def scenario_key(
+    default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None
+):
+    """A scenario key: default (the paper case), kind, allowed range or choices, docs."""
+    meta = dict(kind=kind, doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 def build_section(sec_name: str, cls: type, table: dict, base_dir: Path, problems: list[str]):
@@ -79,13 +90,15 @@ def _convert(path: str, value, meta, base_dir: Path, problems: list[str]):
         file = (base_dir / value).resolve()
         return str(file) if file.is_file() else fail(f"file not found: {file}")
     if kind == "ports":
+        from orchestrator.port_map import check_entry
+
         if not isinstance(value, dict):
-            return fail(f'must be a table of port = "vendor name", got {show_value(value)}')
-        for port, vendor in value.items():
-            if not isinstance(vendor, str) or not vendor:
-                problems.append(
-                    f"{path}.{port}: must be a variable name (string), got {show_value(vendor)}"
-                )
+            return fail(
+                f'must be a table [{path}] of port = "vendor name" or '
+                f'{{ name = "...", unit = "..." }}, got {show_value(value)}'
+            )
+        for port, entry in value.items():
+            check_entry(f"{path}.{port}", entry, problems)
         return _BAD if len(problems) > bad else dict(value)
     raise AssertionError(kind)
 

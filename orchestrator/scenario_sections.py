@@ -13,6 +13,8 @@ import numpy as np
 from models.balancer import BalancerConfig
 from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
+from orchestrator.scenario_plant_fmu import PlantFmuSection
+from orchestrator.scenario_schema import scenario_key as _opt
 
 METHODS = ("diagonal", "full-A", "frequency")
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -21,16 +23,9 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 # 6 % of E_bar in every cylinder (section 5.1), with the total fuel unchanged; solved and
 # checked by studies/paper_injector_gains.py.
 PAPER_INJECTOR_GAIN = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)
-
-
-def _opt(
-    default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None
-):
-    """A scenario key: default (the paper case), kind, allowed range or choices, docs."""
-    meta = dict(kind=kind, doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
-    if isinstance(default, (dict, list)):
-        return field(default_factory=lambda: type(default)(default), metadata=meta)
-    return field(default=default, metadata=meta)
+# Default injector errors of an engine of another cylinder count: random gains of this std
+# (that of the paper's gains, 0.070)
+DEFAULT_GAIN_SPREAD = 0.07
 
 
 @dataclass(frozen=True)
@@ -92,7 +87,13 @@ class InjectorSection:
     """Injector errors: explicit gains/offsets per cylinder 1..N, or a seeded random spread."""
 
     gain: tuple[float, ...] | None = _opt(
-        PAPER_INJECTOR_GAIN, "floats", "fuel mass gain per cylinder 1..N [-]", lo=0.5, hi=1.5
+        None,
+        "floats",
+        "fuel mass gain per cylinder 1..N [-]; default the paper's (section 5.1) for seven "
+        f"cylinders, for another count zero-mean random gains of std {DEFAULT_GAIN_SPREAD} "
+        "(seed 0)",
+        lo=0.5,
+        hi=1.5,
     )
     offset_kg: tuple[float, ...] | None = _opt(
         None, "floats", "fuel mass offset per cylinder 1..N [kg]; default 0", lo=-1e-3, hi=1e-3
@@ -113,7 +114,11 @@ class InjectorSection:
 
         if self.spread is not None:
             return injector_errors(n_cyl, self.seed, self.spread)
-        return np.asarray(self.gain if self.gain is not None else np.ones(n_cyl), float)
+        if self.gain is None:  # the defaults: no key set
+            if n_cyl == len(PAPER_INJECTOR_GAIN):
+                return np.asarray(PAPER_INJECTOR_GAIN, float)
+            return injector_errors(n_cyl, 0, DEFAULT_GAIN_SPREAD)
+        return np.asarray(self.gain, float)
 
     def offsets_kg(self, n_cyl: int) -> np.ndarray:
         """Injector fuel offset per cylinder 1..N [kg]."""
@@ -260,14 +265,6 @@ class CosimSection:
 
 
 @dataclass(frozen=True)
-class PlantFmuSection:
-    """Optional plant FMU of another vendor, with a map from contract ports to its names."""
-
-    path: str | None = _opt(None, "file", "path to the plant .fmu (relative to the scenario)")
-    ports: dict = _opt({}, "ports", "contract port name = vendor variable name")
-
-
-@dataclass(frozen=True)
 class FaultsSection:
     """Faults and disturbances (models.faults) and the balancer's window checks
     (models.data_quality): on whenever a fault is set. In every master (the FMUs'
@@ -401,8 +398,3 @@ SECTIONS: dict[str, type] = {
     "faults": FaultsSection,
 }
 TOP_KEYS = ("name", "description")
-
-
-def plant_analysis_ports(n_cyl: int) -> list[str]:
-    """Optional plant analysis outputs (our plant's): true work per cylinder, mean power."""
-    return [f"E_true[{i}]" for i in range(1, n_cyl + 1)] + ["mean_power"]

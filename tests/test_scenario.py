@@ -33,7 +33,14 @@ def test_empty_file_is_the_paper_case():
     assert s == dataclasses.replace(Scenario(), name="paper")
     assert s.engine.data == "w7l32" and s.engine.load == 0.5
     assert s.controller.method == "diagonal" and s.controller.iterations == 4
-    assert s.injectors.gain == PAPER_INJECTOR_GAIN
+    assert s.injectors.gain is None  # the default: the paper's gains for seven cylinders
+    np.testing.assert_array_equal(s.injectors.gains(7), PAPER_INJECTOR_GAIN)
+
+
+def test_default_injector_gains_fit_any_cylinder_count():
+    s = scenario_from_dict({"engine": {"data": "w6l32"}})  # no [injectors]: accepted
+    g = s.injectors.gains(6)
+    assert g.shape == (6,) and abs(g.mean() - 1) < 1e-12 and np.std(g) == pytest.approx(0.07)
 
 
 def test_paper_injector_errors_leave_the_total_fuel_unchanged():
