@@ -120,9 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="validate FMUs",
         description="Check FMUs with fmpy's validation; for a plant FMU also "
         "the project's port contract (u[1..N] inputs; flywheel_angle, "
-        "flywheel_speed, generator_angle, generator_speed outputs).",
+        "flywheel_speed, generator_angle, generator_speed outputs). With --scenario, "
+        "each FMU as that scenario's plant: every contract port through its port map "
+        "and a short trial run whose outputs must be plausible.",
     )
     val.add_argument("fmus", nargs="+", type=Path, metavar="FMU")
+    val.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="check each FMU as this scenario's plant (its [plant_fmu] port map and command)",
+    )
 
     cmp = sub.add_parser(
         "compare",
@@ -224,14 +231,17 @@ def cmd_build(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from orchestrator.validate import validate_fmu_file
+    import orchestrator.pythonfmu_host  # noqa: F401  (a trial run calls a pythonfmu plant)
+    from orchestrator.validate import validate_report
 
     failed = 0
     for path in args.fmus:
-        problems = validate_fmu_file(path)
+        problems, notes = validate_report(path, args.scenario)
         print(f"{path}: " + ("ok" if not problems else f"{len(problems)} problem(s)"))
         for p in problems:
             print(f"  {p}")
+        for note in notes:
+            print(f"  note: {note}")
         failed += bool(problems)
     return 2 if failed else 0
 
