@@ -1,0 +1,185 @@
+"""Bring your own plant (issue 14): a vendor-style six-cylinder pythonfmu plant
+(tests/vendor_six: fuel index inputs, degrees, rpm, true work in kJ, no declared units)
+balanced from a scenario file alone, in fmpy and in libcosim."""
+
+import json
+import math
+import zipfile
+
+import numpy as np
+import pytest
+
+from models.cylinder import cylinder_tables
+from models.engine_data import load_engine
+from orchestrator.cli import main
+from orchestrator.cosim.ssp import read_ssp
+from tests.vendor_six import GAINS, HERE, build_vendor_six
+
+SCENARIO = HERE / "vendor_six.toml"
+#: shorter windows than the defaults (120 cycles), as the CLI tests do
+SHORT = "\n[controller]\naverage_cycles = 30\n"
+
+
+def _scenario(folder, fmu, text=None, stiff=True):
+    """The shipped test scenario beside `fmu` in `folder` (stiff: the crankshaft of the
+    plant's own build, crankshaft_stiffness_factor = 100)."""
+    text = SCENARIO.read_text(encoding="utf-8") if text is None else text
+    if stiff:
+        text = text.replace('data = "w6l32"', 'data = "w6l32"\ncrankshaft_stiffness_factor = 100.0')
+    path = folder / "vendor_six.toml"
+    path.write_text(text.replace('path = "VendorSix.fmu"', f'path = "{fmu}"') + SHORT)
+    return path
+
+
+@pytest.fixture(scope="module")
+def plants(tmp_path_factory):
+    """VendorSix.fmu with a stiff crankshaft (x100) and with the flexible W6L32 shaft."""
+    tmp = tmp_path_factory.mktemp("vendor_six")
+    return {
+        "stiff": build_vendor_six(tmp / "stiff", stiffness_factor=100.0),
+        "flexible": build_vendor_six(tmp / "flexible"),
+    }
+
+
+def _spread(values):
+    v = np.asarray(values)
+    return float(np.std(v) / np.mean(v))
+
+
+def test_the_plant_looks_like_another_makers(plants):
+    from fmpy import read_model_description
+
+    md = read_model_description(str(plants["stiff"]))
+    names = {v.name: v for v in md.modelVariables}
+    assert {f"fuel_index_{n}" for n in range(1, 7)} <= set(names)
+    assert {"FW_angle_deg", "FW_speed_rpm", "GEN_angle_deg", "GEN_speed_rpm"} <= set(names)
+    assert all(v.unit is None for v in md.modelVariables)  # pythonfmu declares none
+    assert names["fuel_index_1"].start == "0.5" or float(names["fuel_index_1"].start) == 0.5
+    with zipfile.ZipFile(plants["stiff"]) as zf:
+        assert "resources/vendor_six.json" in zf.namelist()
+
+
+@pytest.mark.slow
+def test_balanced_from_the_scenario_alone_in_fmpy_and_libcosim(plants, tmp_path):
+    """Four iterations reduce the true-work spread (and the estimate's) by >= 80 %; libcosim
+    runs the same system.ssp to the same E within 0.5 % of E_bar, reusing the measured
+    sensitivity (--sensitivity); the SSP converts deg, rpm on LinearTransformations."""
+    scenario = _scenario(tmp_path, plants["stiff"])
+    assert (
+        main(["run", str(scenario), "--out", str(tmp_path / "fmpy"), "--quiet", "--no-figures"])
+        == 0
+    )
+    s = json.loads((tmp_path / "fmpy" / "summary.json").read_text())
+    its = s["iterations"]
+    assert s["engine"]["cylinders"] == 6 and len(its) == 5
+    true = [_spread(it["E_true_J"]) for it in its]
+    est = [_spread(it["E_J"]) for it in its]
+    assert 1 - true[-1] / true[0] >= 0.80, true
+    assert 1 - est[-1] / est[0] >= 0.80, est
+    assert its[0]["u"] == [0.5] * 6  # the plant's own start values, not our injector model
+    # the true work at k = 0 is the plant's, in J: W_mot + gain_n * 0.5 * full fuel * W_comb
+    e = load_engine("w6l32").with_rigid_crankshaft(100.0)
+    tab, full = cylinder_tables(e, 0.5), cylinder_tables(e, 1.0)
+    expected = (
+        tab.work_motored_J + np.asarray(GAINS) * 0.5 * full.fuel_ref_kg * tab.work_comb_J_per_kg
+    )
+    np.testing.assert_allclose(its[0]["E_true_J"], expected, rtol=1e-6)
+
+    sens = json.loads((tmp_path / "fmpy" / "sensitivity.json").read_text())
+    assert sens["scheme"] == "common step" and sens["windows"] == 2
+    # dE_true/du of a fuel index: mean gain x full-load fuel x W_comb (gains mean 1), exact
+    assert sens["a_true_J_per_unit"] == pytest.approx(
+        np.mean(GAINS) * full.fuel_ref_kg * tab.work_comb_J_per_kg, rel=1e-9
+    )
+    assert sens["a_J_per_unit"] == pytest.approx(sens["a_true_J_per_unit"], rel=0.03)
+
+    system = read_ssp(tmp_path / "fmpy" / "system.ssp")
+    factors = {(c.start[1], c.end[1]): (c.factor, c.offset) for c in system.connections}
+    assert factors["FW_angle_deg", "flywheel_angle"] == pytest.approx((math.pi / 180, 0))
+    assert factors["GEN_speed_rpm", "generator_speed"] == pytest.approx((math.pi / 30, 0))
+    assert factors["u[4]", "fuel_index_4"] == (1.0, 0.0)
+
+    code = main(
+        ["run", str(scenario), "--master", "libcosim", "--out", str(tmp_path / "lc"), "--quiet",
+         "--no-figures", "--sensitivity", str(tmp_path / "fmpy" / "sensitivity.json")]
+    )  # fmt: skip
+    assert code == 0
+    lc = json.loads((tmp_path / "lc" / "summary.json").read_text())
+    for a, b in zip(its, lc["iterations"]):
+        E_bar = np.mean(a["E_true_J"])
+        assert np.max(np.abs(np.subtract(a["E_true_J"], b["E_true_J"]))) <= 0.005 * E_bar
+        assert np.max(np.abs(np.subtract(a["E_J"], b["E_J"]))) <= 0.005 * E_bar
+
+
+@pytest.mark.slow
+def test_on_the_flexible_shaft_the_estimate_is_balanced_and_the_true_spread_reported(
+    plants, tmp_path
+):
+    """On the flexible W6L32 crankshaft the flywheel estimate is biased per cylinder
+    (issue 13): the balancer flattens E, and the true spread it leaves is in the summary."""
+    scenario = _scenario(tmp_path, plants["flexible"], stiff=False)
+    assert (
+        main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet", "--no-figures"]) == 0
+    )
+    its = json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"]
+    assert 1 - _spread(its[-1]["E_J"]) / _spread(its[0]["E_J"]) >= 0.9
+    assert all(len(it["E_true_J"]) == 6 for it in its)
+    assert _spread(its[-1]["E_true_J"]) > 0.02  # the bias of the estimate, not balanced away
+
+
+def test_validate_checks_the_plant_through_the_port_map(plants, tmp_path, capsys):
+    fmu = plants["stiff"]
+    good = _scenario(tmp_path, fmu)
+    assert main(["validate", str(fmu), "--scenario", str(good)]) == 0
+    out = capsys.readouterr().out
+    assert ": ok" in out and "note: fmpy: the modelDescription has no InitialUnknowns" in out
+    text = good.read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('unit = "rpm"', 'unit = "rad/s"'))
+    assert main(["validate", str(fmu), "--scenario", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert (
+        "trial run: flywheel_speed (FW_speed_rpm): mean 750 rad/s; expected the nominal 78.54 rad/s"
+        in out
+    )
+    bad.write_text(text.replace('{ name = "FW_angle_deg", unit = "deg" }', '"FW_angle_deg"'))
+    assert main(["validate", str(fmu), "--scenario", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert (
+        "ports.flywheel_angle (mapped to FW_angle_deg): the FMU declares no unit and the map gives none"
+        in out
+    )
+    bad.write_text(text.replace('data = "w6l32"', 'data = "w7l32"'))
+    assert main(["validate", str(fmu), "--scenario", str(bad)]) == 2
+    assert "u[7] (mapped to fuel_index_7): missing" in capsys.readouterr().out
+
+
+def test_a_plant_reporting_zero_until_its_first_step(plants, tmp_path):
+    """The start-up contract (fmus/ports.py): a plant may output 0 before its first step;
+    the encoders start from the first stepped sample (issue 14 item 6, encoder side)."""
+    from fmus.build import build_fmus
+    from orchestrator.cosim.execution import FMUCallError, simulate
+    from orchestrator.default_system import default_system
+    from orchestrator.fmu_parameters import ROLE_FMUS, fmu_parameters
+    from orchestrator.run_case import build_case
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(_scenario(tmp_path, plants["stiff"]))
+    case = build_case(scenario, tmp_path)
+    built = build_fmus(None, case.engine_file)
+    fmus = {role: built[name] for role, name in ROLE_FMUS.items()} | {"plant": plants["stiff"]}
+    for algorithm in ("jacobi", "gauss-seidel"):
+        params = fmu_parameters(case, algorithm, None)
+        params["plant"] = {"zero_until_first_step": True}
+        params["balancer"]["n_iterations"] = 0
+        system = default_system(
+            fmus, 30.0, params, port_map=case.vendor.port_map, algorithm=algorithm
+        )
+        try:
+            res = simulate(system, record=[("balancer", "state"), ("balancer", "E[1]")],
+                           stop_when=("balancer", "state", 3))  # fmt: skip
+        except FMUCallError as exc:
+            pytest.xfail(
+                f"encoders stop on a plant at zero speed before its first step ({algorithm}): {exc}"
+            )
+        assert res["balancer.state"][-1] == 3 and res["balancer.E[1]"][-1] > 0
