@@ -20,14 +20,14 @@ SCENARIO = HERE / "vendor_six.toml"
 SHORT = "\n[controller]\naverage_cycles = 30\n"
 
 
-def _scenario(folder, fmu, text=None, stiff=True):
+def _scenario(folder, fmu, text=None, stiff=True, controller=""):
     """The shipped test scenario beside `fmu` in `folder` (stiff: the crankshaft of the
     plant's own build, crankshaft_stiffness_factor = 100)."""
     text = SCENARIO.read_text(encoding="utf-8") if text is None else text
     if stiff:
         text = text.replace('data = "w6l32"', 'data = "w6l32"\ncrankshaft_stiffness_factor = 100.0')
     path = folder / "vendor_six.toml"
-    path.write_text(text.replace('path = "VendorSix.fmu"', f'path = "{fmu}"') + SHORT)
+    path.write_text(text.replace('path = "VendorSix.fmu"', f'path = "{fmu}"') + SHORT + controller)
     return path
 
 
@@ -183,3 +183,48 @@ def test_a_plant_reporting_zero_until_its_first_step(plants, tmp_path):
                 f"encoders stop on a plant at zero speed before its first step ({algorithm}): {exc}"
             )
         assert res["balancer.state"][-1] == 3 and res["balancer.E[1]"][-1] > 0
+
+
+@pytest.mark.slow
+def test_full_a_measures_one_cylinder_at_a_time_and_a_reused_file_is_checked(
+    plants, tmp_path, capsys
+):
+    scenario = _scenario(tmp_path, plants["stiff"], controller='method = "full-A"\n')
+    assert (
+        main(["run", str(scenario), "--out", str(tmp_path / "a"), "--quiet", "--no-figures"]) == 0
+    )
+    sens = json.loads((tmp_path / "a" / "sensitivity.json").read_text())
+    A = np.asarray(sens["A_J_per_unit"])
+    assert sens["scheme"] == "one cylinder at a time" and sens["windows"] == 7 and A.shape == (6, 6)
+    # a cylinder's extra fuel shows in the estimate of its own interval most, and the
+    # estimate keeps the total: column sums are its true dE/du (gain_n x full fuel x W_comb)
+    assert np.all(np.argmax(A, axis=0) == np.arange(6))
+    true = np.asarray(GAINS) / np.mean(GAINS) * sens["a_true_J_per_unit"]
+    np.testing.assert_allclose(A.sum(axis=0), true, rtol=0.05)
+    its = json.loads((tmp_path / "a" / "summary.json").read_text())["iterations"]
+    assert 1 - _spread(its[-1]["E_true_J"]) / _spread(its[0]["E_true_J"]) >= 0.8
+
+    diagonal = tmp_path / "diag.json"
+    sens.update(scheme="common step", A_J_per_unit=None, S_orders_re=None, S_orders_im=None)
+    diagonal.write_text(json.dumps(sens))
+    code = main(
+        [
+            "run",
+            str(scenario),
+            "--out",
+            str(tmp_path / "b"),
+            "--quiet",
+            "--sensitivity",
+            str(diagonal),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and f"sensitivity file {diagonal}: scheme 'common step' has no A" in err
+
+
+def test_a_sensitivity_file_is_refused_for_our_own_plant(tmp_path, capsys):
+    f = tmp_path / "s.json"
+    f.write_text("{}")
+    code = main(["run", "--out", str(tmp_path / "o"), "--quiet", "--sensitivity", str(f)])
+    assert code == 2
+    assert "--sensitivity: reuses a vendor plant's measured dE/du" in capsys.readouterr().err
