@@ -4,6 +4,7 @@ balanced from a scenario file alone, in fmpy and in libcosim."""
 
 import json
 import math
+import tomllib
 import zipfile
 
 import numpy as np
@@ -64,7 +65,8 @@ def test_balanced_from_the_scenario_alone_in_fmpy_and_libcosim(plants, tmp_path)
     """Four iterations reduce the true-work spread (and the estimate's) by >= 80 %; libcosim
     runs the same system.ssp to the same E within 0.5 % of E_bar, reusing the measured
     sensitivity (--sensitivity); the SSP converts deg, rpm on LinearTransformations."""
-    scenario = _scenario(tmp_path, plants["stiff"])
+    extra = '\n[plant_fmu.analysis]\nspeed_check = { name = "GEN_speed_rpm", unit = "rpm" }\n'
+    scenario = _scenario(tmp_path, plants["stiff"], controller=extra)
     assert (
         main(["run", str(scenario), "--out", str(tmp_path / "fmpy"), "--quiet", "--no-figures"])
         == 0
@@ -84,6 +86,12 @@ def test_balanced_from_the_scenario_alone_in_fmpy_and_libcosim(plants, tmp_path)
         tab.work_motored_J + np.asarray(GAINS) * 0.5 * full.fuel_ref_kg * tab.work_comb_J_per_kg
     )
     np.testing.assert_allclose(its[0]["E_true_J"], expected, rtol=1e-6)
+
+    from fmpy.util import read_csv
+
+    ts = read_csv(str(tmp_path / "fmpy" / "timeseries.csv"))  # a named vendor output, in SI
+    assert np.mean(ts["plant.speed_check"]) == pytest.approx(e.omega_rad_s, rel=1e-3)
+    np.testing.assert_allclose(ts["plant.E_true[2]"], 1e3 * ts["plant.cyl_work_kJ_2"], rtol=1e-15)
 
     sens = json.loads((tmp_path / "fmpy" / "sensitivity.json").read_text())
     assert sens["scheme"] == "common step" and sens["windows"] == 2
@@ -228,3 +236,11 @@ def test_a_sensitivity_file_is_refused_for_our_own_plant(tmp_path, capsys):
     code = main(["run", "--out", str(tmp_path / "o"), "--quiet", "--sensitivity", str(f)])
     assert code == 2
     assert "--sensitivity: reuses a vendor plant's measured dE/du" in capsys.readouterr().err
+
+
+def test_the_documented_scenario_is_the_tested_one():
+    doc = (HERE.parent.parent / "docs" / "bring-your-own-plant.md").read_text(encoding="utf-8")
+    block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    shipped = SCENARIO.read_text(encoding="utf-8")
+    assert tomllib.loads(block) == tomllib.loads(shipped)
+    assert "[plant_fmu.ports]" in block
