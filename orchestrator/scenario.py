@@ -18,7 +18,11 @@ File layout (every key optional)::
                   downsample, jitter_s, mark_error_rms_rad, seed
     [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order, orders
     [cosim]       step_s, algorithm, record_interval_s
-    [plant_fmu]   path, ports = { contract port = "vendor name", ... }
+    [plant_fmu]   path, command, nominal, command_range, zero_fuel, sensitivity,
+                  measure_step, measure_settle_cycles, measure_cycles
+                  (orchestrator.scenario_plant_fmu; docs/bring-your-own-plant.md)
+    [plant_fmu.ports]     contract port = "vendor name" | { name, unit } | { name, scale, offset }
+    [plant_fmu.analysis]  label = { name, unit }      (more vendor outputs to record)
     [faults]      checks, cylinder, factor, drift_per_s, start_s, end_s, load_step_s,
                   load_step, sensor, sensor_start_s, sensor_end_s, sensor_every, sensor_noise_s
                   (models.faults, models.data_quality; in every master)
