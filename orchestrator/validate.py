@@ -43,7 +43,8 @@ def contract_problems(model_description) -> list[str]:
 
 
 def validate_fmu_file(path: Path) -> list[str]:
-    """All problems of one .fmu file: unreadable, fmpy validation, plant port contract."""
+    """All problems of one .fmu file: unreadable, not FMI 2.0 co-simulation for this
+    platform, fmpy validation, plant port contract."""
     return validate_report(path)[0]
 
 
@@ -56,7 +57,9 @@ def validate_report(path: Path, scenario_file=None) -> tuple[list[str], list[str
         md = read_model_description(str(path))
     except Exception as exc:  # fmpy raises zip, XML and schema errors of several types
         return [f"not a readable FMU: {exc}"], []
-    problems, notes = [], []
+    from orchestrator.cosim.system import read_fmu_info
+
+    problems, notes = read_fmu_info(path)[1], []  # FMI 2.0 co-simulation with our binary
     for p in map(str, validate_fmu(str(path))):
         if _EMPTY_INITIAL_UNKNOWNS.search(p):
             notes.append(
