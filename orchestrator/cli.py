@@ -215,6 +215,10 @@ def cmd_run(args) -> int:
     )
     if not args.quiet:
         print_table(result)
+        if scenario.plant_fmu.path is not None:
+            from orchestrator.plant_sensitivity import describe_file
+
+            print(describe_file(out, reused=args.sensitivity or scenario.plant_fmu.sensitivity))
         print(
             f"results in {out}/: "
             + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith(".")))

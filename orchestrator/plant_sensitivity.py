@@ -93,6 +93,12 @@ def read_sensitivity(path, method: str, n_cyl: int, command: str, unit: str) -> 
     try:
         raw = json.loads(path.read_text(encoding="utf-8"))
         s = PlantSensitivity(**raw)
+        a, n = float(s.a_J_per_unit), len(s.u0)
+        for name, value, shape in (("A_J_per_unit", s.A, (n, n)), ("S_orders", s.S_orders, None)):
+            if value is not None and (
+                value.ndim != 2 or value.shape[1] != n or shape not in (None, value.shape)
+            ):
+                raise ValueError(f"{name} has shape {value.shape} for {n} cylinders")
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"sensitivity file {path}: not a {FILE} of a run ({exc})") from None
     if (s.command, s.command_unit) != (command, unit):
@@ -104,7 +110,7 @@ def read_sensitivity(path, method: str, n_cyl: int, command: str, unit: str) -> 
         raise InputError(
             f"sensitivity file {path}: u0 has {len(s.u0)} cylinders; the engine {n_cyl}"
         )
-    if not (np.isfinite(s.a_J_per_unit) and s.a_J_per_unit > 0):
+    if not (np.isfinite(a) and a > 0):
         raise InputError(f"sensitivity file {path}: a_J_per_unit = {s.a_J_per_unit!r}; must be > 0")
     if method != "diagonal" and s.A is None:
         raise InputError(
@@ -183,4 +189,21 @@ def measure_sensitivity(case, plant, step_s: float) -> PlantSensitivity:
         None if windows_T[0] is None else [x.tolist() for x in windows_T],
         float(simulated),
         time.perf_counter() - start,
+    )
+
+
+def describe_file(folder: Path, reused=None) -> str:
+    """One line on the sensitivity.json in a results folder: what was measured, how long."""
+    s = json.loads((Path(folder) / FILE).read_text(encoding="utf-8"))
+    how = (
+        f"reused from {reused}"
+        if reused
+        else f"measured on the plant: {s['scheme']}, {s['windows']} windows of "
+        f"{s['settle_cycles']} + {s['cycles_per_window']} cycles, "
+        f"{s['simulated_s']:.1f} s simulated in {s['wall_s']:.1f} s"
+    )
+    true, unit = s["a_true_J_per_unit"], s["command_unit"]
+    return (
+        f"sensitivity dE/du = {s['a_J_per_unit']:.5g} J per {'unit' if unit == '1' else unit} of "
+        f"{s['command']}" + ("" if true is None else f" (true work: {true:.5g})") + f", {how}"
     )

@@ -244,3 +244,32 @@ def test_the_documented_scenario_is_the_tested_one():
     shipped = SCENARIO.read_text(encoding="utf-8")
     assert tomllib.loads(block) == tomllib.loads(shipped)
     assert "[plant_fmu.ports]" in block
+
+
+def test_sensitivity_file_round_trip_and_its_line(tmp_path):
+    from orchestrator.errors import InputError
+    from orchestrator.plant_sensitivity import PlantSensitivity, describe_file, read_sensitivity
+
+    s = PlantSensitivity(
+        "fuel_index", "1", "common step", 83000.0, None, None, None, 82400.0, [0.5] * 6,
+        [0.05] * 6, 2, 5, 20, [[1.0] * 6] * 2, None, 8.64, 3.2,
+    )  # fmt: skip
+    path = s.write(tmp_path)
+    assert read_sensitivity(path, "diagonal", 6, "fuel_index", "1") == s
+    assert describe_file(tmp_path) == (
+        "sensitivity dE/du = 83000 J per unit of fuel_index (true work: 82400), measured on "
+        "the plant: common step, 2 windows of 5 + 20 cycles, 8.6 s simulated in 3.2 s"
+    )
+    with pytest.raises(
+        InputError,
+        match="command 'fuel_index' \\[1\\]; this run commands 'injection_duration' \\[s\\]",
+    ):
+        read_sensitivity(path, "diagonal", 6, "injection_duration", "s")
+    with pytest.raises(InputError, match="u0 has 6 cylinders; the engine 7"):
+        read_sensitivity(path, "diagonal", 7, "fuel_index", "1")
+    path.write_text("[]")
+    with pytest.raises(InputError, match="not a sensitivity.json of a run"):
+        read_sensitivity(path, "diagonal", 6, "fuel_index", "1")
+    path.write_text(json.dumps({**json.loads(s.write(tmp_path).read_text()), "a_J_per_unit": "x"}))
+    with pytest.raises(InputError, match="not a sensitivity.json of a run"):
+        read_sensitivity(path, "diagonal", 6, "fuel_index", "1")
