@@ -170,3 +170,21 @@ def test_the_command_fixes_the_unit_of_the_contract_input():
     assert plant_contract(2, "1")[1] == Port("u[2]", "Real", "input", "1")
     s = scenario_from_dict({}).plant_fmu
     assert s.command == "injection_duration" and s.command_si_unit() == "s"
+
+
+@pytest.mark.parametrize(
+    "command, unit, si",
+    [
+        ("rack_position", "mm", "m"),
+        ("rack_position", "%", "1"),
+        ("fuel_index", "%", "1"),
+        ("load_fraction", "fraction", "1"),
+        ("injection_duration", "ms", "s"),
+        ("injection_duration", None, "s"),
+    ],
+)
+def test_the_balancer_works_in_the_si_unit_of_the_command(command, unit, si):
+    from orchestrator.scenario_plant_fmu import PlantFmuSection
+
+    entry = {"name": "x{n}"} | ({} if unit is None else {"unit": unit})
+    assert PlantFmuSection(command=command, ports={"u[n]": entry}).command_si_unit() == si

@@ -165,3 +165,22 @@ def test_python_fmus_are_called_holding_the_gil_and_c_fmus_releasing_it(setup):
         slave = Slave(name, info)
         assert type(slave._dll) is kind, name
         assert type(slave.raw("fmi2DoStep")) is type(slave._dll.fmi2DoStep)
+
+
+def test_a_map_unit_that_contradicts_the_declared_one_is_refused(setup):
+    """The C plant declares rpm for FW_Speed: a map saying rad/s is an error, the same unit
+    or a names-only entry is fine (the declared unit converts)."""
+    from orchestrator.errors import InputError
+    from orchestrator.scenario import scenario_from_dict
+
+    fmus = setup[3]
+    ports = dict(port_map(7))
+    ok = {**ports, "flywheel_speed": {"name": "FW_Speed", "unit": "rpm"}}
+    scenario_from_dict({"plant_fmu": {"path": str(fmus["plant"]), "ports": ok}})
+    bad = {**ports, "flywheel_speed": {"name": "FW_Speed", "unit": "rad/s"}}
+    with pytest.raises(InputError) as info:
+        scenario_from_dict({"plant_fmu": {"path": str(fmus["plant"]), "ports": bad}})
+    assert (
+        "plant_fmu: ports.flywheel_speed (mapped to FW_Speed): declares unit 'rpm', which "
+        "contradicts the map's rad/s" in str(info.value)
+    )
