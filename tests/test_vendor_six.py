@@ -135,6 +135,7 @@ def test_on_the_flexible_shaft_the_estimate_is_balanced_and_the_true_spread_repo
     assert _spread(its[-1]["E_true_J"]) > 0.02  # the bias of the estimate, not balanced away
 
 
+@pytest.mark.slow
 def test_validate_checks_the_plant_through_the_port_map(plants, tmp_path, capsys):
     fmu = plants["stiff"]
     good = _scenario(tmp_path, fmu)
@@ -162,6 +163,7 @@ def test_validate_checks_the_plant_through_the_port_map(plants, tmp_path, capsys
     assert "u[7] (mapped to fuel_index_7): missing" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_plant_reporting_zero_until_its_first_step(plants, tmp_path):
     """The start-up contract (fmus/ports.py): a plant may output 0 before its first step;
     the encoders start from the first stepped sample (issue 14 item 6, encoder side)."""
@@ -230,6 +232,7 @@ def test_full_a_measures_one_cylinder_at_a_time_and_a_reused_file_is_checked(
     assert code == 2 and f"sensitivity file {diagonal}: scheme 'common step' has no A" in err
 
 
+@pytest.mark.slow
 def test_a_sensitivity_file_is_refused_for_our_own_plant(tmp_path, capsys):
     f = tmp_path / "s.json"
     f.write_text("{}")
