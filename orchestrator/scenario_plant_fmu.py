@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from fmus.ports import COMMANDS
+from fmus.ports import COMMANDS, plant_analysis_contract
 from orchestrator.scenario_schema import scenario_key as _opt
 
 
@@ -81,5 +81,5 @@ class PlantFmuSection:
 
 
 def plant_analysis_ports(n_cyl: int) -> list[str]:
-    """Optional plant analysis outputs (our plant's): true work per cylinder, mean power."""
-    return [f"E_true[{i}]" for i in range(1, n_cyl + 1)] + ["mean_power"]
+    """Names of the optional plant analysis outputs: true work per cylinder, mean power."""
+    return [p.name for p in plant_analysis_contract(n_cyl)]

@@ -198,7 +198,7 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     code = main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
     assert code == 0, capsys.readouterr().err
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert [it["E_true_J"] for it in s["iterations"]] == [None, None]  # not a contract port
+    assert [it["E_true_J"] for it in s["iterations"]] == [None, None]  # Cyl<n>_Wi not mapped
     assert s["orders"] is None
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
 
