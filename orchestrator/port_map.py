@@ -201,13 +201,15 @@ def resolve_conversion(port, variable, port_map: PortMap) -> tuple[Conversion | 
 
 def add_columns(data: np.ndarray, columns) -> np.ndarray:
     """A recording with more columns: ``columns`` new name -> (recorded column, Conversion),
-    each the recorded one converted (a vendor's analysis output in the contract's SI)."""
-    extra = [(new, conv.to_si(data[old])) for new, (old, conv) in columns.items()]
-    if not extra:
+    each the recorded one converted (a vendor's analysis output in the contract's SI); a
+    new name that is the recorded one replaces it."""
+    values = [(new, conv.to_si(data[old])) for new, (old, conv) in columns.items()]
+    if not values:
         return data
-    out = np.empty(len(data), dtype=data.dtype.descr + [(n, "f8") for n, _ in extra])
+    extra = [(n, "f8") for n, _ in values if n not in data.dtype.names]
+    out = np.empty(len(data), dtype=data.dtype.descr + extra)
     for n in data.dtype.names:
         out[n] = data[n]
-    for n, v in extra:
+    for n, v in values:  # a vendor output of the contract's own name is converted in place
         out[n] = v
     return out

@@ -109,7 +109,6 @@ def run_cosim(
         )
     if case.vendor is not None:
         case = build_case(scenario, work, _sensitivity(case, sensitivity_file, h, progress))
-        case.measured.write(out_dir)
     e = case.engine
     built = build(None, case.engine_file, cache_dir=fmu_cache)
     fmus = {role: built[name] for role, name in ROLE_FMUS.items()}
@@ -127,8 +126,8 @@ def run_cosim(
     )
     ssp = write_ssp(system, work / "system.ssp")
     record = _record_list(system, e.n_cyl, faults)
-    if case.vendor is not None:
-        record += case.vendor.recorded
+    if case.vendor is not None:  # its analysis outputs by their vendor names
+        record = [r for r in record if r not in case.vendor.recorded] + case.vendor.recorded
     bar = Progress(
         f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress
     )
@@ -164,6 +163,8 @@ def run_cosim(
     if faults:
         discarded = json.loads(windows_json["balancer", "discarded_windows"])
         report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
+    if case.measured is not None:  # with the run's other files: only when it succeeded
+        case.measured.write(out_dir)
     return assemble_result(
         case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
     )

@@ -188,3 +188,11 @@ def test_the_balancer_works_in_the_si_unit_of_the_command(command, unit, si):
 
     entry = {"name": "x{n}"} | ({} if unit is None else {"unit": unit})
     assert PlantFmuSection(command=command, ports={"u[n]": entry}).command_si_unit() == si
+
+
+def test_a_vendor_output_of_the_contract_name_is_converted_in_place():
+    data = np.zeros(2, dtype=[("time", "f8"), ("plant.E_true[1]", "f8")])
+    data["plant.E_true[1]"] = [40.0, 41.0]  # the vendor's own E_true[1], in kJ
+    out = add_columns(data, {"plant.E_true[1]": ("plant.E_true[1]", unit_conversion("kJ"))})
+    assert out.dtype.names == data.dtype.names
+    np.testing.assert_array_equal(out["plant.E_true[1]"], [40e3, 41e3])
