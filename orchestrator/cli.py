@@ -87,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="cache folder of the built FMUs (default: ~/.cache/powerbalance/fmus)",
     )
+    run.add_argument(
+        "--sensitivity",
+        type=Path,
+        metavar="FILE",
+        help="a vendor plant's sensitivity.json from an earlier run, reused instead of "
+        "measuring dE/du on the plant (as plant_fmu.sensitivity)",
+    )
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     run.add_argument("-v", "--verbose", **{**VERBOSE, "default": argparse.SUPPRESS})
@@ -121,9 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="validate FMUs",
         description="Check FMUs with fmpy's validation; for a plant FMU also "
         "the project's port contract (u[1..N] inputs; flywheel_angle, "
-        "flywheel_speed, generator_angle, generator_speed outputs).",
+        "flywheel_speed, generator_angle, generator_speed outputs). With --scenario, "
+        "each FMU as that scenario's plant: every contract port through its port map "
+        "and a short trial run whose outputs must be plausible.",
     )
     val.add_argument("fmus", nargs="+", type=Path, metavar="FMU")
+    val.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="check each FMU as this scenario's plant (its [plant_fmu] port map and command)",
+    )
 
     cmp = sub.add_parser(
         "compare",
@@ -209,9 +223,14 @@ def cmd_run(args) -> int:
         fmu_cache=args.fmu_cache,
         figures=not args.no_figures,
         progress=not args.quiet,
+        sensitivity=args.sensitivity,
     )
     if not args.quiet:
         print_table(result)
+        if scenario.plant_fmu.path is not None:
+            from orchestrator.plant_sensitivity import describe_file
+
+            print(describe_file(out, reused=args.sensitivity or scenario.plant_fmu.sensitivity))
         print(
             f"results in {out}/: "
             + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith(".")))
@@ -228,14 +247,17 @@ def cmd_build(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from orchestrator.validate import validate_fmu_file
+    import orchestrator.pythonfmu_host  # noqa: F401  (a trial run calls a pythonfmu plant)
+    from orchestrator.validate import validate_report
 
     failed = 0
     for path in args.fmus:
-        problems = validate_fmu_file(path)
+        problems, notes = validate_report(path, args.scenario)
         print(f"{path}: " + ("ok" if not problems else f"{len(problems)} problem(s)"))
         for p in problems:
             print(f"  {p}")
+        for note in notes:
+            print(f"  note: {note}")
         failed += bool(problems)
     return 2 if failed else 0
 
