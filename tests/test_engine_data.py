@@ -18,6 +18,18 @@ def test_shipped_engines_listed_and_default():
     assert load_engine(ENGINE_DIR / "w7l32.toml").n_cyl == 7
 
 
+def test_nine_cylinder_engine_has_its_first_crankshaft_mode_below_ignition():
+    """w9l32 (issue 13): nine cylinders, first crankshaft mode at order 3.9 to 4.2 < 4.5."""
+    from models.shaft import first_crankshaft_mode_Hz
+
+    e = load_engine("w9l32")
+    assert e.n_cyl == 9 and e.firing_order == (1, 7, 4, 2, 8, 6, 3, 9, 5)
+    assert e.crank_index == tuple(range(9, 0, -1)) and e.flywheel_index == e.n_mass - 2
+    order = first_crankshaft_mode_Hz(e) / (e.speed_rpm / 60.0)
+    assert 3.9 <= order <= 4.2 < e.n_cyl / 2
+    assert math.isclose(e.rated_power_W / e.n_cyl, 500e3)
+
+
 @pytest.mark.parametrize(
     "name, n_cyl, order", [("w7l32", 7, (1, 3, 5, 7, 6, 4, 2)), ("w6l32", 6, (1, 5, 3, 6, 2, 4))]
 )
