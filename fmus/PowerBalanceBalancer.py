@@ -13,7 +13,10 @@ steps the encoders first) the events are complete up to t + h and the call is
 reproduces the monolithic loop of models.closed_loop step for step.
 
 Parameters: ``method`` ("diagonal" eq. (17), "full" eq. (14) with A, "orders" the
-frequency-domain law), ``mu``, ``n_iterations``, ``settle_cycles``, ``average_cycles``,
+frequency-domain law), ``estimate`` ("corrected", the default: the laws act on the cylinder
+work corrected for the crank-to-flywheel transfer, computed from the engine data at
+initialisation, models.shaft_correction; "flywheel": the paper's estimate of eq. (4) as it
+is), ``mu``, ``n_iterations``, ``settle_cycles``, ``average_cycles``,
 ``close_margin``, ``cutoff_order`` (stage-2 low-pass), the sensitivity: ``a`` [J/s] for
 "diagonal" or a ``sensitivity_file`` (.npz with ``A_J_per_s`` (N, N) and, for "orders",
 ``S_orders`` and ``orders``), the initial injections ``u0[1..N]`` [s], the engine and the
@@ -39,6 +42,7 @@ from models.data_quality import QualityConfig
 from models.errors import ModelError
 from models.estimator import EstimatorConfig
 from models.sensors import EncoderConfig
+from models.shaft_correction import ESTIMATES
 
 _STATE_CODE = {name: code for code, name in BALANCER_STATE_CODES.items()}
 
@@ -68,6 +72,14 @@ class PowerBalanceBalancer(Adapter):
             "parameter",
             start=d.law,
             description="update law: diagonal (eq. 17), full (eq. 14, needs A), orders (frequency domain)",
+        )
+        p(
+            "estimate",
+            "String",
+            "parameter",
+            start=d.estimate,
+            description="what is balanced: corrected (cylinder work, shaft transfer removed) "
+            "or flywheel (eq. 4 as is, the paper)",
         )
         p("mu", "Real", "parameter", start=d.mu, description="step length mu in (0, 2)")
         p(
@@ -231,10 +243,15 @@ class PowerBalanceBalancer(Adapter):
                 f"method: must be one of {LAWS} (diagonal: eq. (17); full: eq. (14) with "
                 f"the full A; orders: frequency domain), got {v('method')!r}"
             )
+        if v("estimate") not in ESTIMATES:
+            raise ModelError(
+                f"estimate: must be one of {ESTIMATES} (corrected: the cylinder work with the "
+                f"shaft transfer removed; flywheel: eq. (4) as is), got {v('estimate')!r}"
+            )
         sens = {}
         if v("sensitivity_file"):
             sens = _read_sensitivity(v("sensitivity_file"), self.n_cyl)
-        elif v("method") == "diagonal" and not v("a") > 0:
+        elif v("estimate") == "flywheel" and v("method") == "diagonal" and not v("a") > 0:
             raise ModelError(
                 f"a: the diagonal sensitivity must be > 0 [J/s] for method 'diagonal' "
                 f"without a sensitivity_file, got {v('a')!r}"
@@ -247,6 +264,7 @@ class PowerBalanceBalancer(Adapter):
         )
         config = BalancerConfig(
             law=v("method"),
+            estimate=v("estimate"),
             mu=v("mu"),
             n_iterations=v("n_iterations"),
             settle_cycles=v("settle_cycles"),

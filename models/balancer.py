@@ -19,6 +19,13 @@ injector: models.data_quality.unresponsive) or that an injection limit held is m
 ``saturated``; from then on it is held and the others are balanced among themselves and
 make up the total work of the first measurement (models.data_quality.step_around).
 
+What is equalised is chosen by ``BalancerConfig.estimate``: "corrected" (the default)
+balances the cylinders' work reconstructed from the flywheel estimate through the shaft
+model (models.shaft_correction, eq. (C2)); "flywheel" balances the paper's estimate of
+eq. (4) as it is, whose crank-to-flywheel bias a flexible crankshaft then drives into the
+cylinders. ``E_J`` and ``E_history_J`` hold the balanced quantity, ``E_flywheel_history_J``
+the flywheel estimate of eq. (4) in both cases.
+
 E(0) is the initial measurement; ``iteration`` is the index k of the measurement under
 way (it is also the number of updates applied); it stays at n_iterations when done.
 All state lives in plain attributes (numpy arrays and numbers) and ``get_state`` /
@@ -46,6 +53,7 @@ from models.balancing import (
 from models.errors import ModelError
 from models.sensors import CHANNELS as _CHANNELS
 from models.sensors import Events
+from models.shaft_correction import ESTIMATES
 
 STATES = ("settling", "measuring", "updating", "done")
 _CAM = _CHANNELS.index("cam_s")
@@ -57,7 +65,16 @@ class BalancerConfig:
     """Parameters of the streaming balancer.
 
     law : "diagonal" (eq. (17), K = -(mu/a) I), "full" (eq. (14), K = -mu A^-1) or
-        "orders" (frequency-domain: drive the low torque orders to zero, decoupled).
+        "orders" (frequency-domain: drive the low torque orders to their targets, decoupled).
+    estimate : "corrected" (default): the laws act on the cylinder work corrected for the
+        crank-to-flywheel transfer, eq. (C2) of models.shaft_correction, with the gains
+        from dW/du (A, a_J_per_s are then not needed) and, for "orders", the targets the
+        orders of identical cylinders on this shaft; "flywheel": the paper's method, the
+        laws act on the flywheel estimate of eq. (4), targets zero.
+    correction : models.shaft_correction.ShaftCorrection for "corrected"; None = computed
+        from the engine data when the Balancer is built (about a second), at ``load``.
+    load : operating point of that computation (fraction of rated power); None = the load
+        at which ideal injectors need the mean of u0 (models.shaft_correction.load_for_injection).
     mu : step length in (0, 2).
     A : (N, N) sensitivity dE/du [J/s]; required by "full" and "orders" (for the
         decoupling gradient 1^T A); for "diagonal" its mean diagonal gives a.
@@ -78,6 +95,9 @@ class BalancerConfig:
     """
 
     law: str = "diagonal"
+    estimate: str = "corrected"
+    correction: object = None
+    load: float | None = None
     mu: float = 1.0
     A: np.ndarray | None = None
     a_J_per_s: float | None = None
@@ -94,6 +114,8 @@ class BalancerConfig:
     def __post_init__(self):
         if self.law not in LAWS:
             raise ModelError(f"law: must be one of {LAWS}, got {self.law!r}")
+        if self.estimate not in ESTIMATES:
+            raise ModelError(f"estimate: must be one of {ESTIMATES}, got {self.estimate!r}")
         check_mu(self.mu)
         for name, lo in (("n_iterations", 0), ("settle_cycles", 0), ("average_cycles", 1)):
             v = getattr(self, name)
@@ -101,9 +123,12 @@ class BalancerConfig:
                 raise ModelError(f"{name}: must be an integer >= {lo}, got {v!r}")
         if not (0.0 < self.close_margin < 1.0):
             raise ModelError(f"close_margin: must lie in (0, 1) cycles, got {self.close_margin}")
-        if self.law in ("full", "orders") and self.A is None:
+        if self.load is not None and not (0.0 < self.load <= 1.1):
+            raise ModelError(f"load: must lie in (0, 1.1] of rated power, got {self.load!r}")
+        flywheel = self.estimate == "flywheel"
+        if flywheel and self.law in ("full", "orders") and self.A is None:
             raise ModelError(f"A: law {self.law!r} needs the sensitivity matrix A")
-        if self.law == "diagonal" and self.A is None and self.a_J_per_s is None:
+        if flywheel and self.law == "diagonal" and self.A is None and self.a_J_per_s is None:
             raise ModelError("a_J_per_s: law 'diagonal' needs a_J_per_s or A")
         if self.law == "orders":
             if self.S_orders is None or not self.orders:
@@ -118,17 +143,20 @@ class BalancerConfig:
                 )
             harmonic_index(self.orders, np.iinfo(np.int32).max)
 
-    def gain(self, n: int) -> np.ndarray:
-        """The gain matrix K of eq. (14) for the time-domain laws."""
+    def gain(self, n: int, A=None) -> np.ndarray:
+        """The gain matrix K of eq. (14) for the time-domain laws; `A` overrides config.A
+        (the corrected estimate's dW/du)."""
+        A = self.A if A is None else A
         if self.law == "full":
-            return gain_full(self.A, self.mu)
-        a = self.a_J_per_s if self.a_J_per_s is not None else float(np.mean(np.diag(self.A)))
+            return gain_full(A, self.mu)
+        a = self.a_J_per_s if self.a_J_per_s is not None else float(np.mean(np.diag(A)))
         return gain_diagonal(a, n, self.mu)
 
-    def work_gradient(self, n: int) -> np.ndarray:
+    def work_gradient(self, n: int, A=None) -> np.ndarray:
         """g = 1^T A: the sensitivity of the total work to u [J/s] (decoupling condition)."""
-        if self.A is not None:
-            return np.asarray(self.A, dtype=float).sum(axis=0)
+        A = self.A if A is None else A
+        if A is not None:
+            return np.asarray(A, dtype=float).sum(axis=0)
         return np.full(n, float(self.a_J_per_s))
 
 
@@ -193,8 +221,27 @@ class Balancer:
             from models.estimator import estimate_work as estimate
         self._estimate = estimate
         self.quality = quality
-        self._K = config.gain(n) if config.law != "orders" else None
-        self._g = config.work_gradient(n)
+        self.correction = None
+        A = None
+        if config.estimate == "corrected":
+            self.correction = config.correction
+            if self.correction is None:
+                from models.shaft_correction import load_for_injection, shaft_correction
+
+                load = config.load if config.load is not None else load_for_injection(engine, u0)
+                self.correction = shaft_correction(engine, load, config.estimator)
+            if self.correction.E0_J.shape != (n,):
+                raise ModelError(
+                    f"correction: holds {self.correction.E0_J.shape[0]} cylinders; expected {n}"
+                )
+            A = self.correction.A_true_J_per_s
+        self._K = config.gain(n, A) if config.law != "orders" else None
+        self._g = config.work_gradient(n, A)
+        self._targets = None
+        if config.law == "orders" and self.correction is not None:
+            self._targets = self.correction.order_targets(
+                harmonic_index(config.orders, self.correction.torque_orders0_Nm.size)
+            )
         n_rec = config.n_iterations + 1
         # ---- state (plain attributes)
         self.n_cyl = n
@@ -208,6 +255,7 @@ class Balancer:
         self.cycle_period_s = np.nan
         self.E_J = np.full(n, np.nan)  # latest estimate
         self.E_history_J = np.full((n_rec, n), np.nan)
+        self.E_flywheel_history_J = np.full((n_rec, n), np.nan)  # eq. (4) as estimated
         self.u_history_s = np.full((n_rec, n), np.nan)
         self.u_history_s[0] = u0
         self.window_s = np.full((n_rec, 2), np.nan)  # (start, end) of each measurement window
@@ -235,6 +283,7 @@ class Balancer:
         "u",
         "E_J",
         "E_history_J",
+        "E_flywheel_history_J",
         "u_history_s",
         "window_s",
         "bound_history",
@@ -333,6 +382,8 @@ class Balancer:
         E = np.asarray(est.E_J, dtype=float)
         if E.shape != (self.n_cyl,) or not np.all(np.isfinite(E)):
             raise ModelError(f"E_J: estimator returned {E!r}; expected {self.n_cyl} finite values")
+        self.E_flywheel_history_J[k] = E
+        E = self.balanced_estimate(E)
         self.E_J = E.copy()
         self.E_history_J[k] = E
         self.window_s[k] = (self.window_start_s, self.close_at_s)
@@ -398,9 +449,18 @@ class Balancer:
         self.state = "settling"
         return True
 
+    def balanced_estimate(self, E_flywheel_J) -> np.ndarray:
+        """What the laws equalise, from the flywheel estimate of eq. (4) [J]: the corrected
+        cylinder work, eq. (C2) of models.shaft_correction, or (estimate "flywheel") E itself."""
+        if self.correction is None:
+            return np.asarray(E_flywheel_J, dtype=float)
+        return self.correction.corrected_work(E_flywheel_J)
+
     def _proposed_step(self, E, est) -> np.ndarray:
         if self.config.law == "orders":
             M_hat = np.asarray(est.torque_orders)
             M = M_hat[harmonic_index(self.config.orders, M_hat.size)]
+            if self._targets is not None:
+                M = M - self._targets
             return order_step(M, self.config.S_orders, self._g, self.config.mu)
         return update_step(E, self._K)

@@ -36,7 +36,9 @@ MAX_RETRIES_PER_MEASUREMENT = 3
 class ClosedLoopResult:
     """Per iteration k = 0..n (k = 0 the initial measurement, before any update).
 
-    E_J : (n+1, N) work estimated at the flywheel, eq. (4) [J].
+    E_J : (n+1, N) the estimate the balancer equalised [J]: the shaft-corrected cylinder work
+        (estimate "corrected", models.shaft_correction) or the flywheel work of eq. (4).
+    E_flywheel_J : (n+1, N) the flywheel work of eq. (4) as estimated [J].
     E_true_J : (n+1, N) true indicated work per cylinder, averaged over the same window [J].
     u_s : (n+1, N) injections in force during measurement k [s].
     std_J, std_true_J : (n+1,) standard deviation of E_n - E_bar (estimate, truth) [J].
@@ -47,7 +49,7 @@ class ClosedLoopResult:
     bound : (n+1, N) bool, cylinders held at an injection limit by update k.
     step_scale : (n+1,) step scale applied by the limits (1 when they did not bind).
     window_s : (n+1, 2) start and end of each measurement window [s].
-    law, mu : the controller used. sim_time_s: simulated time [s].
+    law, mu, estimate : the controller used. sim_time_s: simulated time [s].
     E_ref_J, order_amplitude_ref_Nm : the same from ideal sensors over the same windows
         (None without the reference run).
     discarded : (k, start [s], end [s], reason) of each measurement window the balancer
@@ -72,6 +74,8 @@ class ClosedLoopResult:
     law: str
     mu: float
     sim_time_s: float
+    estimate: str = "flywheel"
+    E_flywheel_J: np.ndarray | None = None
     E_ref_J: np.ndarray | None = None
     order_amplitude_ref_Nm: np.ndarray | None = None
     discarded: tuple = ()
@@ -160,7 +164,7 @@ def run_closed_loop(
 
     if not (0.0 < h_s < 0.05):
         raise ModelError(f"h_s: communication step must lie in (0, 0.05) s, got {h_s}")
-    cfg = _with_estimator(balancer_config, encoder_config)
+    cfg = _with_estimator(balancer_config, encoder_config, plant.engine)
     u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
     balancer = Balancer(plant.engine, cfg, u0, quality=quality)
     encoder = Encoder(
@@ -244,6 +248,8 @@ def run_closed_loop(
         law=cfg.law,
         mu=cfg.mu,
         sim_time_s=i * h_s,
+        estimate=cfg.estimate,
+        E_flywheel_J=balancer.E_flywheel_history_J.copy(),
         E_ref_J=None if ref is None else ref.E_J,
         order_amplitude_ref_Nm=None if ref is None else ref.amplitudes(n),
         discarded=tuple(balancer.discarded),
@@ -296,7 +302,7 @@ class _Reference:
             lo, hi = self._window(balancer.window_s[k][0])
             window = Events.concatenate(p[0] for p in self.parts).between(lo, hi)
             est = estimate_work(window, plant.engine, self.estimator)
-            self.E_J[k] = est.E_J
+            self.E_J[k] = balancer.balanced_estimate(est.E_J)
             self.orders[k] = np.asarray(est.torque_orders)
             self.parts = []
 
@@ -336,6 +342,7 @@ def measure_steady(
     """
     cfg = BalancerConfig(
         law="diagonal",
+        estimate="flywheel",
         a_J_per_s=1.0,
         n_iterations=0,
         settle_cycles=settle_cycles,
@@ -346,12 +353,13 @@ def measure_steady(
     return r.E_J[0], r.torque_orders[0], r.E_true_J[0]
 
 
-def _with_estimator(cfg: BalancerConfig, encoder_config) -> BalancerConfig:
-    """The balancer configuration with an estimator that reads these sensors."""
-    from models.estimator import EstimatorConfig
+def _with_estimator(cfg: BalancerConfig, encoder_config, engine) -> BalancerConfig:
+    """The balancer configuration with an estimator that reads these sensors (the cut-off
+    derived from the engine when none is given: models.engine_settings)."""
+    from models.engine_settings import estimator_for_engine
 
     if cfg.estimator is None:
-        return dataclasses.replace(cfg, estimator=EstimatorConfig(encoder=encoder_config))
+        return dataclasses.replace(cfg, estimator=estimator_for_engine(engine, encoder_config))
     enc = cfg.estimator.encoder
     for f in ("holes", "every", "generator_pulses", "downsample"):
         if getattr(enc, f) != getattr(encoder_config, f):

@@ -39,6 +39,9 @@ class EstimatorConfig:
         cycle the window holds.
     report_order : highest order of WorkEstimate.torque_orders (>= cutoff_order, default
         the cut-off); orders above the cut-off are reported unfiltered but not integrated.
+        The orders below ignition, 0.5 .. (N - 1)/2, are always reported (Fig. 3).
+    models.engine_settings derives the cut-off from the engine (default_cutoff_order,
+    estimator_for_engine) and checks a configuration against it (settings_problems).
     encoder : the sensor configuration the events come from.
     """
 
@@ -157,6 +160,9 @@ def estimate_work(events, engine, config: EstimatorConfig | None = None) -> Work
     engine : EngineData; uses flywheel_inertia_kg_m2 (J_1), coupling_stiffness_Nm_rad (K),
         coupling_damping_Nms_rad (C), tdc_rad and firing_order.
     config : EstimatorConfig (default: EstimatorConfig()).
+
+    The torque orders are reported up to the report order and at least up to the highest
+    order below ignition, (N - 1)/2 (harmonic N - 1).
     """
     config = EstimatorConfig() if config is None else config
     speeds = cycle_speeds(events, config.encoder, config.cycles)
@@ -165,7 +171,7 @@ def estimate_work(events, engine, config: EstimatorConfig | None = None) -> Work
         engine.flywheel_inertia_kg_m2,
         engine.coupling_stiffness_Nm_rad,
         engine.coupling_damping_Nms_rad,
-        config.report_harmonic,
+        max(config.report_harmonic, engine.n_cyl - 1),
     )
     start, stop = tdc_intervals(engine)
     return WorkEstimate(

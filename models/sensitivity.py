@@ -181,7 +181,12 @@ def identify_on_plant(
 
 
 def model_sensitivity(
-    engine, load: float, estimator_config=None, injector_gain=None, n_grid: int = 14401
+    engine,
+    load: float,
+    estimator_config=None,
+    injector_gain=None,
+    n_grid: int = 14401,
+    tables=None,
 ) -> Sensitivity:
     """A and the order sensitivity from the model: gas-torque data and the linear shaft, eq. (1).
 
@@ -191,6 +196,7 @@ def model_sensitivity(
     each order from the cylinder's crank to flywheel and generator, and eq. (2) turns the
     responses into the reconstructed torque. Its orders up to the estimator's cut-off are
     integrated over the TDC intervals, eq. (4). dm_f/du = gain k_inj (models.cylinder).
+    `tables`: the cylinder tables of `engine` at `load` if already at hand (a plant's).
     """
     from models.cylinder import CYCLE, cylinder_tables
     from models.estimator import EstimatorConfig, tdc_intervals
@@ -201,8 +207,8 @@ def model_sensitivity(
     e = engine
     n = e.n_cyl
     gain = np.ones(n) if injector_gain is None else np.asarray(injector_gain, dtype=float)
-    tab = cylinder_tables(e, load, n_grid)
-    K_rep = cfg.report_harmonic
+    tab = cylinder_tables(e, load, n_grid) if tables is None else tables
+    K_rep = max(cfg.report_harmonic, n - 1)  # as models.estimator.estimate_work
     P = 4 * (K_rep + 1) * 64
     theta = np.arange(P) * CYCLE / P
     # combustion torque per kg of fuel [N m/kg] at crank angle theta (periodic table)

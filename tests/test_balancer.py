@@ -91,7 +91,13 @@ def test_state_sequence_settle_and_window_lengths(settle, avg):
     A = overlap_A()
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     cfg = BalancerConfig(
-        law="full", mu=1.0, A=A, n_iterations=3, settle_cycles=settle, average_cycles=avg
+        estimate="flywheel",
+        law="full",
+        mu=1.0,
+        A=A,
+        n_iterations=3,
+        settle_cycles=settle,
+        average_cycles=avg,
     )
     bal, states = run(cfg, plant)
     assert bal.state == "done" and bal.iteration == 3
@@ -123,7 +129,15 @@ def test_full_law_closed_loop_follows_one_minus_mu():
     mu = 0.7
     plant = SyntheticPlant(A, E0, np.full(N, 1e-3))
     bal, _ = run(
-        BalancerConfig(law="full", mu=mu, A=A, n_iterations=4, settle_cycles=1, average_cycles=2),
+        BalancerConfig(
+            estimate="flywheel",
+            law="full",
+            mu=mu,
+            A=A,
+            n_iterations=4,
+            settle_cycles=1,
+            average_cycles=2,
+        ),
         plant,
     )
     s = np.array([unbalance_std(E) for E in bal.E_history_J])
@@ -138,7 +152,13 @@ def test_diagonal_law_reduces_unbalance():
     plant = SyntheticPlant(A, initial_E(3), np.full(N, 1e-3))
     bal, _ = run(
         BalancerConfig(
-            law="diagonal", mu=1.0, A=A, n_iterations=4, settle_cycles=1, average_cycles=1
+            estimate="flywheel",
+            law="diagonal",
+            mu=1.0,
+            A=A,
+            n_iterations=4,
+            settle_cycles=1,
+            average_cycles=1,
         ),
         plant,
     )
@@ -150,7 +170,9 @@ def test_done_holds_u_and_state():
     A = overlap_A()
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     bal, _ = run(
-        BalancerConfig(law="full", A=A, n_iterations=1, settle_cycles=0, average_cycles=1),
+        BalancerConfig(
+            estimate="flywheel", law="full", A=A, n_iterations=1, settle_cycles=0, average_cycles=1
+        ),
         plant,
         t_end=3.0,
         stop_when_done=False,
@@ -167,7 +189,15 @@ def test_done_holds_u_and_state():
 
 def test_get_set_state_reproduces_the_run():
     A = overlap_A()
-    cfg = BalancerConfig(law="full", mu=0.8, A=A, n_iterations=2, settle_cycles=1, average_cycles=2)
+    cfg = BalancerConfig(
+        estimate="flywheel",
+        law="full",
+        mu=0.8,
+        A=A,
+        n_iterations=2,
+        settle_cycles=1,
+        average_cycles=2,
+    )
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     bal = Balancer(SimpleNamespace(n_cyl=N), cfg, plant.u0, estimate=plant.estimate)
     t = 0.0
@@ -196,6 +226,7 @@ def test_limits_bind_and_are_reported():
     plant = SyntheticPlant(A, E0, u0)
     worst = int(np.argmin(E0))  # the weakest cylinder wants the most fuel
     cfg = BalancerConfig(
+        estimate="flywheel",
         law="full",
         A=A,
         n_iterations=2,
@@ -216,26 +247,26 @@ def test_limits_bind_and_are_reported():
 
 def test_config_errors():
     with pytest.raises(ModelError, match="mu"):
-        BalancerConfig(law="diagonal", a_J_per_s=5e7, mu=2.0)
+        BalancerConfig(estimate="flywheel", law="diagonal", a_J_per_s=5e7, mu=2.0)
     with pytest.raises(ModelError, match="law"):
-        BalancerConfig(law="pid", a_J_per_s=5e7)
+        BalancerConfig(estimate="flywheel", law="pid", a_J_per_s=5e7)
     with pytest.raises(ModelError, match="A"):
-        BalancerConfig(law="full")
+        BalancerConfig(estimate="flywheel", law="full")
     with pytest.raises(ModelError, match="average_cycles"):
-        BalancerConfig(law="diagonal", a_J_per_s=5e7, average_cycles=0)
+        BalancerConfig(estimate="flywheel", law="diagonal", a_J_per_s=5e7, average_cycles=0)
     with pytest.raises(ModelError, match="S_orders"):
-        BalancerConfig(law="orders", A=np.eye(N))
+        BalancerConfig(estimate="flywheel", law="orders", A=np.eye(N))
     with pytest.raises(ModelError, match="u0"):
         Balancer(
             SimpleNamespace(n_cyl=N),
-            BalancerConfig(a_J_per_s=5e7),
+            BalancerConfig(estimate="flywheel", a_J_per_s=5e7),
             np.ones(3),
             estimate=lambda *a: None,
         )
     with pytest.raises(ModelError, match="injection range"):
         Balancer(
             SimpleNamespace(n_cyl=N),
-            BalancerConfig(a_J_per_s=5e7, u_max_s=1e-3),
+            BalancerConfig(estimate="flywheel", a_J_per_s=5e7, u_max_s=1e-3),
             np.full(N, 2e-3),
             estimate=lambda *a: None,
         )
@@ -260,6 +291,7 @@ def test_orders_law_drives_orders_down_decoupled():
     plant = OrderPlant(A, initial_E(6), u0)
     orders = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
     cfg = BalancerConfig(
+        estimate="flywheel",
         law="orders",
         mu=1.0,
         A=A,
@@ -275,14 +307,22 @@ def test_orders_law_drives_orders_down_decoupled():
     assert np.linalg.norm(M_end[1:7]) < 0.5 * np.linalg.norm(M0[1:7])
     assert abs(g @ (bal.u - u0)) < 1e-9 * np.abs(g) @ np.abs(bal.u - u0)
     with pytest.raises(ModelError, match="orders"):
-        BalancerConfig(law="orders", A=A, S_orders=S[1:3], orders=(0.5, 0.7))
+        BalancerConfig(estimate="flywheel", law="orders", A=A, S_orders=S[1:3], orders=(0.5, 0.7))
 
 
 def test_update_times_from_lists_equals_update_from_events():
     """The FMU's entry (four lists of times, u read from the balancer) runs the same
     controller as update(t, Events): same u every step, same estimates."""
     A = overlap_A()
-    cfg = BalancerConfig(law="full", mu=0.8, A=A, n_iterations=2, settle_cycles=1, average_cycles=2)
+    cfg = BalancerConfig(
+        estimate="flywheel",
+        law="full",
+        mu=0.8,
+        A=A,
+        n_iterations=2,
+        settle_cycles=1,
+        average_cycles=2,
+    )
     plant = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     plant_b = SyntheticPlant(A, initial_E(), np.full(N, 1e-3))
     a = Balancer(SimpleNamespace(n_cyl=N), cfg, plant.u0, estimate=plant.estimate)

@@ -32,7 +32,13 @@ def sens(engine):
 @pytest.fixture(scope="module")
 def default_run(engine, sens):
     cfg = BalancerConfig(
-        law="diagonal", mu=1.0, A=sens.A_J_per_s, n_iterations=2, settle_cycles=3, average_cycles=30
+        estimate="flywheel",
+        law="diagonal",
+        mu=1.0,
+        A=sens.A_J_per_s,
+        n_iterations=2,
+        settle_cycles=3,
+        average_cycles=30,
     )
     return run_closed_loop(default_plant(engine), default_encoder(), cfg)
 
@@ -81,7 +87,15 @@ def test_full_law_on_linear_plant_follows_one_minus_mu(engine):
         plant, default_encoder(ideal=True), settle_cycles=6, average_cycles=1
     ).A_J_per_s
     mu = 0.5
-    cfg = BalancerConfig(law="full", mu=mu, A=A, n_iterations=3, settle_cycles=6, average_cycles=1)
+    cfg = BalancerConfig(
+        estimate="flywheel",
+        law="full",
+        mu=mu,
+        A=A,
+        n_iterations=3,
+        settle_cycles=6,
+        average_cycles=1,
+    )
     r = run_closed_loop(plant, default_encoder(ideal=True), cfg, reference=False)
     k = np.arange(4)
     np.testing.assert_allclose(r.reduction, (1 - mu) ** k, rtol=0.02)
@@ -91,7 +105,15 @@ def test_rigid_shaft_identical_cylinders_orders_vanish(engine):
     """Section 4: rigid crankshaft, identical cylinders: balanced work -> low orders vanish."""
     rigid = engine.with_rigid_crankshaft(100.0)
     A = model_sensitivity(rigid, 0.5).A_J_per_s
-    cfg = BalancerConfig(law="full", mu=1.0, A=A, n_iterations=2, settle_cycles=5, average_cycles=1)
+    cfg = BalancerConfig(
+        estimate="flywheel",
+        law="full",
+        mu=1.0,
+        A=A,
+        n_iterations=2,
+        settle_cycles=5,
+        average_cycles=1,
+    )
     r = run_closed_loop(default_plant(rigid), default_encoder(ideal=True), cfg, reference=False)
     amp = r.order_amplitude_Nm
     assert r.reduction[-1] < 0.05
@@ -104,6 +126,7 @@ def test_frequency_domain_law_drives_chosen_orders_down(engine, sens):
     orders = (0.5, 1.0, 1.5)
     k = [1, 2, 3]
     cfg = BalancerConfig(
+        estimate="flywheel",
         law="orders",
         mu=1.0,
         A=sens.A_J_per_s,
@@ -123,6 +146,7 @@ def test_limits_bind_in_closed_loop_and_keep_decoupling(engine, sens):
     plant = default_plant(engine)
     u_max = plant.u_nominal_s[0] * 1.01
     cfg = BalancerConfig(
+        estimate="flywheel",
         law="full",
         mu=1.0,
         A=sens.A_J_per_s,
@@ -140,7 +164,7 @@ def test_limits_bind_in_closed_loop_and_keep_decoupling(engine, sens):
 
 
 def test_bad_step_refused(engine, sens):
-    cfg = BalancerConfig(law="diagonal", A=sens.A_J_per_s, n_iterations=0)
+    cfg = BalancerConfig(estimate="flywheel", law="diagonal", A=sens.A_J_per_s, n_iterations=0)
     with pytest.raises(ModelError, match="h_s"):
         run_closed_loop(default_plant(engine, gain_std=0.0), default_encoder(), cfg, h_s=0.0)
 
@@ -148,7 +172,12 @@ def test_bad_step_refused(engine, sens):
 def test_communication_step_does_not_change_the_result(engine, sens):
     """The loop is one communication step repeated: h = 1 ms and 2 ms give the same run."""
     cfg = BalancerConfig(
-        law="full", A=sens.A_J_per_s, n_iterations=1, settle_cycles=2, average_cycles=2
+        estimate="flywheel",
+        law="full",
+        A=sens.A_J_per_s,
+        n_iterations=1,
+        settle_cycles=2,
+        average_cycles=2,
     )
     runs = [
         run_closed_loop(
@@ -165,7 +194,12 @@ def test_default_case_full_law_reaches_95_percent_with_the_default_window(engine
     default settle and average cycles: >= 95 % after four iterations, the last estimate
     well below the 0.3 % of E_bar noise floor of 40-cycle windows (studies/noise_floor.py)."""
     cfg = BalancerConfig(
-        law="full", mu=1.0, A=sens.A_J_per_s, u_min_s=engine.u_min_s, u_max_s=engine.u_max_s
+        estimate="flywheel",
+        law="full",
+        mu=1.0,
+        A=sens.A_J_per_s,
+        u_min_s=engine.u_min_s,
+        u_max_s=engine.u_max_s,
     )
     assert cfg.n_iterations == 4 and cfg.average_cycles >= 120
     r = run_closed_loop(default_plant(engine), default_encoder(), cfg, reference=False)
@@ -180,6 +214,7 @@ def test_reference_window_is_the_balancers_cam_to_cam_window(engine, sens, avera
     # the ideal-sensor reference of a timer-quantised run averages the same cycles as the
     # balancer: at k = 0 (same u0, same cams) it equals E(0) of a run with ideal sensors
     cfg = BalancerConfig(
+        estimate="flywheel",
         law="diagonal",
         mu=1.0,
         A=sens.A_J_per_s,

@@ -128,7 +128,9 @@ def test_encoder_slot_overflow_names_the_channel():
 
 
 def test_balancer_event_count_beyond_the_slots_names_the_port():
-    bal = initialised(PowerBalanceBalancer(instance_name="b"), {"a": 1e7})
+    bal = initialised(
+        PowerBalanceBalancer(instance_name="b"), {"a": 1e7}, strings={"estimate": "flywheel"}
+    )
     bal.set_integer(vrs(bal, ["gen_n"]), [9])
     with pytest.raises(ModelError, match=r"gen_n: 9 events but 8 slots gen_t\[1..8\]"):
         bal.do_step(0.0, 0.002)
@@ -145,7 +147,12 @@ def test_balancer_event_count_beyond_the_slots_names_the_port():
             {"strings": {"engine": "w6l32"}},
             r"engine: 'w6l32' has 6 cylinders but this FMU was built with 7",
         ),
-        ({"reals": {"a": 0.0}}, r"a: the diagonal sensitivity must be > 0"),
+        (
+            {"reals": {"a": 0.0}, "strings": {"estimate": "flywheel"}},
+            r"a: the diagonal sensitivity must be > 0",
+        ),
+        ({"strings": {"estimate": "raw"}}, r"estimate: must be one of \('corrected', 'flywheel'\)"),
+        ({"reals": {"a": 1e7}}, r"u0: mean injection 0 ms lies outside what loads"),
         ({"reals": {"a": 1e7, "mu": 2.5}}, r"mu: .*2.5"),
         (
             {"reals": {"a": 1e7}, "ints": {"average_cycles": 0}},
@@ -265,7 +272,7 @@ def test_balancer_reads_the_full_sensitivity_from_a_file(tmp_path):
     np.savez(bad, A_J_per_s=A[:6, :6])
     b = initialised(
         PowerBalanceBalancer(instance_name="b"),
-        strings={"method": "full", "sensitivity_file": str(good)},
+        strings={"method": "full", "estimate": "flywheel", "sensitivity_file": str(good)},
     )
     assert b.balancer.config.law == "full"
     np.testing.assert_array_equal(b.balancer.config.A, A)
@@ -274,10 +281,14 @@ def test_balancer_reads_the_full_sensitivity_from_a_file(tmp_path):
     ):
         initialised(
             PowerBalanceBalancer(instance_name="b"),
-            strings={"method": "full", "sensitivity_file": str(bad)},
+            strings={"method": "full", "estimate": "flywheel", "sensitivity_file": str(bad)},
         )
     with pytest.raises(ModelError, match="sensitivity_file: cannot read"):
         initialised(
             PowerBalanceBalancer(instance_name="b"),
-            strings={"method": "full", "sensitivity_file": str(tmp_path / "missing.npz")},
+            strings={
+                "method": "full",
+                "estimate": "flywheel",
+                "sensitivity_file": str(tmp_path / "missing.npz"),
+            },
         )
