@@ -139,6 +139,7 @@ def run_closed_loop(
     max_time_s: float | None = None,
     quality=None,
     sensor_faults=(),
+    balancer_engine=None,
 ) -> ClosedLoopResult:
     """Run the communication step until the balancer is done; return the per-iteration record.
 
@@ -159,14 +160,17 @@ def run_closed_loop(
     quality : models.data_quality.QualityConfig or None: the balancer discards windows of
         bad data or non-steady operation and measures again (models.balancer).
     sensor_faults : models.faults.SensorFault sequence applied to the encoder's events.
+    balancer_engine : the balancer's model of the engine (EngineData) for eq. (2) and the
+        shaft correction; default the plant's own (an exact model).
     """
     from models.sensors import Encoder
 
     if not (0.0 < h_s < 0.05):
         raise ModelError(f"h_s: communication step must lie in (0, 0.05) s, got {h_s}")
-    cfg = _with_estimator(balancer_config, encoder_config, plant.engine)
+    model = plant.engine if balancer_engine is None else balancer_engine
+    cfg = _with_estimator(balancer_config, encoder_config, model)
     u0 = np.asarray(plant.u_nominal_s if u0_s is None else u0_s, dtype=float)
-    balancer = Balancer(plant.engine, cfg, u0, quality=quality)
+    balancer = Balancer(model, cfg, u0, quality=quality)
     encoder = Encoder(
         encoder_config,
         plant.t,
@@ -301,7 +305,7 @@ class _Reference:
         if np.isfinite(balancer.E_history_J[k, 0]) and self.orders[k] is None:
             lo, hi = self._window(balancer.window_s[k][0])
             window = Events.concatenate(p[0] for p in self.parts).between(lo, hi)
-            est = estimate_work(window, plant.engine, self.estimator)
+            est = estimate_work(window, balancer.engine, self.estimator)
             self.E_J[k] = balancer.balanced_estimate(est.E_J)
             self.orders[k] = np.asarray(est.torque_orders)
             self.parts = []
