@@ -23,6 +23,7 @@ cubic spline, so that the plant and the reference integration share one smooth m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -211,7 +212,26 @@ def cylinder_tables(e: EngineData, load: float, n_grid: int = 14401) -> Cylinder
 
     The charge and exhaust pressures follow the load (EngineData); the reference fuel is
     the fuel that gives the indicated work needed for `load` (brake power plus friction).
+    The latest tables are kept per engine object, load and grid (their arrays read-only),
+    so that the plant, the balancer's shaft correction and the sensitivity of one engine
+    share one integration of the cycle (a few tenths of a second).
     """
+    if not isinstance(load, (int, float)) or not isinstance(n_grid, int):
+        return _build_tables(e, load, n_grid)  # refused there, with the field named
+    return _cached_tables(e, float(load), n_grid)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_tables(e: EngineData, load: float, n_grid: int) -> CylinderTables:
+    tables = _build_tables(e, load, n_grid)
+    for f in dataclasses.fields(tables):
+        v = getattr(tables, f.name)
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return tables
+
+
+def _build_tables(e: EngineData, load: float, n_grid: int) -> CylinderTables:
     if not (isinstance(load, (int, float)) and 0.0 < load <= 1.1):
         raise ModelError(f"load = {load!r}; expected a fraction of rated power in (0, 1.1]")
     if n_grid < 721:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import tempfile
 import time
 from pathlib import Path
 
@@ -53,7 +54,9 @@ def _spread(E):
 
 
 def run(engine, method, gains, model=None):
-    """One closed loop: method in flywheel, corrected, orders-flywheel, orders-corrected."""
+    """One closed loop: method in flywheel, corrected, orders-flywheel, orders-corrected;
+    returns the result and the wall time from the plant's set-up to the end [s]."""
+    t = time.perf_counter()
     plant = Plant(engine, LOAD, injector_gain=gains)
     a = nominal_injection_and_gain(engine, plant.tables)[1]
     law, _, estimate = method.rpartition("-")
@@ -68,7 +71,6 @@ def run(engine, method, gains, model=None):
             orders=orders,
         )
     cfg = BalancerConfig(law=law, estimate=estimate, a_J_per_s=a, **extra)
-    t = time.perf_counter()
     r = run_closed_loop(plant, default_encoder(), cfg, reference=False, balancer_engine=model)
     return r, time.perf_counter() - t
 
@@ -164,8 +166,8 @@ def faults():
         "\n3. shipped scenarios, monolithic with their faults; true spread [%] of the cylinders "
         "not held as saturated, k = 0 -> end"
     )
-    print(f"   {'scenario':18} {'flywheel (paper)':>22} {'corrected':>22}  held")
-    work = Path("/tmp") / "flexible_shaft_study"
+    print(f"   {'scenario':18} {'flywheel (paper)':31}  corrected")
+    work = Path(tempfile.mkdtemp(prefix="flexible_shaft_"))  # engine variants of scenarios
     for name in scenario_names():
         sc = load_scenario(name)
         if sc.plant_fmu.path:
@@ -191,19 +193,22 @@ def faults():
                 quality=sc.faults.quality(),
                 sensor_faults=sc.faults.sensor_faults(),
             )
-            free = ~r.saturated[-1] if r.saturated is not None else np.ones(case.engine.n_cyl, bool)
+            n = case.engine.n_cyl
+            free = ~r.saturated[-1] if r.saturated is not None else np.ones(n, bool)
             t = _spread(r.E_true_J[:, free])
             mark = "  LARGER" if t[-1] > t[0] else ""
-            cells.append(f"{t[0]:6.2f} -> {t[-1]:5.2f}{mark:8}")
             held = ",".join(str(c + 1) for c in np.flatnonzero(~free)) or "-"
-        print(f"   {name:18} {cells[0]:>22} {cells[1]:>22}  {held}")
+            cells.append(f"{t[0]:6.2f} -> {t[-1]:5.2f}{mark:8} held {held:3}")
+        print(f"   {name:18} " + "  ".join(cells))
 
 
-def init_cost(engines):
+def init_cost(engines, repeat=3):
+    """Initialisation cost of the correction, and the paper case's wall time side by side."""
+    from fmus.PowerBalanceBalancer import PowerBalanceBalancer
     from models.engine_settings import estimator_for_engine
     from models.shaft_correction import load_for_injection, shaft_correction
 
-    print("\n4. cost of the correction at initialisation (this machine, shared)")
+    print("\n4. cost of the correction (this 2-core machine, shared; medians of alternating runs)")
     for name in engines:
         e = load_engine(name)
         u0 = Plant(e, LOAD).u_nominal_s
@@ -212,7 +217,29 @@ def init_cost(engines):
         t1 = time.perf_counter()
         shaft_correction(e, load, estimator_for_engine(e, default_encoder()))
         t2 = time.perf_counter()
-        print(f"   {name}: load from u0 {t1 - t0:.2f} s, correction {t2 - t1:.2f} s")
+        line = f"   {name}: load from u0 {t1 - t0:.2f} s, correction {t2 - t1:.2f} s (tables shared with its plant)"
+        if e.n_cyl == 7:  # the adapter's default build (7 ports), its own engine object
+            fmu = PowerBalanceBalancer(instance_name="b")
+            fmu.setup_experiment(0.0)
+            fmu.vars[fmu._by_name["engine"]].setter(name)
+            fmu.set_real([fmu._by_name[f"u0[{i + 1}]"] for i in range(e.n_cyl)], list(u0))
+            fmu.enter_initialization_mode()
+            t3 = time.perf_counter()
+            fmu.exit_initialization_mode()
+            line += f"; balancer FMU exitInitializationMode {time.perf_counter() - t3:.2f} s"
+        print(line)
+    walls = {"flywheel": [], "corrected": []}
+    e = load_engine("w7l32")
+    for _ in range(repeat):
+        for method in walls:
+            walls[method].append(run(e, method, GAINS["w7l32"])[1])
+    fly, cor = (float(np.median(walls[m])) for m in walls)
+    print(
+        f"   paper case (w7l32), whole monolithic run incl. plant set-up: flywheel {fly:.2f} s, "
+        f"corrected {cor:.2f} s, ratio {cor / fly:.2f} (runs: "
+        + ", ".join(f"{m} " + " ".join(f"{w:.2f}" for w in walls[m]) for m in walls)
+        + ")"
+    )
 
 
 def main(argv=None):
