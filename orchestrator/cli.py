@@ -204,6 +204,9 @@ def cmd_run(args) -> int:
             f"results in {out}/: "
             + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith(".")))
         )
+        print(result.true_spread_verdict())  # the last line: what the cylinders did
+    elif result.true_spread_worse:
+        print(result.true_spread_verdict(), file=sys.stderr)
     return 0
 
 

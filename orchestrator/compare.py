@@ -12,11 +12,14 @@ COLUMNS = (
     "scenario",
     "master",
     "method",
+    "estimate",
     "mu",
     "k",
-    "std0 [J]",
-    "std [J]",
-    "reduction",
+    "TRUE spread 0 -> k",
+    "TRUE reduction",
+    "est. std0 [J]",
+    "est. std [J]",
+    "est. reduction",
     "orders after/before",
     "dE_tot",
     "wall [s]",
@@ -25,8 +28,11 @@ COLUMNS = (
 
 
 def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ...]]:
-    """One row of COLUMNS per run: the orders column gives the smallest and largest ratio of
-    a torque order below ignition after / before; dE_tot the relative change of E_tot."""
+    """One row of COLUMNS per run: the true spread std/mean of the plant's E_true first and
+    last and its reduction ("-" without E_true, or in a summary older than issue 13), then
+    the estimate's; the orders column gives the smallest and largest ratio of a torque order
+    below ignition after / before; dE_tot the relative change of E_tot. A true spread that
+    grew is marked WORSE."""
     rows = []
     for label, s in zip(labels, summaries):
         first, last = s["iterations"][0], s["iterations"][-1]
@@ -40,14 +46,23 @@ def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ..
                 )
             )
         )
+        true_red = s.get("true_std_reduction")
+        spread = "-"
+        if true_red is not None:
+            spread = f"{first['true_spread']:.2%} -> {last['true_spread']:.2%}"
         rows.append(
             (
                 label,
                 s["scenario"],
                 s["master"],
                 s["controller"]["method"],
+                s["controller"].get("estimate", "flywheel"),  # before issue 13: the paper's
                 f"{s['controller']['mu']:g}",
                 str(last["k"]),
+                spread,
+                "-"
+                if true_red is None
+                else f"{true_red:.1%}" + (" WORSE" if s.get("true_spread_worse") else ""),
                 f"{first['std_unbalance_J']:.0f}",
                 f"{last['std_unbalance_J']:.0f}",
                 f"{s['std_reduction']:.1%}",

@@ -2,9 +2,11 @@
 
 ``fig2_work.png``      normalised work E_n / E_bar per cylinder over the iterations (Fig. 2)
 ``fig3_orders.png``    torque order magnitudes below ignition frequency, before/after (Fig. 3)
-``fig5_std.png``       normalised standard deviation of the unbalance per iteration (Fig. 5)
+``fig5_std.png``       normalised standard deviation of the unbalance per iteration (Fig. 5):
+                       the plant's true cylinder work beside the estimate
 ``work_estimate.png``  estimated against the plant's true work per cylinder
-``compare.png``        (``powerbalance compare``) the normalised std of several runs
+``compare.png``        (``powerbalance compare``) the normalised std of several runs, true
+                       (solid) and estimated (dashed)
 """
 
 from __future__ import annotations
@@ -41,10 +43,24 @@ def save_png(fig, path: Path, dpi: int = 110) -> Path:
         plt.close(fig)
 
 
-def normalised_std(summary: dict) -> np.ndarray:
-    """std(E_n - E_bar) of each iteration divided by that of k = 0 [-]."""
-    std = np.array([it["std_unbalance_J"] for it in summary["iterations"]])
+def normalised_std(summary: dict, key: str = "std_unbalance_J") -> np.ndarray | None:
+    """std(E_n - E_bar) of each iteration divided by that of k = 0 [-]: of the estimate
+    (``std_unbalance_J``) or of the plant's true work (``true_std_unbalance_J``; None when
+    the summary has none)."""
+    its = summary["iterations"]
+    if any(it.get(key) is None for it in its):
+        return None
+    std = np.array([it[key] for it in its])
     return std / std[0] if std[0] > 0 else np.full_like(std, np.nan)
+
+
+def _reduction_label(summary: dict) -> str:
+    """'true 97 %, estimate 99 %' (the true one first; 'estimate 99 %' without it)."""
+    est = f"estimate {summary['std_reduction']:.0%}"
+    true = summary.get("true_std_reduction")
+    if true is None:
+        return est
+    return f"true {true:.0%}{' WORSE' if summary.get('true_spread_worse') else ''}, {est}"
 
 
 def fig2_work(summary: dict, path: Path) -> Path:
@@ -97,7 +113,10 @@ def fig5_std(summary: dict, path: Path) -> Path:
     """Fig. 5: std(E_n - E_bar) per iteration, normalised by the initial one."""
     k = [it["k"] for it in summary["iterations"]]
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    ax.plot(k, normalised_std(summary), marker="o")
+    true = normalised_std(summary, "true_std_unbalance_J")
+    if true is not None:
+        ax.plot(k, true, marker="o", label="true cylinder work E_true")
+    ax.plot(k, normalised_std(summary), marker="s", ls="--", label="estimate (balanced)")
     ax.set(
         xlabel="iteration k [-]",
         ylabel="std(E_n - E_bar) / initial [-]",
@@ -105,11 +124,10 @@ def fig5_std(summary: dict, path: Path) -> Path:
         ylim=(0, None),
         title=_title(
             summary,
-            "Normalised standard deviation of the "
-            f"unbalance (Fig. 5): reduction "
-            f"{summary['std_reduction']:.0%}",
+            f"Normalised standard deviation of the unbalance (Fig. 5): {_reduction_label(summary)}",
         ),
     )
+    ax.legend()
     ax.grid(alpha=0.3)
     return save_png(fig, path)
 
@@ -160,12 +178,15 @@ def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path
     width = 0.8 / max(len(summaries), 1)
     for i, (summary, label) in enumerate(zip(summaries, labels)):
         k = [it["k"] for it in summary["iterations"]]
-        ax.plot(
+        true = normalised_std(summary, "true_std_unbalance_J")
+        line = ax.plot(
             k,
-            normalised_std(summary),
+            normalised_std(summary) if true is None else true,
             marker="o",
-            label=f"{label} ({summary['std_reduction']:.0%})",
-        )
+            label=f"{label} ({_reduction_label(summary)})",
+        )[0]
+        if true is not None:
+            ax.plot(k, normalised_std(summary), ls="--", marker="s", color=line.get_color())
         o = summary.get("orders")
         if o and o["order"]:
             order = np.asarray(o["order"])
@@ -180,7 +201,8 @@ def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path
         xlabel="iteration k [-]",
         ylabel="std(E_n - E_bar) / initial [-]",
         ylim=(0, None),
-        title="Normalised standard deviation of the unbalance\n(reduction in brackets)",
+        title="Normalised std of the unbalance: true (solid), estimate (dashed)\n"
+        "(reductions in brackets)",
     )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     bx.axhline(1.0, color="k", lw=0.8)

@@ -44,11 +44,12 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
     balancer = dict(
         geometry,
         method=LAWS[c.method],
+        estimate=c.estimate,
         mu=c.mu,
         n_iterations=c.iterations,
         settle_cycles=c.settle_cycles,
         average_cycles=c.average_cycles,
-        cutoff_order=c.cutoff_order,
+        cutoff_order=case.balancer.estimator.cutoff_order,
         a=case.a_J_per_s,
         sensitivity_file=str(sensitivity_file) if sensitivity_file else "",
     )

@@ -1,6 +1,7 @@
 """What a failed or interrupted run leaves in its results folder.
 
-A run that stops early (an FMU error, NaN, a simulation error, SIGINT or SIGTERM) writes,
+A run that stops early (an FMU error, NaN, a simulation error, an input the models refuse
+once the run has started, SIGINT or SIGTERM) writes,
 next to whatever a previous run left there (which it does not touch):
 
 ``failure.json``
@@ -32,6 +33,7 @@ def write_partial(
 ) -> list[Path]:
     """Write failure.json and (if there are rows) timeseries.partial.csv; the paths written."""
     from orchestrator.cosim.signals import exit_status
+    from orchestrator.errors import InputError
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -41,7 +43,7 @@ def write_partial(
         "master": master,
         "error": str(exc) or type(exc).__name__,
         "kind": "interrupted" if interrupted else "failed",
-        "exit_status": exit_status(exc) if interrupted else 1,
+        "exit_status": exit_status(exc) if interrupted else 2 if isinstance(exc, InputError) else 1,
         "rows": 0 if rows is None else int(len(rows)),
     }
     for key, attr in (

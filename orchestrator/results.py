@@ -8,10 +8,21 @@ interrupted run never leaves a half-written file behind.
 summary.json::
 
     scenario, master, engine {name, cylinders, firing_order, speed_rpm},
-    controller {method, mu},
-    iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J}, ...]  (k = 0: initial)
-    std_reduction          1 - std(E_J(last)) / std(E_J(0))
+    controller {method, estimate, mu},
+    iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J,
+                 true_std_unbalance_J, true_spread}, ...]             (k = 0: initial)
+    true_std_reduction     1 - std(E_true_J(last)) / std(E_true_J(0)): what the cylinders did
+    true_spread_worse      true if the balancing left the true spread larger than it started
+    true_spread_verdict    that, as a sentence (the last line of `powerbalance run`)
+    estimate_std_reduction 1 - std(E_J(last)) / std(E_J(0)): the estimate the balancer equalised
+    std_reduction          the same as estimate_std_reduction (kept for older readers)
     orders {order, before_Nm, after_Nm}                                 (below ignition)
+
+The true fields come from the plant's true indicated work per cylinder (E_true_J: this
+project's plant always, a vendor plant when its E_true ports are mapped); without it they
+are null. The true spread of iteration k is std(E_true_J - mean) [J] (true_std_unbalance_J)
+and that divided by the mean (true_spread [-]). The mission rule: a method is judged by the
+true spread, not by its estimate.
     simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
     faults {discarded [{k, start_s, end_s, reason}], saturated_cylinders,
             saturated_from_update, std_unbalance_unsaturated_J}
@@ -46,6 +57,13 @@ SUMMARY_FIELDS = (
     "wall_time_s",
     "real_time_factor",
 )
+# written since issue 13; optional when reading (older results folders lack them)
+TRUE_FIELDS = (
+    "true_std_reduction",
+    "true_spread_worse",
+    "true_spread_verdict",
+    "estimate_std_reduction",
+)
 
 
 @dataclass(frozen=True)
@@ -72,6 +90,18 @@ class IterationResult:
         """E_tot = N E_bar [J]."""
         return float(np.sum(self.E_J))
 
+    @property
+    def true_std_unbalance_J(self) -> float | None:
+        """std(E_true,n - mean) of the plant's true work [J] (None without E_true)."""
+        return None if self.E_true_J is None else unbalance_std(self.E_true_J)
+
+    @property
+    def true_spread(self) -> float | None:
+        """The true spread std(E_true,n - mean) / mean [-] (None without E_true)."""
+        if self.E_true_J is None:
+            return None
+        return self.true_std_unbalance_J / float(np.mean(self.E_true_J))
+
 
 @dataclass(frozen=True)
 class OrderMagnitudes:
@@ -84,7 +114,8 @@ class OrderMagnitudes:
 
 @dataclass(frozen=True)
 class RunResult:
-    """Everything a run produced. `timeseries` is a structured array with `time` first."""
+    """Everything a run produced. `timeseries` is a structured array with `time` first;
+    `estimate` what the balancer equalised (models.balancer.BalancerConfig.estimate)."""
 
     scenario: str
     master: str
@@ -100,6 +131,7 @@ class RunResult:
     timeseries: np.ndarray | None = None
     system_ssp: Path | None = None
     faults: dict | None = None
+    estimate: str = "corrected"
 
     @property
     def n_cyl(self) -> int:
@@ -110,6 +142,39 @@ class RunResult:
         """1 - std of the last unbalance / std of the initial one (from E_J)."""
         first, last = self.iterations[0].std_unbalance_J, self.iterations[-1].std_unbalance_J
         return float(1.0 - last / first) if first > 0 else float("nan")
+
+    @property
+    def true_std_reduction(self) -> float | None:
+        """1 - std of the last true unbalance / std of the initial one (from E_true_J);
+        None when the plant gives no true work."""
+        first, last = self.iterations[0], self.iterations[-1]
+        if first.E_true_J is None or last.E_true_J is None:
+            return None
+        s0 = first.true_std_unbalance_J
+        return float(1.0 - last.true_std_unbalance_J / s0) if s0 > 0 else float("nan")
+
+    @property
+    def true_spread_worse(self) -> bool | None:
+        """True if the balancing left the true spread larger than it started (None
+        without E_true)."""
+        r = self.true_std_reduction
+        return None if r is None else bool(r < 0)
+
+    def true_spread_verdict(self) -> str:
+        """One sentence on what the balancing did to the cylinders (the true spread)."""
+        first, last = self.iterations[0], self.iterations[-1]
+        est = f"the estimate's spread fell by {self.std_reduction:.1%}"
+        if self.true_std_reduction is None:
+            return f"no true cylinder work from the plant: {est} (estimate only)"
+        spread = f"{first.true_spread:.2%} -> {last.true_spread:.2%} of the mean"
+        if self.true_spread_worse:
+            return (
+                f"WORSE: the balancing left the true cylinder-work spread larger than it "
+                f"started ({spread}, {-self.true_std_reduction:.1%} larger), although {est}"
+            )
+        return (
+            f"true cylinder-work spread {spread} (reduction {self.true_std_reduction:.1%}); {est}"
+        )
 
     @property
     def real_time_factor(self) -> float:
@@ -126,7 +191,7 @@ class RunResult:
                 "firing_order": list(self.firing_order),
                 "speed_rpm": self.speed_rpm,
             },
-            "controller": {"method": self.method, "mu": self.mu},
+            "controller": {"method": self.method, "estimate": self.estimate, "mu": self.mu},
             "master": self.master,
             "iterations": [
                 {
@@ -136,9 +201,15 @@ class RunResult:
                     "u": _list(it.u_s),
                     "std_unbalance_J": it.std_unbalance_J,
                     "total_work_J": it.total_work_J,
+                    "true_std_unbalance_J": it.true_std_unbalance_J,
+                    "true_spread": it.true_spread,
                 }
                 for it in self.iterations
             ],
+            "true_std_reduction": self.true_std_reduction,
+            "true_spread_worse": self.true_spread_worse,
+            "true_spread_verdict": self.true_spread_verdict(),
+            "estimate_std_reduction": self.std_reduction,
             "std_reduction": self.std_reduction,
             "orders": None
             if self.orders is None

@@ -14,8 +14,6 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 import orchestrator.pythonfmu_host  # noqa: F401  (the master calls pythonfmu FMUs in-process)
 from fmus.build import build_fmus as build
 from models.errors import ModelError, SimulationError
@@ -42,7 +40,8 @@ def run_scenario(
     Raises
     ------
     InputError
-        Unknown master, or an input the models refuse (exit status 2).
+        Unknown master (nothing written), or an input the models refuse once the run has
+        started (exit status 2; failure.json as below, with the rows so far).
     CosimError
         The simulation failed (exit status 1); the folder then holds failure.json and the
         rows so far (`orchestrator.partial_results`), and so it does on KeyboardInterrupt
@@ -65,7 +64,7 @@ def run_scenario(
                 raise CosimError(str(exc)) from exc
             except ModelError as exc:
                 raise InputError(str(exc)) from exc
-        except (CosimError, KeyboardInterrupt) as exc:
+        except (CosimError, InputError, KeyboardInterrupt) as exc:
             rows = getattr(exc, "result", None)
             if rows is None:  # a SimulationError's rows
                 rows = getattr(exc.__cause__, "result", None)
@@ -81,26 +80,36 @@ def run_scenario(
 
 
 def print_table(result: RunResult) -> None:
-    """The short table at the end of `powerbalance run`."""
-    std0 = result.iterations[0].std_unbalance_J
+    """The table at the end of `powerbalance run`: the true spread of the cylinders' work
+    first (the plant's E_true, when it gives one), then the estimate the balancer equalised.
+    Its last line is the verdict (RunResult.true_spread_verdict); `cmd_run` prints it last."""
+    its = result.iterations
+    true0, est0 = its[0].true_std_unbalance_J, its[0].std_unbalance_J
     print(
         f"\n{result.scenario}: {result.engine_name} at {result.speed_rpm:g} rpm, "
-        f"{result.method} (mu = {result.mu:g}), master {result.master}"
+        f"{result.method} on the {result.estimate} estimate (mu = {result.mu:g}), "
+        f"master {result.master}"
     )
+    print(f"{'':>3} {'TRUE cylinder work E_true':^38} | {'ESTIMATE the balancer equalised':^31}")
     print(
-        f"{'k':>3} {'std(E_n - E_bar) [J]':>21} {'normalised':>10} {'E_tot [kJ]':>10} "
-        f"{'max |E_n/E_bar - 1|':>19}"
+        f"{'k':>3} {'std(E - mean) [J]':>17} {'std/mean':>9} {'normalised':>10} | "
+        f"{'std(E - mean) [J]':>17} {'normalised':>13} {'E_tot [kJ]':>10}"
     )
-    for it in result.iterations:
-        E = np.asarray(it.E_J)
-        dev = np.max(np.abs(E / E.mean() - 1.0))
+    for it in its:
+        if it.true_std_unbalance_J is None:
+            true = f"{'-':>17} {'-':>9} {'-':>10}"
+        else:
+            norm = it.true_std_unbalance_J / true0 if true0 > 0 else float("nan")
+            true = f"{it.true_std_unbalance_J:>17.1f} {it.true_spread:>9.2%} {norm:>10.3f}"
         print(
-            f"{it.k:>3} {it.std_unbalance_J:>21.1f} {it.std_unbalance_J / std0:>10.3f} "
-            f"{it.total_work_J / 1e3:>10.2f} {dev:>18.2%}"
+            f"{it.k:>3} {true} | {it.std_unbalance_J:>17.1f} "
+            f"{it.std_unbalance_J / est0:>13.3f} {it.total_work_J / 1e3:>10.2f}"
         )
+    true_red = "-" if result.true_std_reduction is None else f"{result.true_std_reduction:.1%}"
     print(
-        f"std reduction {result.std_reduction:.1%} (paper: 82 % in simulation, 85 % on the "
-        f"engine); simulated {result.simulated_time_s:.1f} s in {result.wall_time_s:.1f} s "
+        f"TRUE std reduction {true_red}; estimate std reduction {result.std_reduction:.1%} "
+        f"(paper: 82 % in simulation, 85 % on the engine, of its estimate); simulated "
+        f"{result.simulated_time_s:.1f} s in {result.wall_time_s:.1f} s "
         f"(real-time factor {result.real_time_factor:.2f})"
     )
 

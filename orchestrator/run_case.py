@@ -11,7 +11,7 @@ import numpy as np
 from models.balancer import BalancerConfig
 from models.cylinder import cylinder_tables
 from models.engine_data import load_engine
-from models.estimator import EstimatorConfig
+from models.engine_settings import estimator_for_engine
 from models.plant import nominal_injection_and_gain
 from models.sensitivity import model_sensitivity
 from orchestrator.scenario_sections import Scenario
@@ -51,7 +51,8 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
     n = engine.n_cyl
     c = scenario.controller
     encoder = scenario.sensors.encoder_config()
-    estimator = EstimatorConfig(cutoff_order=c.cutoff_order, encoder=encoder)
+    cutoff = {} if c.cutoff_order is None else {"cutoff_order": c.cutoff_order}
+    estimator = estimator_for_engine(engine, encoder, **cutoff)  # derived cut-off if unset
     # Plant.u_nominal_s and eq. (17)'s a = k W_comb (as fmus.build's start values)
     u0, a = nominal_injection_and_gain(engine, cylinder_tables(engine, scenario.engine.load))
     sens, orders, extra = None, (), {}
@@ -64,6 +65,7 @@ def build_case(scenario: Scenario, work_dir: Path) -> Case:
         extra["S_orders"] = sens.S_orders[[round(2 * o) for o in orders]]
     config = BalancerConfig(
         law=LAWS[c.method],
+        estimate=c.estimate,
         mu=c.mu,
         a_J_per_s=a,
         n_iterations=c.iterations,

@@ -53,6 +53,7 @@ def assemble_result(
         timeseries,
         ssp,
         faults,
+        case.balancer.estimate,
     )
 
 

@@ -16,7 +16,8 @@ File layout (every key optional)::
                   spread, seed               (or seeded zero-mean random gains, std spread)
     [sensors]     ideal, holes, every, timer_hz, timer_error_ppm, generator_pulses,
                   downsample, jitter_s, mark_error_rms_rad, seed
-    [controller]  method, mu, settle_cycles, average_cycles, iterations, cutoff_order, orders
+    [controller]  method, estimate, mu, settle_cycles, average_cycles, iterations,
+                  cutoff_order, orders
     [cosim]       step_s, algorithm, record_interval_s
     [plant_fmu]   path, ports = { contract port = "vendor name", ... }
     [faults]      checks, cylinder, factor, drift_per_s, start_s, end_s, load_step_s,

@@ -68,8 +68,34 @@ def check_cross(sections: dict, problems: list[str]) -> None:
                 f"controller.orders[{i}]: must be a multiple of 0.5 below the "
                 f"ignition order {n / 2:g}, got {o:g}"
             )
+    if encoder is not None:
+        _check_engine_settings(controller, engine, encoder, problems)
     _check_plant_fmu(sections["plant_fmu"], n, problems)
     _check_faults(sections["faults"], n, problems)
+
+
+#: models.engine_settings.SettingProblem.setting -> the scenario key that sets it
+_SETTING_KEYS = {"cutoff_order": "controller.cutoff_order", "orders": "controller.orders"}
+
+
+def _check_engine_settings(controller, engine, encoder, problems: list[str]) -> None:
+    """The estimator settings against the engine's cylinder count, ignition order and first
+    crankshaft mode (models.engine_settings.settings_problems), before any step."""
+    from models.engine_settings import estimator_for_engine, settings_problems
+
+    cutoff = {} if controller.cutoff_order is None else {"cutoff_order": controller.cutoff_order}
+    derived = "" if cutoff else " (derived from the engine)"
+    try:
+        estimator = estimator_for_engine(engine, encoder, **cutoff)
+    except ModelError as exc:
+        problems.append(f"controller.{exc}{derived}")
+        return
+    for p in settings_problems(engine, estimator_config=estimator):
+        key = _SETTING_KEYS.get(p.setting, p.setting)
+        problems.append(
+            f"{key}: {p.value!r}{derived if key == 'controller.cutoff_order' else ''} does not "
+            f"fit engine {engine.name}; allowed: {p.allowed}"
+        )
 
 
 def _check_faults(faults: FaultsSection, n_cyl: int, problems: list[str]) -> None:

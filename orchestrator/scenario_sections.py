@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from models.balancer import BalancerConfig
 from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
+from orchestrator.scenario_controller import ESTIMATES, METHODS, ControllerSection, opt
 
-METHODS = ("diagonal", "full-A", "frequency")
+__all__ = ["ESTIMATES", "METHODS", "ControllerSection"]  # re-exported beside the sections
+
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 # Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
@@ -23,25 +24,15 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 PAPER_INJECTOR_GAIN = (1.0988, 0.9662, 1.0508, 0.9376, 0.9052, 1.0794, 0.9619)
 
 
-def _opt(
-    default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None
-):
-    """A scenario key: default (the paper case), kind, allowed range or choices, docs."""
-    meta = dict(kind=kind, doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
-    if isinstance(default, (dict, list)):
-        return field(default_factory=lambda: type(default)(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
 @dataclass(frozen=True)
 class EngineSection:
     """Engine data set and operating point."""
 
-    data: str = _opt("w7l32", "engine", "shipped engine name or path to an engine TOML file")
-    load: float = _opt(
+    data: str = opt("w7l32", "engine", "shipped engine name or path to an engine TOML file")
+    load: float = opt(
         0.5, "float", "load as a fraction of rated power [-]", lo=0.0, hi=1.1, lo_open=True
     )
-    speed_rpm: float | None = _opt(
+    speed_rpm: float | None = opt(
         None,
         "float",
         "engine speed [rpm]; default: the engine's nominal speed",
@@ -49,7 +40,7 @@ class EngineSection:
         hi=3000.0,
         lo_open=True,
     )
-    crankshaft_stiffness_factor: float = _opt(
+    crankshaft_stiffness_factor: float = opt(
         1.0,
         "float",
         "multiply the crankshaft segment stiffnesses (100: rigid, section 4)",
@@ -91,20 +82,20 @@ class EngineSection:
 class InjectorSection:
     """Injector errors: explicit gains/offsets per cylinder 1..N, or a seeded random spread."""
 
-    gain: tuple[float, ...] | None = _opt(
+    gain: tuple[float, ...] | None = opt(
         PAPER_INJECTOR_GAIN, "floats", "fuel mass gain per cylinder 1..N [-]", lo=0.5, hi=1.5
     )
-    offset_kg: tuple[float, ...] | None = _opt(
+    offset_kg: tuple[float, ...] | None = opt(
         None, "floats", "fuel mass offset per cylinder 1..N [kg]; default 0", lo=-1e-3, hi=1e-3
     )
-    spread: float | None = _opt(
+    spread: float | None = opt(
         None,
         "float",
         "standard deviation of zero-mean random gains 1 + e_n [-] (replaces gain)",
         lo=0.0,
         hi=0.3,
     )
-    seed: int = _opt(0, "int", "seed of the random gains", lo=0)
+    seed: int = opt(0, "int", "seed of the random gains", lo=0)
 
     def gains(self, n_cyl: int) -> np.ndarray:
         """Injector gain per cylinder 1..N [-] (drawn with `seed` if `spread` is set)."""
@@ -125,13 +116,13 @@ class SensorSection:
     """Speed sensors (section 5.2): flywheel holes timed by a counter, generator encoder.
     Keys are those of models.sensors.EncoderConfig."""
 
-    ideal: bool = _opt(False, "bool", "exact event times (no timer quantisation, no jitter)")
-    holes: int = _opt(120, "int", "holes on the flywheel rim", lo=1, hi=10000)
-    every: int = _opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
-    timer_hz: float = _opt(
+    ideal: bool = opt(False, "bool", "exact event times (no timer quantisation, no jitter)")
+    holes: int = opt(120, "int", "holes on the flywheel rim", lo=1, hi=10000)
+    every: int = opt(3, "int", "a timer tick every so many holes", lo=1, hi=10000)
+    timer_hz: float = opt(
         167e3, "float", "capture timer clock, nominal [Hz]", lo=0.0, hi=1e12, lo_open=True
     )
-    timer_error_ppm: float = _opt(
+    timer_error_ppm: float = opt(
         EncoderConfig.timer_error_ppm,
         "float",
         "the timer's actual frequency error [ppm] "
@@ -141,21 +132,21 @@ class SensorSection:
         lo_open=True,
         hi_open=True,
     )
-    generator_pulses: int = _opt(
+    generator_pulses: int = opt(
         7200, "int", "generator encoder pulses per revolution", lo=1, hi=10_000_000
     )
-    downsample: int = _opt(60, "int", "keep every so many generator pulses", lo=1, hi=10_000_000)
-    jitter_s: float = _opt(
+    downsample: int = opt(60, "int", "keep every so many generator pulses", lo=1, hi=10_000_000)
+    jitter_s: float = opt(
         0.0, "float", "RMS timing jitter before quantisation [s]", lo=0.0, hi=1e-3
     )
-    mark_error_rms_rad: float = _opt(
+    mark_error_rms_rad: float = opt(
         0.0,
         "float",
         "RMS angle error of the flywheel and generator marks, random with `seed` [rad]",
         lo=0.0,
         hi=0.1,
     )
-    seed: int = _opt(0, "int", "seed of the jitter and of the mark errors", lo=0)
+    seed: int = opt(0, "int", "seed of the jitter and of the mark errors", lo=0)
 
     def encoder_config(self, **options):
         """The models.sensors.EncoderConfig of these sensors (ModelError if inconsistent)."""
@@ -186,64 +177,10 @@ class SensorSection:
 
 
 @dataclass(frozen=True)
-class ControllerSection:
-    """Balancing controller: eq. (14) with K = -mu A^-1 (full-A), eq. (17) (diagonal), or
-    the frequency-domain law (section 4)."""
-
-    method: str = _opt("diagonal", "choice", "balancing law", choices=METHODS)
-    mu: float = _opt(
-        1.0,
-        "float",
-        "step length mu, convergence for 0 < mu < 2 [-]",
-        lo=0.0,
-        hi=2.0,
-        lo_open=True,
-        hi_open=True,
-    )
-    settle_cycles: int = _opt(
-        BalancerConfig.settle_cycles,
-        "int",
-        "engine cycles to wait after an update (studies/balancer_defaults.py)",
-        lo=0,
-        hi=10000,
-    )
-    average_cycles: int = _opt(
-        BalancerConfig.average_cycles,
-        "int",
-        "engine cycles averaged per measurement (studies/balancer_defaults.py)",
-        lo=1,
-        hi=10000,
-    )
-    iterations: int = _opt(4, "int", "balancing iterations (updates of u)", lo=0, hi=100)
-    cutoff_order: float = _opt(
-        3.0,
-        "float",
-        "low-pass cut-off of the torque estimate (stage 2) [order]",
-        lo=0.0,
-        hi=50.0,
-        lo_open=True,
-    )
-    orders: tuple[float, ...] | None = _opt(
-        None,
-        "floats",
-        "torque orders the frequency method drives to zero; default the "
-        "lowest (N-1)//2 (as many as the N-1 decoupled injections can zero)",
-        lo=0.5,
-        hi=50.0,
-    )
-
-    def frequency_orders(self, n_cyl: int) -> tuple[float, ...]:
-        """The orders of the frequency-domain law for an N-cylinder engine."""
-        if self.orders is not None:
-            return self.orders
-        return tuple(0.5 * k for k in range(1, (n_cyl - 1) // 2 + 1))
-
-
-@dataclass(frozen=True)
 class CosimSection:
     """Co-simulation master settings."""
 
-    step_s: float = _opt(
+    step_s: float = opt(
         4e-3,
         "float",
         "communication step h [s] (the contract's default)",
@@ -251,10 +188,10 @@ class CosimSection:
         hi=0.05,
         lo_open=True,
     )
-    algorithm: str = _opt(
+    algorithm: str = opt(
         "gauss-seidel", "choice", "coupling of the FMUs in a step", choices=ALGORITHMS
     )
-    record_interval_s: float = _opt(
+    record_interval_s: float = opt(
         0.02, "float", "interval of timeseries.csv rows [s]", lo=0.0, hi=10.0, lo_open=True
     )
 
@@ -263,8 +200,8 @@ class CosimSection:
 class PlantFmuSection:
     """Optional plant FMU of another vendor, with a map from contract ports to its names."""
 
-    path: str | None = _opt(None, "file", "path to the plant .fmu (relative to the scenario)")
-    ports: dict = _opt({}, "ports", "contract port name = vendor variable name")
+    path: str | None = opt(None, "file", "path to the plant .fmu (relative to the scenario)")
+    ports: dict = opt({}, "ports", "contract port name = vendor variable name")
 
 
 @dataclass(frozen=True)
@@ -273,47 +210,47 @@ class FaultsSection:
     (models.data_quality): on whenever a fault is set. In every master (the FMUs'
     fault parameters, orchestrator.fmu_parameters)."""
 
-    checks: bool = _opt(
+    checks: bool = opt(
         False,
         "bool",
         "balancer checks each window (bad data, not steady: "
         "discard and measure again; saturated cylinders held)",
     )
-    cylinder: int = _opt(0, "int", "cylinder with an injector fault, 1..N (0: none)", lo=0, hi=64)
-    factor: float = _opt(
+    cylinder: int = opt(0, "int", "cylinder with an injector fault, 1..N (0: none)", lo=0, hi=64)
+    factor: float = opt(
         1.0,
         "float",
         "fuel its injector delivers from start_s, x nominal (0: fuel cut, misfire) [-]",
         lo=0.0,
         hi=10.0,
     )
-    drift_per_s: float = _opt(
+    drift_per_s: float = opt(
         0.0, "float", "injector drift of that factor after start_s [1/s]", lo=-10.0, hi=10.0
     )
-    start_s: float = _opt(0.0, "float", "time the injector fault starts [s]", lo=0.0, hi=1e6)
-    end_s: float | None = _opt(
+    start_s: float = opt(0.0, "float", "time the injector fault starts [s]", lo=0.0, hi=1e6)
+    end_s: float | None = opt(
         None, "float", "time the drift stops [s]; default never", lo=0.0, hi=1e6
     )
-    load_step_s: float | None = _opt(
+    load_step_s: float | None = opt(
         None, "float", "time of a load step [s]; default none", lo=0.0, hi=1e6
     )
-    load_step: float = _opt(
+    load_step: float = opt(
         0.0, "float", "fuel change of every cylinder at the load step [-]", lo=-0.9, hi=1.0
     )
-    sensor: str = _opt(
+    sensor: str = opt(
         "none",
         "choice",
         "flywheel sensor fault",
         choices=("none", "missing_ticks", "stuck_timer", "noise"),
     )
-    sensor_start_s: float = _opt(0.0, "float", "sensor fault from [s]", lo=0.0, hi=1e6)
-    sensor_end_s: float | None = _opt(
+    sensor_start_s: float = opt(0.0, "float", "sensor fault from [s]", lo=0.0, hi=1e6)
+    sensor_end_s: float | None = opt(
         None, "float", "sensor fault until [s]; default never", lo=0.0, hi=1e6
     )
-    sensor_every: int = _opt(
+    sensor_every: int = opt(
         10, "int", "missing_ticks: every so many-th tick is lost", lo=2, hi=100000
     )
-    sensor_noise_s: float = _opt(
+    sensor_noise_s: float = opt(
         5e-6, "float", "noise: RMS timing noise [s]", lo=0.0, hi=1e-3, lo_open=True
     )
 

@@ -13,6 +13,7 @@ from orchestrator.errors import InputError
 from orchestrator.figures import FIGURES, write_figures
 from orchestrator.results import (
     SUMMARY_FIELDS,
+    TRUE_FIELDS,
     IterationResult,
     OrderMagnitudes,
     RunResult,
@@ -31,11 +32,29 @@ SUMMARY_KEYS = {
     "simulated_time_s",
     "wall_time_s",
     "real_time_factor",
+    "true_std_reduction",
+    "true_spread_worse",
+    "true_spread_verdict",
+    "estimate_std_reduction",
 }
-ITERATION_KEYS = {"k", "E_J", "E_true_J", "u", "std_unbalance_J", "total_work_J"}
+ITERATION_KEYS = {
+    "k",
+    "E_J",
+    "E_true_J",
+    "u",
+    "std_unbalance_J",
+    "total_work_J",
+    "true_std_unbalance_J",
+    "true_spread",
+}
 
 
-def synthetic(tmp_path, name="synthetic", factor=0.5, timeseries=True) -> RunResult:
+def synthetic(
+    tmp_path, name="synthetic", factor=0.5, timeseries=True, true_factor=None
+) -> RunResult:
+    """Four iterations whose estimate's spread shrinks by `factor` per iteration; the true
+    work is the estimate x 1.01, or (with `true_factor`) has its own spread, 2 % of the mean
+    at k = 0, scaled by `true_factor` per iteration."""
     """A 7-cylinder run whose unbalance shrinks by `factor` per iteration."""
     rng = np.random.default_rng(1)
     e0 = rng.standard_normal(7)
@@ -43,7 +62,8 @@ def synthetic(tmp_path, name="synthetic", factor=0.5, timeseries=True) -> RunRes
     its = []
     for k in range(4):
         E = 40e3 * (1 + 0.04 * factor**k * e0)
-        its.append(IterationResult(k, E, E * 1.01, np.full(7, 1e-3) * (1 - 0.01 * k)))
+        E_true = E * 1.01 if true_factor is None else 41e3 * (1 + 0.02 * true_factor**k * e0[::-1])
+        its.append(IterationResult(k, E, E_true, np.full(7, 1e-3) * (1 - 0.01 * k)))
     t = np.arange(0, 1.0, 0.01)
     ts = None
     if timeseries:
@@ -81,14 +101,14 @@ def test_summary_has_exactly_the_listed_fields(tmp_path):
     r = synthetic(tmp_path)
     write_results(r, tmp_path / "out")
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert set(s) == SUMMARY_KEYS == set(SUMMARY_FIELDS)
+    assert set(s) == SUMMARY_KEYS == set(SUMMARY_FIELDS) | set(TRUE_FIELDS)
     assert s["engine"] == {
         "name": "w7l32",
         "cylinders": 7,
         "firing_order": [1, 3, 5, 7, 6, 4, 2],
         "speed_rpm": 750.0,
     }
-    assert s["controller"] == {"method": "diagonal", "mu": 0.5}
+    assert s["controller"] == {"method": "diagonal", "estimate": "corrected", "mu": 0.5}
     assert [set(it) for it in s["iterations"]] == [ITERATION_KEYS] * 4
     assert set(s["orders"]) == {"order", "before_Nm", "after_Nm"}
     assert s["real_time_factor"] == pytest.approx(3.0)
@@ -96,8 +116,60 @@ def test_summary_has_exactly_the_listed_fields(tmp_path):
     E0 = np.array(s["iterations"][0]["E_J"])
     assert s["iterations"][0]["std_unbalance_J"] == pytest.approx(np.std(E0 - E0.mean()))
     assert s["iterations"][0]["total_work_J"] == pytest.approx(E0.sum())
-    assert s["std_reduction"] == pytest.approx(1 - 0.5**3)
+    assert s["std_reduction"] == s["estimate_std_reduction"] == pytest.approx(1 - 0.5**3)
+    # the true fields from E_true (the estimate x 1.01 here: the same reduction)
+    T0 = np.array(s["iterations"][0]["E_true_J"])
+    assert s["iterations"][0]["true_std_unbalance_J"] == pytest.approx(np.std(T0))
+    assert s["iterations"][0]["true_spread"] == pytest.approx(np.std(T0) / T0.mean())
+    assert s["true_std_reduction"] == pytest.approx(1 - 0.5**3)
+    assert s["true_spread_worse"] is False
+    assert s["true_spread_verdict"].startswith("true cylinder-work spread")
     assert not list((tmp_path / "out").glob(".*tmp"))
+
+
+def test_a_larger_true_spread_is_reported_although_the_estimate_fell(tmp_path):
+    """The estimate's spread falls by 87.5 % while the true spread grows 1.5x per iteration:
+    summary.json flags it, the verdict says WORSE, compare marks it."""
+    r = synthetic(tmp_path, "worse", factor=0.5, true_factor=1.5)
+    assert r.std_reduction == pytest.approx(1 - 0.5**3)
+    assert r.true_std_reduction == pytest.approx(1 - 1.5**3)  # -237.5 %
+    s = r.summary()
+    assert s["true_spread_worse"] is True
+    spreads = [it["true_spread"] for it in s["iterations"]]
+    assert spreads[0] == pytest.approx(0.02 * np.std(np.random.default_rng(1).standard_normal(7)))
+    assert np.all(np.diff(spreads) > 0)  # std/mean of E_true, 2 % x 1.5^k of std(e0)
+    assert s["true_spread_verdict"].startswith("WORSE: the balancing left the true")
+    assert "237.5% larger" in s["true_spread_verdict"]
+    write_results(r, tmp_path / "worse")
+    table = compare([tmp_path / "worse"], tmp_path / "cmp.png")
+    assert "-237.5% WORSE" in table.splitlines()[2]
+
+
+def test_a_plant_without_true_work_gives_null_true_fields(tmp_path):
+    r = synthetic(tmp_path)
+    its = tuple(IterationResult(it.k, it.E_J, None, it.u_s) for it in r.iterations)
+    s = RunResult(
+        *[
+            getattr(r, f)
+            for f in (
+                "scenario",
+                "master",
+                "engine_name",
+                "firing_order",
+                "speed_rpm",
+                "method",
+                "mu",
+            )
+        ],
+        its,
+        None,
+        1.0,
+        1.0,
+    ).summary()
+    assert s["true_std_reduction"] is None and s["true_spread_worse"] is None
+    assert s["iterations"][0]["true_spread"] is None
+    assert "estimate only" in s["true_spread_verdict"]
+    assert s["estimate_std_reduction"] == pytest.approx(1 - 0.5**3)
 
 
 def test_csv_reads_back_with_fmpy_and_ssp_is_a_copy(tmp_path):
