@@ -28,7 +28,9 @@ FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.pn
 def _title(summary: dict, what: str) -> str:
     return (
         f"{what}\n{summary['scenario']}: {summary['engine']['name']}, "
-        f"{summary['controller']['method']} (mu = {summary['controller']['mu']:g}), "
+        f"{summary['controller']['method']} on the "
+        f"{summary['controller'].get('estimate', 'flywheel')} estimate "
+        f"(mu = {summary['controller']['mu']:g}), "
         f"{summary['master']}"
     )
 
@@ -55,12 +57,12 @@ def normalised_std(summary: dict, key: str = "std_unbalance_J") -> np.ndarray | 
 
 
 def _reduction_label(summary: dict) -> str:
-    """'true 97 %, estimate 99 %' (the true one first; 'estimate 99 %' without it)."""
-    est = f"estimate {summary['std_reduction']:.0%}"
+    """'true 97.1%, estimate 99.0%' (the true one first; 'estimate 99.0%' without it)."""
+    est = f"estimate {summary['std_reduction']:.1%}"
     true = summary.get("true_std_reduction")
     if true is None:
         return est
-    return f"true {true:.0%}{' WORSE' if summary.get('true_spread_worse') else ''}, {est}"
+    return f"true {true:.1%}{' WORSE' if summary.get('true_spread_worse') else ''}, {est}"
 
 
 def fig2_work(summary: dict, path: Path) -> Path:
@@ -124,7 +126,7 @@ def fig5_std(summary: dict, path: Path) -> Path:
         ylim=(0, None),
         title=_title(
             summary,
-            f"Normalised standard deviation of the unbalance (Fig. 5): {_reduction_label(summary)}",
+            f"Normalised std of the unbalance (Fig. 5): {_reduction_label(summary)}",
         ),
     )
     ax.legend()

@@ -2,8 +2,11 @@
 
 A row holds the run's varied parameters (columns named by their scenario key path, e.g.
 ``controller.mu``, plus ``draw`` for Monte Carlo), its ``status`` ("ok" or "failed") and
-``error``, and from its summary.json: ``std_reduction`` (1 - last std / initial std of
-E_n - E_bar), the initial and final standard deviation of the unbalance [J], the final
+``error``, and from its summary.json, the truth first: ``true_std_reduction`` (1 - last std /
+initial std of the plant's true work E_true - mean), ``initial_true_spread`` and
+``final_true_spread`` (std / mean of E_true) [-] and ``true_spread_worse`` (null where the
+plant gives no true work or the summary predates them), then the estimate's
+``std_reduction`` (1 - last std / initial std of E_n - E_bar), the initial and final standard deviation of the unbalance [J], the final
 unbalance relative to the mean work E_bar [-], ``order_<o>_reduction`` (1 - after / before
 of each torque order magnitude below ignition frequency), ``real_time_factor`` and times;
 and where it ran: ``worker`` (host:pid), ``run_wall_s`` and ``run_cpu_s`` (the whole run on
@@ -25,6 +28,10 @@ LEAD = ["index", "run_key"]
 METRICS = [
     "status",
     "error",
+    "true_std_reduction",
+    "initial_true_spread",
+    "final_true_spread",
+    "true_spread_worse",
     "std_reduction",
     "initial_std_unbalance_J",
     "final_std_unbalance_J",
@@ -64,6 +71,10 @@ def ok_row(task: dict, summary: dict) -> dict:
         **_base(task),
         "status": "ok",
         "error": None,
+        "true_std_reduction": summary.get("true_std_reduction"),
+        "initial_true_spread": first.get("true_spread"),
+        "final_true_spread": last.get("true_spread"),
+        "true_spread_worse": summary.get("true_spread_worse"),
         "std_reduction": float(summary["std_reduction"]),
         "initial_std_unbalance_J": float(first["std_unbalance_J"]),
         "final_std_unbalance_J": float(last["std_unbalance_J"]),
@@ -235,10 +246,19 @@ def report(
         f"{len(rows)} runs: {len(executed)} run now, {len(skipped)} already complete; "
         f"{len(ok)} ok, {len(failed)} failed"
     ]
+    true = [r for r in ok if r.get("true_std_reduction") is not None]
+    if true:
+        red = np.array([r["true_std_reduction"] for r in true])
+        worse = sum(bool(r["true_spread_worse"]) for r in true)
+        lines.append(
+            f"TRUE std reduction: median {np.median(red):.3f}, min {red.min():.3f}, "
+            f"max {red.max():.3f}; {worse} of {len(true)} runs left the true spread larger"
+        )
     if ok:
         red = np.array([r["std_reduction"] for r in ok])
         lines.append(
-            f"std_reduction: median {np.median(red):.3f}, min {red.min():.3f}, max {red.max():.3f}"
+            f"std_reduction (estimate): median {np.median(red):.3f}, min {red.min():.3f}, "
+            f"max {red.max():.3f}"
         )
     for r in failed[:max_errors]:
         lines.append(f"  failed run {r['index']} ({r['run_key']}): {r['error']}")

@@ -239,6 +239,9 @@ def test_sweep_on_a_local_cluster_records_every_run_and_resumes(tmp_path, capsys
         assert summary["controller"]["mu"] == row["controller.mu"]
         assert row["std_reduction"] == pytest.approx(summary["std_reduction"], rel=1e-12)
         assert 0.0 < row["std_reduction"] <= 1.0
+        assert row["true_std_reduction"] == summary["true_std_reduction"]
+        assert row["final_true_spread"] == summary["iterations"][-1]["true_spread"]
+        assert row["true_spread_worse"] is summary["true_spread_worse"]
         assert row["final_std_unbalance_J"] < row["initial_std_unbalance_J"]
         assert row["real_time_factor"] > 0
         assert any(k.startswith("order_") for k in row)
