@@ -184,13 +184,14 @@ def test_encoder_fmu_with_a_sensor_fault_is_the_faulty_encoder_and_restores_its_
 
 
 def test_balancer_fmu_quality_outputs():
-    bal = initialised(PowerBalanceBalancer(instance_name="b"), {"a": 1.0e6})
+    paper = {"estimate": "flywheel"}  # the paper's estimate: u0 and the engine not needed
+    bal = initialised(PowerBalanceBalancer(instance_name="b"), {"a": 1.0e6}, strings=paper)
     assert bal.balancer.quality is None
     names = [s.name for s in bal.specs if s.causality == "output"]
     assert {"discarded", "saturated[7]", "discarded_windows"} <= set(names)
     bal = PowerBalanceBalancer(instance_name="b")
     bal.set_boolean(vrs(bal, ["quality"]), [True])
-    bal = initialised(bal, {"a": 1.0e6})
+    bal = initialised(bal, {"a": 1.0e6}, strings=paper)
     assert bal.balancer.quality is not None
     assert bal.get_integer(vrs(bal, ["discarded"])) == [0]
     assert bal.value("discarded_windows") == "[]"
