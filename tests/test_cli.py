@@ -213,13 +213,16 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_paper_run_reduces_the_unbalance_by_at_least_82_percent(tmp_path):
     """The README's first command, `powerbalance run` (the paper scenario, fmpy master):
-    the paper reports an 82 % reduction of std(E_n - E_bar) in simulation."""
+    the paper reports an 82 % reduction of std(E_n - E_bar) in simulation; the default
+    corrected estimate reaches it in the cylinders' true work (issue 13: >= 90 %). The
+    paper's 3 to 6 % initial unbalance of its flywheel estimate (section 5.1) is checked on
+    `paper-flywheel` (tests/test_true_spread.py); the corrected estimate is the true work."""
     assert main(["run", "--out", str(tmp_path), "--quiet", "--no-figures"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["scenario"] == "paper" and len(s["iterations"]) == 5
     assert s["std_reduction"] >= 0.82
-    E0 = np.array(s["iterations"][0]["E_J"])
-    dev = np.abs(E0 / E0.mean() - 1)
-    assert np.all((dev > 0.03) & (dev < 0.06))  # section 5.1: 3 to 6 % of E_bar
+    assert s["true_std_reduction"] >= 0.9 and s["true_spread_worse"] is False
+    E0, T0 = (np.array(s["iterations"][0][key]) for key in ("E_J", "E_true_J"))
+    assert np.max(np.abs(E0 / E0.mean() - T0 / T0.mean())) < 0.003  # unbiased, 0.3 % of E_bar
     T = [np.array(it["E_true_J"]) for it in s["iterations"]]
     assert abs(T[-1].sum() / T[0].sum() - 1) < 0.01  # decoupling: E_tot kept

@@ -212,3 +212,21 @@ def test_scenarios_show_documents_the_estimate_and_ships_both_methods(capsys):
     assert load_scenario("paper").controller.estimate == "corrected"
     w9 = load_scenario("w9l32")
     assert w9.engine.data == "w9l32" and w9.controller.cutoff_order is None
+
+
+@pytest.mark.slow
+def test_the_papers_flywheel_method_balances_its_estimate_better_than_the_cylinders(tmp_path):
+    """`paper-flywheel` (section 5.1 as published, monolithic): the flywheel estimate starts
+    3 to 6 % of E_bar off in every cylinder and its spread falls by more than the paper's
+    82 %, while the true spread, biased by the flexible shaft, falls by about two thirds
+    (issue 13: 6.72 % -> 2.31 %); the verdict names both."""
+    sc = load_scenario("paper-flywheel")
+    r = run_scenario(sc, tmp_path, master="monolithic", progress=False, figures=False)
+    E0 = r.iterations[0].E_J
+    dev = np.abs(E0 / E0.mean() - 1)
+    assert np.all((dev > 0.03) & (dev < 0.06))  # section 5.1: 3 to 6 % of E_bar
+    assert r.std_reduction > 0.95
+    assert 0.6 < r.true_std_reduction < 0.7 and not r.true_spread_worse
+    assert r.iterations[0].true_spread == pytest.approx(0.0672, abs=5e-5)
+    assert r.iterations[-1].true_spread == pytest.approx(0.0231, abs=5e-4)
+    assert r.true_spread_verdict().startswith("true cylinder-work spread 6.72% -> 2.31%")
