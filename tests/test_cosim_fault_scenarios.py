@@ -25,7 +25,10 @@ SCENARIOS = {
     "misfire": CONTROLLER.format(3) + "[faults]\ncylinder = 4\nfactor = 0.0\n",
     "load-step": CONTROLLER.format(2) + "[faults]\nload_step_s = 2.0\nload_step = 0.1\n",
     "sensor": (
-        "[controller]\niterations = 1\nsettle_cycles = 3\naverage_cycles = 8\n[faults]\n"
+        # the paper's estimate: on the corrected one (the default) the window after the
+        # update is also discarded as not steady (3 settle cycles), in every master alike
+        "[controller]\niterations = 1\nsettle_cycles = 3\naverage_cycles = 8\n"
+        'estimate = "flywheel"\n[faults]\n'
         'sensor = "missing_ticks"\nsensor_every = 50\nsensor_start_s = 0.5\n'
         "sensor_end_s = 1.2\n"
     ),
