@@ -116,6 +116,10 @@ def test_balancing_converges_on_the_vendor_plant(setup):
             "average_cycles": 6,
             "n_iterations": 4,
             "a": a,
+            # this vendor plant lumps the cranks into one group (a rigid crankshaft): the
+            # balancer's w7l32 shaft model, which the corrected default removes, is not its
+            # shaft (corrected: true spread 2.77 % -> 2.42 %), the paper's estimate fits it
+            "estimate": "flywheel",
             **{f"u0[{n}]": u0_ms * 1e-3 for n in range(1, 8)},
         }
     }
