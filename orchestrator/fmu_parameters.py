@@ -55,6 +55,7 @@ def fmu_parameters(case: Case, sensitivity_file: Path | None) -> dict:
         settle_cycles=bal.settle_cycles,
         average_cycles=bal.average_cycles,
         cutoff_order=bal.estimator.cutoff_order,
+        estimate=bal.estimate,
         a=case.a_J_per_s,
         sensitivity_file=str(sensitivity_file) if sensitivity_file else "",
     )

@@ -11,7 +11,7 @@ import numpy as np
 from models.balancer import BalancerConfig
 from models.cylinder import cylinder_tables
 from models.engine_data import EngineData, load_engine
-from models.estimator import EstimatorConfig
+from models.engine_settings import estimator_for_engine
 from models.plant import nominal_injection_and_gain
 from models.sensitivity import Sensitivity, model_sensitivity
 from models.sensors import EncoderConfig
@@ -58,7 +58,8 @@ def build_case(scenario: Scenario, work_dir: Path, measured=None) -> Case:
     n = engine.n_cyl
     c = scenario.controller
     encoder = scenario.sensors.encoder_config()
-    estimator = EstimatorConfig(cutoff_order=c.cutoff_order, encoder=encoder)
+    cutoff = {} if c.cutoff_order is None else {"cutoff_order": c.cutoff_order}
+    estimator = estimator_for_engine(engine, encoder, **cutoff)  # derived cut-off if unset
     vendor, sens, orders, extra = None, None, (), {}
     if scenario.plant_fmu.path is not None:
         from orchestrator.engine_variant import write_engine_variant
@@ -84,6 +85,7 @@ def build_case(scenario: Scenario, work_dir: Path, measured=None) -> Case:
     law = METHOD_LAWS[c.method] if vendor is None or measured is not None else "diagonal"
     config = BalancerConfig(
         law=law,
+        estimate=c.estimate,
         mu=c.mu,
         a_J_per_s=a,
         n_iterations=c.iterations,

@@ -10,20 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
-from models.balancer import BalancerConfig
 from models.closed_loop import DEFAULT_STEP_S, PAPER_INJECTOR_GAIN, injector_errors
 from models.data_quality import QualityConfig
 from models.engine_data import load_engine
 from models.faults import NEVER_S, InjectorFault, LoadStep, SensorFault
 from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
+from orchestrator.scenario_controller import ESTIMATES, METHOD_LAWS, METHODS, ControllerSection
 from orchestrator.scenario_plant_fmu import PlantFmuSection
 from orchestrator.scenario_schema import scenario_key as _opt
 
-#: scenario `controller.method` -> models.balancer law (BalancerConfig.law and the balancer
-#: FMU's `method`): the one place the user's names are mapped to the models' names
-METHOD_LAWS = {"diagonal": "diagonal", "full-A": "full", "frequency": "orders"}
-METHODS = tuple(METHOD_LAWS)
+__all__ = ["ESTIMATES", "METHOD_LAWS", "METHODS", "ControllerSection"]  # beside the sections
 #: orchestrator.cosim.system.ALGORITHM_NAMES, spelled out: that module imports fmpy, which the
 #: CLI does not load at start-up (tests/test_scenario.py checks that the two agree)
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -194,62 +191,6 @@ class SensorSection:
             **marks,
             **options,
         )
-
-
-@dataclass(frozen=True)
-class ControllerSection:
-    """Balancing controller: eq. (14) with K = -mu A^-1 (full-A), eq. (17) (diagonal), or
-    the frequency-domain law (section 4)."""
-
-    method: str = _opt("diagonal", "choice", "balancing law", choices=METHODS)
-    mu: float = _opt(
-        BalancerConfig.mu,
-        "float",
-        "step length mu, convergence for 0 < mu < 2 [-]",
-        lo=0.0,
-        hi=2.0,
-        lo_open=True,
-        hi_open=True,
-    )
-    settle_cycles: int = _opt(
-        BalancerConfig.settle_cycles,
-        "int",
-        "engine cycles to wait after an update (studies/balancer_defaults.py)",
-        lo=0,
-        hi=10000,
-    )
-    average_cycles: int = _opt(
-        BalancerConfig.average_cycles,
-        "int",
-        "engine cycles averaged per measurement (studies/balancer_defaults.py)",
-        lo=1,
-        hi=10000,
-    )
-    iterations: int = _opt(
-        BalancerConfig.n_iterations, "int", "balancing iterations (updates of u)", lo=0, hi=100
-    )
-    cutoff_order: float = _opt(
-        3.0,  # EstimatorConfig.cutoff_order (models.estimator imports scipy: not at CLI start-up)
-        "float",
-        "low-pass cut-off of the torque estimate (stage 2) [order]",
-        lo=0.0,
-        hi=50.0,
-        lo_open=True,
-    )
-    orders: tuple[float, ...] | None = _opt(
-        None,
-        "floats",
-        "torque orders the frequency method drives to zero; default the "
-        "lowest (N-1)//2 (as many as the N-1 decoupled injections can zero)",
-        lo=0.5,
-        hi=50.0,
-    )
-
-    def frequency_orders(self, n_cyl: int) -> tuple[float, ...]:
-        """The orders of the frequency-domain law for an N-cylinder engine."""
-        if self.orders is not None:
-            return self.orders
-        return tuple(0.5 * k for k in range(1, (n_cyl - 1) // 2 + 1))
 
 
 @dataclass(frozen=True)

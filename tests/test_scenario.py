@@ -289,7 +289,12 @@ def test_scenario_defaults_are_the_models_defaults():
         bal.settle_cycles,
         bal.average_cycles,
     )
-    assert c.cutoff_order == EstimatorConfig().cutoff_order
+    # unset: derived from the engine (models.engine_settings), the estimator's default on w7l32
+    from models.engine_data import load_engine
+    from models.engine_settings import default_cutoff_order
+
+    assert c.cutoff_order is None
+    assert default_cutoff_order(load_engine(s.engine.data)) == EstimatorConfig().cutoff_order
     assert s.cosim.step_s == DEFAULT_STEP_S
     assert ALGORITHMS == ALGORITHM_NAMES == tuple(MASTER_ALGORITHMS)
 
