@@ -124,6 +124,14 @@ class PowerBalanceBalancer(Adapter):
             description="diagonal sensitivity dE_n/du_n for method diagonal without a sensitivity file",
         )
         p(
+            "load",
+            "Real",
+            "parameter",
+            start=0.0,
+            description="operating point of the shaft correction [fraction of rated power]; "
+            "0: the load at which ideal injectors need the mean of u0",
+        )
+        p(
             "sensitivity_file",
             "String",
             "parameter",
@@ -262,6 +270,7 @@ class PowerBalanceBalancer(Adapter):
             average_cycles=v("average_cycles"),
             close_margin=v("close_margin"),
             a_J_per_s=v("a") if v("a") > 0 else None,
+            load=v("load") if v("load") > 0 else None,
             u_min_s=engine.u_min_s,
             u_max_s=engine.u_max_s,
             estimator=EstimatorConfig(cutoff_order=v("cutoff_order"), encoder=encoder),

@@ -228,7 +228,13 @@ class Balancer:
                 raise ModelError(
                     f"correction: holds {self.correction.E0_J.shape[0]} cylinders; expected {n}"
                 )
-            A = self.correction.A_true_J_per_s
+            # a given A is dE/du of the flywheel estimate, eq. (15) (e.g. measured on a vendor
+            # plant in its command's units): that of the corrected estimate is M^-1 A, by (C1)
+            A = (
+                self.correction.A_true_J_per_s
+                if config.A is None
+                else self.correction.M_inv @ np.asarray(config.A, dtype=float)
+            )
         self._K = config.gain(n, A) if config.law != "orders" else None
         self._g = config.work_gradient(n, A)
         self._targets = None

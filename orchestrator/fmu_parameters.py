@@ -56,6 +56,7 @@ def fmu_parameters(case: Case, sensitivity_file: Path | None) -> dict:
         average_cycles=bal.average_cycles,
         cutoff_order=bal.estimator.cutoff_order,
         estimate=bal.estimate,
+        load=bal.load or 0.0,
         a=case.a_J_per_s,
         sensitivity_file=str(sensitivity_file) if sensitivity_file else "",
     )

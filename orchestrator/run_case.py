@@ -86,6 +86,7 @@ def build_case(scenario: Scenario, work_dir: Path, measured=None) -> Case:
     config = BalancerConfig(
         law=law,
         estimate=c.estimate,
+        load=scenario.engine.load,  # the correction's operating point: known, not inferred
         mu=c.mu,
         a_J_per_s=a,
         n_iterations=c.iterations,

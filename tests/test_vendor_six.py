@@ -120,19 +120,21 @@ def test_balanced_from_the_scenario_alone_in_fmpy_and_libcosim(plants, tmp_path)
 
 
 @pytest.mark.slow
-def test_on_the_flexible_shaft_the_estimate_is_balanced_and_the_true_spread_reported(
-    plants, tmp_path
-):
+def test_on_the_flexible_shaft_the_corrected_estimate_balances_the_true_work(plants, tmp_path):
     """On the flexible W6L32 crankshaft the flywheel estimate is biased per cylinder
-    (issue 13): the balancer flattens E, and the true spread it leaves is in the summary."""
+    (issue 13); the default corrected estimate removes the bias with the engine file's shaft
+    model (here the plant's own) and a sensitivity measured in the plant's fuel-index units,
+    so the true spread falls too, and the summary reports it."""
     scenario = _scenario(tmp_path, plants["flexible"], stiff=False)
     assert (
         main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet", "--no-figures"]) == 0
     )
-    its = json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"]
-    assert 1 - _spread(its[-1]["E_J"]) / _spread(its[0]["E_J"]) >= 0.9
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    its = summary["iterations"]
     assert all(len(it["E_true_J"]) == 6 for it in its)
-    assert _spread(its[-1]["E_true_J"]) > 0.02  # the bias of the estimate, not balanced away
+    assert 1 - _spread(its[-1]["E_J"]) / _spread(its[0]["E_J"]) >= 0.8
+    assert 1 - _spread(its[-1]["E_true_J"]) / _spread(its[0]["E_true_J"]) >= 0.8
+    assert summary["true_spread_worse"] is False
 
 
 @pytest.mark.slow
