@@ -184,7 +184,8 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     with its port map replaces ours; a wrong name in the map is refused before the run."""
     from models.cylinder import cylinder_tables, injection_for_fuel_s
     from models.engine_data import load_engine
-    from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
+    from tests.c_build import compiler
+    from tests.vendor_plant.build import build_vendor_plant, plant_data, port_map
 
     if compiler() is None:
         pytest.skip("no system C compiler (cc/gcc)")

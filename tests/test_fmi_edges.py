@@ -24,8 +24,8 @@ from orchestrator.cosim.system import (
     SystemError,
     build_system,
 )
+from tests.c_build import compiler
 from tests.edge_fmu.build import build_edge_fmu
-from tests.vendor_plant.build import compiler
 
 SCHEMA_DIR = Path(fmpy.__file__).parent / "ssp" / "schema"
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no system C compiler (cc/gcc)")

@@ -26,8 +26,8 @@ from fmpy.fmi2 import (
 from fmus import build
 from fmus.bundle import rewrite_imports
 from orchestrator.default_system import default_system
+from tests.c_build import compiler
 from tests.c_host.host import compile_host, fmpy_host, parse_output, write_plan
-from tests.vendor_plant.build import compiler
 
 REPO = Path(build.FMUS_DIR).parent
 N_CYL = 7

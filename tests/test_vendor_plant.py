@@ -13,7 +13,8 @@ from models.engine_data import load_engine
 from orchestrator.cosim.execution import simulate
 from orchestrator.cosim.system import Component, Connection, SystemError, build_system
 from orchestrator.default_system import PortMap, default_system
-from tests.vendor_plant.build import build_vendor_plant, compiler, plant_data, port_map
+from tests.c_build import compiler
+from tests.vendor_plant.build import build_vendor_plant, plant_data, port_map
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no system C compiler (cc/gcc)")
 

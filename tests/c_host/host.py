@@ -10,7 +10,6 @@ c_host prints), so that the two can be compared value for value and timed side b
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -18,33 +17,14 @@ from pathlib import Path
 from fmpy import extract
 from fmpy.fmi2 import FMU2Slave
 
-from tests.vendor_plant.build import FMI_HEADERS, compiler
+from tests.c_build import compile_c
 
 HERE = Path(__file__).resolve().parent
 
 
 def compile_host(dest: Path) -> Path:
     """Compile c_host.c into the folder `dest`; returns the executable."""
-    exe = Path(dest) / "c_host"
-    subprocess.run(
-        [
-            compiler(),
-            "-O2",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-Wno-unused-parameter",
-            f"-I{FMI_HEADERS}",
-            str(HERE / "c_host.c"),
-            "-o",
-            str(exe),
-            "-ldl",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return exe
+    return compile_c(HERE / "c_host.c", Path(dest) / "c_host", shared=False, libs=["-ldl"])
 
 
 def write_plan(system, path: Path, unzip_root: Path, outputs) -> Path:

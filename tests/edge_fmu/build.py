@@ -4,12 +4,10 @@ canHandleVariableCommunicationStepSize (EdgeVar.fmu / EdgeFixed.fmu)."""
 
 from __future__ import annotations
 
-import subprocess
 import uuid
-import zipfile
 from pathlib import Path
 
-from tests.vendor_plant.build import FMI_HEADERS, compiler
+from tests.c_build import compile_c, zip_fmu
 
 HERE = Path(__file__).resolve().parent
 
@@ -82,32 +80,14 @@ def build_edge_fmu(dest, variable_step: bool = True) -> Path:
     model_identifier = "EdgeVar" if variable_step else "EdgeFixed"
     work = Path(dest) / f"{model_identifier}_build"
     (work / "binaries" / "linux64").mkdir(parents=True, exist_ok=True)
-    subprocess.run(
-        [
-            compiler(),
-            "-shared",
-            "-fPIC",
-            "-O2",
-            "-Wall",
-            "-Werror",
-            f"-I{FMI_HEADERS}",
-            "-Wno-unused-parameter",
-            "-Wno-unused-variable",
-            str(HERE / "edge.c"),
-            "-o",
-            str(work / "binaries" / "linux64" / f"{model_identifier}.so"),
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
+    compile_c(
+        HERE / "edge.c",
+        work / "binaries" / "linux64" / f"{model_identifier}.so",
+        shared=True,
+        flags=["-Wno-unused-variable"],
     )
     guid = "{" + str(uuid.uuid4()) + "}"
     (work / "modelDescription.xml").write_text(
         model_description(model_identifier, variable_step, guid)
     )
-    fmu = Path(dest) / f"{model_identifier}.fmu"
-    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-        for path in sorted(work.rglob("*")):
-            if path.is_file():
-                zf.write(path, path.relative_to(work).as_posix())
-    return fmu
+    return zip_fmu(work, Path(dest) / f"{model_identifier}.fmu")

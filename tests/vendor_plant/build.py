@@ -10,17 +10,14 @@ the FMU.
 from __future__ import annotations
 
 import math
-import shutil
-import subprocess
 import uuid
-import zipfile
 from pathlib import Path
 
-import fmpy
 import numpy as np
 
+from tests.c_build import compile_c, zip_fmu
+
 HERE = Path(__file__).resolve().parent
-FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 MODEL_IDENTIFIER = "VendorPlant"
 
 
@@ -35,11 +32,6 @@ def port_map(n_cyl: int) -> dict[str, str]:
         generator_speed="GEN_Speed",
     )
     return ports
-
-
-def compiler() -> str | None:
-    """The system C compiler, or None."""
-    return shutil.which("cc") or shutil.which("gcc")
 
 
 def plant_data(engine, load: float, fuel_gain, u_start_ms: float, n_table: int = 7200) -> str:
@@ -153,33 +145,9 @@ def build_vendor_plant(dest, data_text: str, n_cyl: int, u_start_ms: float) -> P
     (work / "binaries" / "linux64").mkdir(parents=True, exist_ok=True)
     (work / "resources").mkdir(exist_ok=True)
     library = work / "binaries" / "linux64" / f"{MODEL_IDENTIFIER}.so"
-    subprocess.run(
-        [
-            compiler(),
-            "-shared",
-            "-fPIC",
-            "-O2",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-Wno-unused-parameter",
-            f"-I{FMI_HEADERS}",
-            str(HERE / "vendor_plant.c"),
-            "-o",
-            str(library),
-            "-lm",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
+    compile_c(HERE / "vendor_plant.c", library, shared=True, libs=["-lm"])
     (work / "resources" / "plant_data.txt").write_text(data_text)
     (work / "modelDescription.xml").write_text(
         model_description(n_cyl, u_start_ms, "{" + str(uuid.uuid4()) + "}")
     )
-    fmu = dest / f"{MODEL_IDENTIFIER}.fmu"
-    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-        for path in sorted(work.rglob("*")):
-            if path.is_file():
-                zf.write(path, path.relative_to(work).as_posix())
-    return fmu
+    return zip_fmu(work, dest / f"{MODEL_IDENTIFIER}.fmu")
