@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from models.errors import EngineDataError
+from models.file_names import name_problem
 
 ENGINE_DIR = Path(__file__).parent / "data" / "engines"
 DEFAULT_ENGINE = "w7l32"
@@ -281,6 +282,9 @@ def _fail(source, field, problem):
 
 def _validate(e: EngineData) -> None:
     src = e.source
+    problem = name_problem(e.name)  # the name becomes a file name (engine variants, FMUs)
+    if problem:
+        _fail(src, "engine.name", problem)
     if e.n_cyl < 1:
         _fail(src, "engine.n_cyl", f"{e.n_cyl}; expected a positive integer")
     if sorted(e.firing_order) != list(range(1, e.n_cyl + 1)):
@@ -448,9 +452,11 @@ def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
         raise EngineDataError(f"{path}: no such engine file; shipped engines: {list_engines()}")
     src = str(path)
     try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # RecursionError: deep nesting
         raise EngineDataError(f"{src}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise EngineDataError(f"{src}: cannot read (UTF-8 TOML expected): {exc}") from None
     unknown = sorted(set(raw) - set(_SCHEMA))
     if unknown:
         _fail(src, unknown[0], f"unknown section; allowed: {sorted(_SCHEMA)}")

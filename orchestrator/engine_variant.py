@@ -1,12 +1,14 @@
 """Engine-variant files: an engine TOML with another speed or a stiffer crankshaft, written
-beside the run so that the FMUs (which bundle an engine file) and the monolithic run use the
-same data."""
+into the run's temporary folder (never beside the user's files) so that the FMUs (which
+bundle an engine file) and the monolithic run use the same data."""
 
 from __future__ import annotations
 
 import tomllib
 from pathlib import Path
 
+from models.file_names import name_problem
+from orchestrator.errors import InputError
 from orchestrator.toml_text import toml_value
 
 
@@ -14,7 +16,11 @@ def write_engine_variant(
     source: Path, speed_rpm: float | None, stiffness_factor: float, folder: Path
 ) -> Path:
     """Write the engine TOML `source` into `folder` with `speed_rpm` (None: unchanged) and the
-    crankshaft segment stiffnesses multiplied by `stiffness_factor`; its path."""
+    crankshaft segment stiffnesses multiplied by `stiffness_factor`; its path.
+
+    `source` is an engine file that `models.engine_data.load_engine` accepted (its name is
+    a safe file name, `models.file_names`); the variant's name is checked again, so that
+    the file is written into `folder` and nowhere else."""
     raw = tomllib.loads(source.read_text(encoding="utf-8"))
     suffix = []
     if speed_rpm is not None:
@@ -25,6 +31,9 @@ def write_engine_variant(
         raw["shaft"]["stiffness_Nm_rad"] = [k * f for k in raw["shaft"]["stiffness_Nm_rad"]]
         suffix.append(f"stiff{f:g}")
     raw["engine"]["name"] = "-".join([raw["engine"]["name"]] + suffix)
+    problem = name_problem(raw["engine"]["name"])
+    if problem:
+        raise InputError(f"{source}: engine.name: {problem}")
     path = Path(folder) / f"{raw['engine']['name']}.toml"
     path.write_text(
         "".join(

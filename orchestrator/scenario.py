@@ -31,6 +31,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from models.file_names import name_problem
 from orchestrator.errors import InputError
 from orchestrator.scenario_checks import check_cross, check_injector_mode
 from orchestrator.scenario_schema import build_section, did_you_mean, show_value
@@ -124,10 +125,10 @@ def read_toml(path: Path) -> dict:
     is not valid TOML."""
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # RecursionError: deep nesting
         raise InputError(f"{path}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
+        raise InputError(f"{path}: cannot read (UTF-8 TOML expected): {exc}") from None
 
 
 def scenario_from_dict(
@@ -154,6 +155,10 @@ def scenario_from_dict(
         sections[sec_name] = build_section(
             sec_name, cls, table if isinstance(table, dict) else {}, base_dir, problems
         )
+    problem = name_problem(top["name"])  # the default results folder is results/<name>
+    if problem:
+        origin = "" if "name" in data else f' (the file name; set name = "..." in {source})'
+        problems.append(f"name: {problem}{origin}")
     check_injector_mode(data.get("injectors"), problems)
     if "injectors" in data and sections["plant_fmu"].path is not None:
         problems.append(

@@ -30,13 +30,13 @@ same draws, so grid values are compared on the same random cases).
 from __future__ import annotations
 
 import dataclasses
-import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from models.file_names import MAX_NAME_LENGTH, name_problem
 from orchestrator import scenario as scn
 from orchestrator.errors import InputError
 from orchestrator.scenario_schema import did_you_mean
@@ -177,11 +177,11 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
             f"sweep.master: must be one of {', '.join(map(repr, MASTERS))}, got {master!r}"
         )
     name = head.get("name", path.stem)
-    if not isinstance(name, str) or not re.fullmatch(r"[\w.-]+", name):
-        problems.append(
-            f"sweep.name: must be a non-empty string of letters, digits, '_', "
-            f"'-', '.', got {name!r}"
-        )
+    problem = name_problem(name)  # the default results folder; runs are <name>-<key>
+    if problem is None and len(name) > MAX_NAME_LENGTH - 17:
+        problem = f"must be at most {MAX_NAME_LENGTH - 17} characters, got {len(name)}"
+    if problem:
+        problems.append(f"sweep.name: {problem}")
     fixed = _leaves(_table(data, "set", problems), "set", problems)
     grid = _leaves(_table(data, "grid", problems), "grid", problems)
     random_raw = _leaves(
