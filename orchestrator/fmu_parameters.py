@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.errors import InputError
 from orchestrator.run_case import LAWS, Case
+from orchestrator.scenario_sections import FMI_INTEGER_MAX
 
 ROLE_FMUS = {
     "plant": "PowerBalancePlant",
@@ -74,7 +76,23 @@ def fmu_parameters(case: Case, algorithm: str, sensitivity_file: Path | None) ->
         balancer["quality"] = True
     if sc.plant_fmu.path is not None:
         plant = {}  # a vendor plant keeps its own parameters
-    return {"plant": plant, "encoders": encoders, "balancer": balancer}
+    params = {"plant": plant, "encoders": encoders, "balancer": balancer}
+    _check_integers(params)
+    return params
+
+
+def _check_integers(params: dict) -> None:
+    """InputError if an Integer parameter does not fit fmi2Integer (32 bits): the FMU would
+    cut it silently or fail at initialisation."""
+    lo, hi = -FMI_INTEGER_MAX - 1, FMI_INTEGER_MAX
+    bad = [
+        f"{role}.{name}: {value} is outside the FMI Integer range [{lo}, {hi}]"
+        for role, values in params.items()
+        for name, value in values.items()
+        if isinstance(value, int) and not isinstance(value, bool) and not lo <= value <= hi
+    ]
+    if bad:
+        raise InputError("FMU parameters: " + "; ".join(bad))
 
 
 def write_sensitivity_file(case: Case, folder: Path) -> Path | None:

@@ -110,7 +110,7 @@ def _resolve_engine(path: str, value: str, base_dir: Path, problems: list[str]):
 
 def _check_range(path: str, value, meta, problems: list[str]) -> None:
     lo, hi = meta["lo"], meta["hi"]
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         problems.append(f"{path}: must be finite, got {value}")
         return
     below = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
@@ -120,10 +120,11 @@ def _check_range(path: str, value, meta, problems: list[str]) -> None:
             allowed = f"{'>' if meta['lo_open'] else '>='} {lo:g}"
         else:
             allowed = (
-                f"in {'(' if meta['lo_open'] else '['}{lo:g}, {hi:g}"
+                f"in {'(' if meta['lo_open'] else '['}{lo:g}, {hi:.10g}"
                 f"{')' if meta['hi_open'] else ']'}"
             )
-        problems.append(f"{path}: must be {allowed}, got {value:g}")
+        shown = f"{value:g}" if isinstance(value, float) else str(value)[:40]
+        problems.append(f"{path}: must be {allowed}, got {shown}")
 
 
 def _is_number(value) -> bool:

@@ -15,6 +15,8 @@ from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
 
 METHODS = ("diagonal", "full-A", "frequency")
+#: Largest FMI 2.0 Integer (fmi2Integer is a 32-bit int).
+FMI_INTEGER_MAX = 2**31 - 1
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 # Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
@@ -155,7 +157,11 @@ class SensorSection:
         lo=0.0,
         hi=0.1,
     )
-    seed: int = _opt(0, "int", "seed of the jitter and of the mark errors", lo=0)
+    # an FMI 2.0 Integer parameter of the encoder FMU (32 bits): larger seeds are refused
+    # rather than mapped, so that one seed gives one stream, the same in every master
+    seed: int = _opt(
+        0, "int", "seed of the jitter and of the mark errors", lo=0, hi=FMI_INTEGER_MAX
+    )
 
     def encoder_config(self, **options):
         """The models.sensors.EncoderConfig of these sensors (ModelError if inconsistent)."""
