@@ -6,19 +6,25 @@ Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 
 from __future__ import annotations
 
-import argparse
-import faulthandler
-import sys
-from pathlib import Path
+from orchestrator.run_signals import note_from_now_on, signals_noted
 
-from orchestrator.cosim.signals import (
+note_from_now_on()  # a signal while the CLI imports: noted, not a KeyboardInterrupt traceback
+
+import argparse  # noqa: E402  (after the signal handlers)
+import faulthandler  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from orchestrator.cosim.signals import (  # noqa: E402
+    PENDING,
     Terminated,
     exit_status,
     interrupted_by,
+    raise_pending,
     signals_as_exceptions,
 )
-from orchestrator.errors import CosimError, InputError
-from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main
+from orchestrator.errors import CosimError, InputError  # noqa: E402
+from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main  # noqa: E402
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
 
@@ -152,10 +158,18 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    early = PENDING[:1]  # noted while the CLI started (note_from_now_on)
     try:
         with signals_as_exceptions():
+            PENDING[:] = early
+            if args.command != "run":  # a run raises it where it can write failure.json
+                raise_pending()
             return COMMANDS[args.command](args)
     except InputError as exc:
+        signum = interrupted_by()  # a signal during start-up, then a refused input
+        if signum is not None:
+            print(f"interrupted ({Terminated(signum)}): {exc}", file=sys.stderr)
+            return exit_status(Terminated(signum))
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CosimError as exc:
@@ -185,14 +199,17 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from orchestrator.run import print_table, run_scenario
-    from orchestrator.scenario import load_scenario
+    with signals_noted():  # start-up: a signal is raised once the run can write failure.json
+        from orchestrator.results_folder import ResultsFolder
+        from orchestrator.run import print_table, run_scenario
+        from orchestrator.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
-    out = args.out if args.out is not None else Path("results") / scenario.name
+        scenario = load_scenario(args.scenario)
+        out = args.out if args.out is not None else Path("results") / scenario.name
+        folder = ResultsFolder(out)  # --out checked before anything runs
     result = run_scenario(
         scenario,
-        out,
+        folder,
         master=args.master,
         fmu_cache=args.fmu_cache,
         figures=not args.no_figures,

@@ -10,7 +10,8 @@ next to whatever a previous run left there (which it does not touch):
 ``timeseries.partial.csv``
     The rows recorded up to the failure, in fmpy's CSV layout (``fmpy.util.read_csv``).
 
-Both are written under a temporary name and renamed. A later successful run removes them.
+Both are written under a temporary name and renamed. A later successful run replaces the
+folder with its own (`orchestrator.results_folder`), without them.
 """
 
 from __future__ import annotations
@@ -62,9 +63,3 @@ def write_partial(
         )
     )
     return written
-
-
-def clear_partial(out_dir: Path) -> None:
-    """Remove a previous run's failure.json and timeseries.partial.csv."""
-    for name in (FAILURE, PARTIAL):
-        (Path(out_dir) / name).unlink(missing_ok=True)

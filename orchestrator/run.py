@@ -11,6 +11,7 @@ live in their own modules: :mod:`orchestrator.run_case` (scenario -> models),
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -19,11 +20,14 @@ import numpy as np
 import orchestrator.pythonfmu_host  # noqa: F401  (the master calls pythonfmu FMUs in-process)
 from fmus.build import build_fmus as build
 from models.errors import ModelError, SimulationError
+from orchestrator.cosim.signals import raise_pending
 from orchestrator.errors import CosimError, InputError
-from orchestrator.partial_results import clear_partial, write_partial
+from orchestrator.partial_results import write_partial
 from orchestrator.results import RunResult, write_results
+from orchestrator.results_folder import ResultsFolder
 from orchestrator.run_cosim import run_cosim
 from orchestrator.run_monolithic import run_monolithic
+from orchestrator.run_signals import signals_noted
 from orchestrator.scenario_sections import Scenario
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
@@ -31,53 +35,72 @@ MASTERS = ("fmpy", "libcosim", "monolithic")
 
 def run_scenario(
     scenario: Scenario,
-    out_dir: Path,
+    out_dir: Path | ResultsFolder,
     master: str = "fmpy",
     progress: bool = True,
     figures: bool = True,
     fmu_cache: Path | None = None,
 ) -> RunResult:
-    """Run `scenario` in `master` and write its results folder `out_dir`.
+    """Run `scenario` in `master` and write its results folder `out_dir` (a path, or a
+    ResultsFolder prepared while the run started up), replaced in one step
+    (:mod:`orchestrator.results_folder`): a reader finds the previous results or the complete
+    new ones, never a mix.
 
     Raises
     ------
     InputError
-        Unknown master, or an input the models refuse (exit status 2).
+        Unknown master, an --out that cannot take the results, or an input the models
+        refuse (exit status 2).
     CosimError
         The simulation failed (exit status 1); the folder then holds failure.json and the
-        rows so far (`orchestrator.partial_results`), and so it does on KeyboardInterrupt
-        (SIGINT, SIGTERM). A previous run's files are left as they were.
+        rows so far (`orchestrator.partial_results`) beside a previous run's files, left as
+        they were; and so it does on KeyboardInterrupt (SIGINT, SIGTERM), also one received
+        while the run started up or wrote its results.
     """
     if master not in MASTERS:
         raise InputError(f"master: must be one of {', '.join(MASTERS)}, got {master!r}")
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-
-    with tempfile.TemporaryDirectory(prefix="powerbalance-run-") as work:
+    with signals_noted():  # start-up: a signal is raised below, where failure.json is written
+        folder = out_dir if isinstance(out_dir, ResultsFolder) else ResultsFolder(out_dir)
+        work = Path(tempfile.mkdtemp(prefix="powerbalance-run-"))
+    out = folder.out
+    try:
         try:
-            try:
-                if master == "monolithic":
-                    result = run_monolithic(scenario, progress, Path(work))
-                else:
-                    result = run_cosim(scenario, master, progress, fmu_cache, Path(work), out_dir)
-            except SimulationError as exc:
-                raise CosimError(str(exc)) from exc
-            except ModelError as exc:
-                raise InputError(str(exc)) from exc
-        except (CosimError, KeyboardInterrupt) as exc:
-            rows = getattr(exc, "result", None)
-            if rows is None:  # a SimulationError's rows
-                rows = getattr(exc.__cause__, "result", None)
-            write_partial(out_dir, scenario.name, master, exc, rows)
-            raise
-        write_results(result, out_dir)
-        clear_partial(out_dir)
-    if figures:
-        from orchestrator.figures import write_figures  # matplotlib: ~0.1 s, only with figures
+            raise_pending()  # a signal received during start-up
+            if master == "monolithic":
+                result = run_monolithic(scenario, progress, work)
+            else:
+                result = run_cosim(scenario, master, progress, fmu_cache, work)
+            write_results(result, folder.staging)
+            if figures:
+                from orchestrator.figures import write_figures  # matplotlib: ~0.1 s
 
-        write_figures(result.summary(), out_dir)
+                write_figures(result.summary(), folder.staging)
+        except SimulationError as exc:
+            raise CosimError(str(exc)) from exc
+        except ModelError as exc:
+            raise InputError(str(exc)) from exc
+    except (CosimError, KeyboardInterrupt) as exc:
+        rows = getattr(exc, "result", None)
+        if rows is None:  # a SimulationError's rows
+            rows = getattr(exc.__cause__, "result", None)
+        with signals_noted():  # a second signal does not cut the failure files short
+            write_partial(out, scenario.name, master, exc, rows)
+            _clean_up(folder, work)
+        raise
+    except BaseException:
+        with signals_noted():
+            _clean_up(folder, work)
+        raise
+    with signals_noted():  # the results go into place whole, whatever signal comes now
+        folder.commit()
+        shutil.rmtree(work, ignore_errors=True)
+    raise_pending()  # a signal during the commit: exit 130 / 143, the new results complete
     return result
+
+
+def _clean_up(folder: ResultsFolder, work: Path) -> None:
+    folder.discard()
+    shutil.rmtree(work, ignore_errors=True)
 
 
 def print_table(result: RunResult) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -75,13 +76,12 @@ class _WatchingRecorder:
         self._progress(time, int(values[self._i_iter]), state)
 
 
-def run_cosim(
-    scenario: Scenario, master: str, progress: bool, fmu_cache, work: Path, out_dir: Path
-) -> RunResult:
+def run_cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: Path) -> RunResult:
     """Run the scenario's system of three FMUs in the fmpy master or in libcosim.
 
-    The balancer's sensitivity file (full-A, frequency) is written into `out_dir`, where
-    the system.ssp that names it stays valid."""
+    Every file the run writes goes into `work` (a temporary folder): the balancer's
+    sensitivity file (full-A, frequency) too, which the result's system.ssp carries inside
+    (:func:`_portable_ssp`)."""
 
     faults = scenario.faults.active
     if faults and scenario.plant_fmu.path is not None and scenario.faults.plant_faults():
@@ -102,11 +102,23 @@ def run_cosim(
     stop = round((expected + 2 * e.cycle_s) / h) * h
     if faults:  # time for discarded windows measured again (one per measurement)
         stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
-    params = fmu_parameters(case, algorithm, write_sensitivity_file(case, out_dir))
-    system = default_system(
-        fmus, stop, params, step_size=h, port_map=port_map, name=scenario.name, algorithm=algorithm
-    )
+    sensitivity = write_sensitivity_file(case, work)
+    params = fmu_parameters(case, algorithm, sensitivity)
+
+    def system_with(params):
+        return default_system(
+            fmus,
+            stop,
+            params,
+            step_size=h,
+            port_map=port_map,
+            name=scenario.name,
+            algorithm=algorithm,
+        )
+
+    system = system_with(params)
     ssp = write_ssp(system, work / "system.ssp")
+    saved = ssp if sensitivity is None else _portable_ssp(system_with, params, sensitivity, work)
     record = _record_list(system, e.n_cyl, faults)
     bar = Progress(
         f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress
@@ -137,8 +149,23 @@ def run_cosim(
         discarded = json.loads(windows_json["balancer", "discarded_windows"])
         report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
     return assemble_result(
-        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
+        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], saved, faults=report
     )
+
+
+#: Where a results folder's system.ssp carries the balancer's sensitivity file.
+SSP_SENSITIVITY = "resources/sensitivity.npz"
+
+
+def _portable_ssp(system_with, params: dict, sensitivity: Path, work: Path) -> Path:
+    """The system.ssp of the results: the sensitivity file inside the archive, named by
+    its path relative to the archive's root (the run's own .ssp names the temporary file)."""
+    relative = {**params, "balancer": {**params["balancer"], "sensitivity_file": SSP_SENSITIVITY}}
+    (work / "results").mkdir(exist_ok=True)
+    path = write_ssp(system_with(relative), work / "results" / "system.ssp")
+    with zipfile.ZipFile(path, "a", zipfile.ZIP_DEFLATED) as zf:
+        zf.write(sensitivity, SSP_SENSITIVITY)
+    return path
 
 
 def _run_in_fmpy(
