@@ -6,7 +6,7 @@ Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 
 from __future__ import annotations
 
-from orchestrator.run_signals import note_from_now_on, signals_noted
+from orchestrator.startup_signals import NOTED, note_from_now_on
 
 note_from_now_on()  # a signal while the CLI imports: noted, not a KeyboardInterrupt traceback
 
@@ -24,6 +24,7 @@ from orchestrator.cosim.signals import (  # noqa: E402
     signals_as_exceptions,
 )
 from orchestrator.errors import CosimError, InputError  # noqa: E402
+from orchestrator.run_signals import signals_noted  # noqa: E402
 from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main  # noqa: E402
 
 MASTERS = ("fmpy", "libcosim", "monolithic")
@@ -158,7 +159,7 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    early = PENDING[:1]  # noted while the CLI started (note_from_now_on)
+    early = (NOTED or PENDING)[:1]  # noted while the CLI started (note_from_now_on)
     try:
         with signals_as_exceptions():
             PENDING[:] = early

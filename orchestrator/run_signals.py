@@ -5,17 +5,14 @@ results folder, and then stop with exit status 130 / 143.
 The noted signal goes into `orchestrator.cosim.signals.PENDING`, which
 `orchestrator.cosim.signals.raise_pending` raises as a Terminated (the master calls it
 between steps; a run calls it when its start-up is over and after its results are in place).
-The command line notes signals from its first import on (:func:`note_from_now_on`), before
-`orchestrator.cosim.signals.signals_as_exceptions` takes over.
+Before, while the command line imports, `orchestrator.startup_signals` notes them.
 """
 
 from __future__ import annotations
 
 import contextlib
 import signal
-import sys
 import threading
-from pathlib import Path
 
 from orchestrator.cosim.signals import PENDING
 
@@ -25,16 +22,6 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 def _note(signum, frame) -> None:
     if not PENDING:
         PENDING.append(signum)
-
-
-def note_from_now_on() -> None:
-    """Note SIGINT and SIGTERM in PENDING until another handler is installed (start-up);
-    only in the `powerbalance` command itself (not in a process that imports the CLI)."""
-    if Path(sys.argv[0]).name in ("powerbalance", "cli.py") and (
-        threading.current_thread() is threading.main_thread()
-    ):
-        for s in SIGNALS:
-            signal.signal(s, _note)
 
 
 @contextlib.contextmanager
