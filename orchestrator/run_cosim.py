@@ -133,8 +133,12 @@ def run_cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: 
                 run_libcosim,  # libcosimpy: only for the libcosim master
             )
 
-            data = run_libcosim(ssp, record, None, stop, last_strings=windows_json)
-            bar(float(data["time"][-1]), scenario.controller.iterations)
+            def chunk_done(rows):
+                bar(float(rows["time"][-1]), int(rows["balancer.iteration"][-1]))
+
+            data = run_libcosim(
+                ssp, record, None, stop, last_strings=windows_json, progress=chunk_done
+            )
     finally:
         bar.close()
     wall = time.perf_counter() - start

@@ -8,7 +8,10 @@ result form of `orchestrator.cosim.recorder`: a structured array with ``time`` f
 float64 field ``component.variable`` per variable.
 
 libcosim's time is integer nanoseconds. A time-series observer samples every step in
-C++ (step 0 is the initialised state), so no Python runs between steps.
+C++ (step 0 is the initialised state). The run goes in chunks of :data:`CHUNK_STEPS`
+steps, the rows of each read as it ends, so that SIGINT and SIGTERM (noted while libcosim
+steps, `orchestrator.cosim.signals.deferred`) stop it at the end of the chunk with the rows
+so far (the exception's ``result``).
 """
 
 from __future__ import annotations
@@ -26,9 +29,14 @@ from libcosimpy.CosimObserver import CosimObserver
 
 from orchestrator.cosim.errors import CosimError, InputError
 from orchestrator.cosim.recorder import Recorder
+from orchestrator.cosim.signals import deferred
 from orchestrator.cosim.ssp import SSD_NAME, read_ssp, unpack_ssp
 
 log = logging.getLogger(__name__)
+
+#: Communication steps per chunk: a signal waits at most one chunk (~0.1 s of wall time
+#: for the project's system, whose FMUs run some 10 to 50 us of Python per step).
+CHUNK_STEPS = 100
 
 _SAMPLES = {
     "Real": ("cosim_observer_slave_get_real_samples", c_double, CosimVariableType.REAL),
@@ -69,6 +77,7 @@ def run_libcosim(
     record_interval: float | None = None,
     stop_time: float | None = None,
     last_strings: dict | None = None,
+    progress=None,
 ) -> np.ndarray:
     """Run the SSP system at ``path`` in libcosim and return the recorded variables.
 
@@ -85,6 +94,8 @@ def run_libcosim(
     last_strings : dict or None
         Keys (component, variable) of String outputs; their values at the stop time are
         put into it.
+    progress : callable or None
+        Called with the rows of each chunk (every step) as it ends.
 
     Returns
     -------
@@ -100,7 +111,8 @@ def run_libcosim(
     recorder.open(system.step_size)
     n_steps = round((system.stop_time - system.start_time) / system.step_size)
     log_output_level(CosimLogLevel.ERROR)
-    execution = CosimExecution.from_ssp_file(str(ssd))
+    with deferred():  # Python FMUs run their set-up code in here
+        execution = CosimExecution.from_ssp_file(str(ssd))
     observer = CosimObserver.create_time_series(n_steps + 1)
     execution.add_observer(observer)
     probes = []
@@ -115,37 +127,56 @@ def run_libcosim(
         probes.append((index, var))
     strings = list(last_strings or ())
     if strings:
-        last = CosimObserver.create_last_value()
-        execution.add_observer(last)
-    stop_ns = round(system.stop_time * 1e9)
-    if not execution.simulate_until(stop_ns):
-        raise CosimError(f"libcosim failed before t = {system.stop_time} s: {execution.status()}")
+        last_values = CosimObserver.create_last_value()
+        execution.add_observer(last_values)
+    start_ns = round(system.start_time * 1e9)
+    chunks = []
+    try:
+        done = 0  # steps read so far (step 0, the initialised state, comes with the first chunk)
+        while done < n_steps + 1:
+            last = min(n_steps, done + CHUNK_STEPS - (done == 0))
+            with deferred():  # a signal is raised at the end of the chunk, not in an FMU
+                ok = execution.simulate_until(start_ns + last * system.step_ns)
+            if not ok:
+                t = (start_ns + done * system.step_ns) / 1e9
+                raise CosimError(f"libcosim failed after t = {t} s: {execution.status()}")
+            steps_ns = np.arange(done, last + 1, dtype=np.int64) * system.step_ns + start_ns
+            chunks.append(_read_samples(observer, probes, recorder, done, steps_ns))
+            done = last + 1
+            if progress is not None:
+                progress(chunks[-1])
+    except BaseException as exc:
+        if getattr(exc, "result", None) is None:  # the rows so far, for failure files
+            exc.result = np.concatenate(chunks)[:: recorder.every] if chunks else None
+        raise
+    data = np.concatenate(chunks)
     for comp, name in strings:
         var = system.variable(comp, name)
-        value = last.last_string_values(
+        value = last_values.last_string_values(
             execution.slave_index_from_instance_name(comp), [var.value_reference]
         )[0]
         last_strings[comp, name] = value.decode() if isinstance(value, bytes) else value
-    count = n_steps + 1
+    return data[:: recorder.every]
+
+
+def _read_samples(observer, probes, recorder, first: int, time_ns: np.ndarray) -> np.ndarray:
+    """Rows of the steps from `first` on at the times `time_ns` from the time-series
+    observer (CosimError if libcosim's samples are not those)."""
+    count = len(time_ns)
     steps, times = (c_int64 * count)(), (c_int64 * count)()
-    columns = []
-    for index, var in probes:
+    data = np.empty(count, dtype=recorder.dtype)
+    for (index, var), name in zip(probes, recorder.names):
         values = (_SAMPLES[var.type][1] * count)()
         got = _samples_function(var.type)(
-            observer.ptr(), index, var.value_reference, 0, count, values, steps, times
+            observer.ptr(), index, var.value_reference, first, count, values, steps, times
         )
         if got != count:
             raise CosimError(f"libcosim returned {got} samples of {var.name}; expected {count}")
-        if times[count - 1] != stop_ns:
+        if times[count - 1] != time_ns[-1]:
             raise CosimError(
-                f"libcosim's last sample is at {times[count - 1]} ns, not {stop_ns} ns"
+                f"libcosim's sample {first + count - 1} is at {times[count - 1]} ns, "
+                f"not {time_ns[-1]} ns"
             )
-        columns.append(np.array(values[:], dtype=np.float64))
-    time_s = (
-        np.arange(count, dtype=np.int64) * system.step_ns + round(system.start_time * 1e9)
-    ) / 1e9
-    data = np.empty(count, dtype=recorder.dtype)
-    data["time"] = time_s
-    for name, column in zip(recorder.names, columns):
-        data[name] = column
-    return data[:: recorder.every]
+        data[name] = np.array(values[:], dtype=np.float64)
+    data["time"] = time_ns / 1e9
+    return data
