@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from orchestrator.figures import compare_figure
+from orchestrator.errors import InputError
+from orchestrator.figures import compare_figure, percent
 from orchestrator.results import read_summary
 
 COLUMNS = (
@@ -31,15 +32,8 @@ def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ..
     for label, s in zip(labels, summaries):
         first, last = s["iterations"][0], s["iterations"][-1]
         o = s["orders"]
-        ratio = (
-            "-"
-            if not o
-            else "{:.2f}..{:.2f}".format(
-                *(lambda r: (min(r), max(r)))(
-                    [a / b for a, b in zip(o["after_Nm"], o["before_Nm"])]
-                )
-            )
-        )
+        r = [a / b for a, b in zip(o["after_Nm"], o["before_Nm"]) if b > 0] if o else []
+        ratio = f"{min(r):.2f}..{max(r):.2f}" if r else "-"  # no orders below ignition: "-"
         rows.append(
             (
                 label,
@@ -50,11 +44,13 @@ def compare_rows(summaries: list[dict], labels: list[str]) -> list[tuple[str, ..
                 str(last["k"]),
                 f"{first['std_unbalance_J']:.0f}",
                 f"{last['std_unbalance_J']:.0f}",
-                f"{s['std_reduction']:.1%}",
+                percent(s["std_reduction"], 1),
                 ratio,
-                f"{last['total_work_J'] / first['total_work_J'] - 1:+.2%}",
+                f"{last['total_work_J'] / first['total_work_J'] - 1:+.2%}"
+                if first["total_work_J"]
+                else "-",
                 f"{s['wall_time_s']:.1f}",
-                f"{s['real_time_factor']:.2f}",
+                "-" if s["real_time_factor"] is None else f"{s['real_time_factor']:.2f}",
             )
         )
     return rows
@@ -74,6 +70,18 @@ def compare(dirs: list[Path], figure: Path) -> str:
     """Read the summaries of `dirs`, draw the comparison figure; return the table."""
     summaries = [read_summary(d) for d in dirs]
     labels = [Path(d).name or str(d) for d in dirs]
+    rows = []
+    for d, summary, label in zip(dirs, summaries, labels):
+        try:
+            rows += compare_rows([summary], [label])
+        except (KeyError, TypeError, ValueError, IndexError, ZeroDivisionError) as exc:
+            raise InputError(
+                f"{Path(d) / 'summary.json'}: not a complete powerbalance summary "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
     Path(figure).parent.mkdir(parents=True, exist_ok=True)
-    compare_figure(summaries, labels, Path(figure))
-    return format_table(COLUMNS, compare_rows(summaries, labels))
+    try:
+        compare_figure(summaries, labels, Path(figure))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"compare: a summary.json cannot be drawn ({exc})") from None
+    return format_table(COLUMNS, rows)

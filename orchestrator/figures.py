@@ -31,6 +31,11 @@ def _title(summary: dict, what: str) -> str:
     )
 
 
+def percent(value, digits: int = 0) -> str:
+    """A fraction as a percentage; "n/a" for None (summary.json's null for NaN)."""
+    return "n/a" if value is None else f"{value:.{digits}%}"
+
+
 def save_png(fig, path: Path, dpi: int = 110) -> Path:
     """Write `fig` as PNG under a temporary name, then rename it to `path`, and close it
     (an earlier run's figure stays intact, and `fig` is closed, if drawing or writing fails)."""
@@ -107,7 +112,7 @@ def fig5_std(summary: dict, path: Path) -> Path:
             summary,
             "Normalised standard deviation of the "
             f"unbalance (Fig. 5): reduction "
-            f"{summary['std_reduction']:.0%}",
+            f"{percent(summary['std_reduction'])}",
         ),
     )
     ax.grid(alpha=0.3)
@@ -164,7 +169,7 @@ def compare_figure(summaries: list[dict], labels: list[str], path: Path) -> Path
             k,
             normalised_std(summary),
             marker="o",
-            label=f"{label} ({summary['std_reduction']:.0%})",
+            label=f"{label} ({percent(summary['std_reduction'])})",
         )
         o = summary.get("orders")
         if o and o["order"]:

@@ -10,7 +10,7 @@ summary.json::
     scenario, master, engine {name, cylinders, firing_order, speed_rpm},
     controller {method, mu},
     iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J}, ...]  (k = 0: initial)
-    std_reduction          1 - std(E_J(last)) / std(E_J(0))
+    std_reduction          1 - std(E_J(last)) / std(E_J(0)); null if std(E_J(0)) = 0
     orders {order, before_Nm, after_Nm}                                 (below ignition)
     simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
     faults {discarded [{k, start_s, end_s, reason}], saturated_cylinders,
@@ -29,7 +29,7 @@ import numpy as np
 
 from models.balancing import unbalance_std
 from orchestrator.cosim.atomic import atomic_write
-from orchestrator.errors import InputError
+from orchestrator.errors import CosimError, InputError
 
 SUMMARY = "summary.json"
 TIMESERIES = "timeseries.csv"
@@ -139,7 +139,7 @@ class RunResult:
                 }
                 for it in self.iterations
             ],
-            "std_reduction": self.std_reduction,
+            "std_reduction": _finite_or_none(self.std_reduction),
             "orders": None
             if self.orders is None
             else {
@@ -149,8 +149,14 @@ class RunResult:
             },
             "simulated_time_s": self.simulated_time_s,
             "wall_time_s": self.wall_time_s,
-            "real_time_factor": self.real_time_factor,
+            "real_time_factor": _finite_or_none(self.real_time_factor),
         } | ({} if self.faults is None else {"faults": self.faults})
+
+
+def _finite_or_none(x: float) -> float | None:
+    """x, or None (JSON null) where it is NaN or infinite (not JSON): the std reduction of
+    a run without initial unbalance (one cylinder), the real-time factor of a 0 s run."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _list(x) -> list[float]:
@@ -161,12 +167,11 @@ def write_results(result: RunResult, out_dir: Path) -> list[Path]:
     """Write summary.json, timeseries.csv and system.ssp into `out_dir`; the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [
-        atomic_write(
-            out_dir / SUMMARY,
-            lambda p: p.write_text(json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"),
-        )
-    ]
+    try:
+        text = json.dumps(result.summary(), indent=2, allow_nan=False) + "\n"
+    except ValueError as exc:  # NaN or inf in the estimates: not JSON, and a failed run
+        raise CosimError(f"the results hold values that are not finite: {exc}") from None
+    written = [atomic_write(out_dir / SUMMARY, lambda p: p.write_text(text, encoding="utf-8"))]
     if result.timeseries is not None:
         written.append(
             atomic_write(out_dir / TIMESERIES, lambda p: write_timeseries_csv(p, result.timeseries))
@@ -197,7 +202,7 @@ def read_summary(folder: str | Path) -> dict:
         raise InputError(f"{folder}: not a results folder (no {SUMMARY})")
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not UTF-8 or not JSON
         raise InputError(f"{path}: cannot read: {exc}") from None
     missing = [k for k in SUMMARY_FIELDS if not isinstance(summary, dict) or k not in summary]
     if missing or not summary["iterations"]:

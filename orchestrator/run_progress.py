@@ -1,10 +1,32 @@
-"""The progress bar of a run: simulated time and balancing iteration (tqdm)."""
+"""The progress bar of a run: simulated time and balancing iteration (tqdm), and the
+run's wall-time limit (:func:`time_limit`), checked whenever the bar is told the time."""
 
 from __future__ import annotations
 
+import contextlib
+import threading
+import time
+
 from tqdm import tqdm
 
+from orchestrator.errors import CosimError
 from orchestrator.scenario_sections import Scenario
+
+_limit = threading.local()  # per thread: a sweep's dask worker runs a run in its own
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float | None, what: str = "time limit"):
+    """Within the block, a run stops with a CosimError once it has run `seconds` of wall
+    time (checked at every progress report of its master: each recorded step of fmpy and
+    the monolithic master, each chunk of libcosim). None: no limit."""
+    previous = getattr(_limit, "deadline", None), getattr(_limit, "what", "")
+    _limit.deadline = None if seconds is None else time.monotonic() + seconds
+    _limit.what = f"{what} = {seconds:g} s" if seconds is not None else ""
+    try:
+        yield
+    finally:
+        _limit.deadline, _limit.what = previous
 
 
 class Progress:
@@ -25,6 +47,9 @@ class Progress:
         )
 
     def __call__(self, t_s: float, iteration: int, state: str = "") -> None:
+        deadline = getattr(_limit, "deadline", None)
+        if deadline is not None and time.monotonic() > deadline:
+            raise CosimError(f"stopped at simulated t = {t_s:.3f} s: {_limit.what} reached")
         if t_s > self.bar.total:  # the estimate was short: extend, never overshoot
             self.bar.total = round(t_s, 1)
         shown = (iteration, state)

@@ -102,7 +102,12 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
     from fmpy import read_model_description  # fmpy and the master: ~80 ms, only with plant_fmu.path
 
     from orchestrator.cosim.system import read_fmu_info
+    from orchestrator.fmu_archive import archive_problems
 
+    unsafe = archive_problems(plant.path)  # entries leaving the unpack folder, a wrong .so
+    if unsafe:
+        problems += [f"plant_fmu.path: {p}" for p in unsafe]
+        return
     info, unusable = read_fmu_info(Path(plant.path))  # not a zip, not FMI 2.0 CS, no binary
     if info is None:
         problems += [f"plant_fmu.path: {p}" for p in unusable]

@@ -50,6 +50,7 @@ def expand(sweep: Sweep) -> list[Run]:
                 master=sweep.master,
                 name=f"{sweep.name}-{key}",
                 base_dir=base_dir,
+                time_limit_s=sweep.run_time_limit_s,
             )
         )
     return runs

@@ -64,12 +64,12 @@ def ok_row(task: dict, summary: dict) -> dict:
         **_base(task),
         "status": "ok",
         "error": None,
-        "std_reduction": float(summary["std_reduction"]),
+        "std_reduction": _number(summary["std_reduction"]),
         "initial_std_unbalance_J": float(first["std_unbalance_J"]),
         "final_std_unbalance_J": float(last["std_unbalance_J"]),
         "final_unbalance_rel": float(last["std_unbalance_J"]) / float(np.mean(last["E_J"])),
         "iterations": len(iterations) - 1,
-        "real_time_factor": float(summary["real_time_factor"]),
+        "real_time_factor": _number(summary["real_time_factor"]),
         "simulated_time_s": float(summary["simulated_time_s"]),
         "wall_time_s": float(summary["wall_time_s"]),
     }
@@ -77,6 +77,11 @@ def ok_row(task: dict, summary: dict) -> dict:
     for order, before, after in zip(orders["order"], orders["before_Nm"], orders["after_Nm"]):
         row[order_column(order)] = 1.0 - after / before if before > 0 else math.nan
     return row
+
+
+def _number(value) -> float:
+    """A summary's number; NaN for its null (a value that is not finite)."""
+    return math.nan if value is None else float(value)
 
 
 def order_column(order: float) -> str:

@@ -12,6 +12,7 @@ File layout::
     name = "..."            # default: the file name without .toml
     draws = 16              # Monte Carlo draws (needs [random]); each grid point gets all
     seed = 2026             # seed of the draws (needs [random])
+    run_time_limit_s = 1800 # wall time after which a run fails (default 1800 s)
 
     [set]                   # scenario keys fixed for every run
     controller.iterations = 2
@@ -46,8 +47,15 @@ MASTERS = ("fmpy", "libcosim", "monolithic")
 DEFAULT_MASTER = "fmpy"
 
 
+#: Most runs in one sweep (grid points x draws): its table and keys stay within memory and
+#: a run's results within the folder (each run some 5-50 kB and > 1 s).
+MAX_RUNS = 100_000
+
 SECTIONS = ("sweep", "set", "grid", "random")
-HEAD_KEYS = ("scenario", "master", "name", "draws", "seed")
+HEAD_KEYS = ("scenario", "master", "name", "draws", "seed", "run_time_limit_s")
+#: Default wall-time limit of one run of a sweep [s] (a run that would never finish, e.g. a
+#: tiny step, fails with this message instead of holding a worker for ever).
+DEFAULT_RUN_TIME_LIMIT_S = 1800.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +106,7 @@ class Sweep:
     random: dict = field(default_factory=dict)
     draws: int = 1
     seed: int | None = None
+    run_time_limit_s: float = DEFAULT_RUN_TIME_LIMIT_S
 
     @property
     def varied(self) -> list[str]:
@@ -116,6 +125,7 @@ class Run:
     master: str
     name: str
     base_dir: str  # relative paths in `scenario` resolve against this folder
+    time_limit_s: float = DEFAULT_RUN_TIME_LIMIT_S  # wall time after which the run fails
 
     def task(self) -> dict:
         """What a worker needs (plain data, picklable)."""
@@ -205,6 +215,9 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
         problems.append(f"random.{key}: also varied in [grid]; vary a key in one section")
     for key in set(fixed) & (set(grid) | set(random_raw)):
         problems.append(f"set.{key}: also varied in [grid] or [random]")
+    limit = head.get("run_time_limit_s", DEFAULT_RUN_TIME_LIMIT_S)
+    if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not 0 < limit <= 1e6:
+        problems.append(f"sweep.run_time_limit_s: must be a number in (0, 1e6] s, got {limit!r}")
     draws, seed = head.get("draws"), head.get("seed")
     if random_raw:
         if not (isinstance(draws, int) and not isinstance(draws, bool) and draws >= 1):
@@ -219,6 +232,13 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
             if value is not None:
                 problems.append(f"sweep.{key}: only meaningful with a [random] section")
         draws, seed = 1, None
+    n_runs = draws if isinstance(draws, int) else 1
+    for values in grid.values():
+        n_runs *= len(values) if isinstance(values, list) and values else 1
+    if n_runs > MAX_RUNS:
+        problems.append(
+            f"sweep: {n_runs:.3g} runs (grid points x draws); at most {MAX_RUNS} in one sweep"
+        )
     if problems:
         raise InputError(
             f"{path}: {len(problems)} problem{'s' * (len(problems) > 1)}:\n"
@@ -235,6 +255,7 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
         random=random,
         draws=draws,
         seed=seed,
+        run_time_limit_s=float(limit),
     )
 
 
@@ -330,7 +351,7 @@ def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
         for k in required:
             v = params[k]
             ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-            if isinstance(v, bool) or not ok or not np.isfinite(v):
+            if isinstance(v, bool) or not ok or (isinstance(v, float) and not np.isfinite(v)):
                 want = "an integer" if integer else "a finite number"
                 problems.append(f"{where}.{k}: must be {want}, got {v!r}")
         if len(problems) == bad:
@@ -339,4 +360,11 @@ def _distribution(where: str, spec, problems: list[str]) -> Distribution | None:
                 problems.append(f"{where}.std: must be >= 0, got {b!r}")
             elif kind != "normal" and a > b:
                 problems.append(f"{where}.high: must be >= low = {a!r}, got {b!r}")
+            elif integer and not (-(2**63) <= a and b < 2**63 - 1):
+                problems.append(f"{where}: low and high must be 64-bit integers, got {a!r}, {b!r}")
+            elif not integer and not np.isfinite(abs(float(a)) + abs(float(b))):
+                problems.append(
+                    f"{where}: {required[0]} and {required[1]} too large "
+                    f"(their range overflows), got {a!r}, {b!r}"
+                )
     return Distribution(kind, params) if len(problems) == bad else None

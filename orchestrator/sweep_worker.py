@@ -36,11 +36,17 @@ def execute_run(task: dict) -> dict:
             source=task["name"],
             base_dir=Path(task["base_dir"]),
         )
-        with tempfile.TemporaryDirectory(prefix="powerbalance-sweep-") as tmp:
+        from orchestrator.run_progress import time_limit
+
+        limit = task.get("time_limit_s")
+        with (
+            tempfile.TemporaryDirectory(prefix="powerbalance-sweep-") as tmp,
+            time_limit(limit, "sweep.run_time_limit_s"),
+        ):
             runner.run_scenario(
-                scenario, Path(tmp), master=task["master"], progress=False, figures=False
+                scenario, Path(tmp) / "run", master=task["master"], progress=False, figures=False
             )
-            summary = json.loads((Path(tmp) / "summary.json").read_text(encoding="utf-8"))
+            summary = json.loads((Path(tmp) / "run" / "summary.json").read_text(encoding="utf-8"))
         row = sweep_results.ok_row(task, summary)
     except Exception as exc:  # a failed run is a result, not a crash of the sweep
         row = sweep_results.failed_row(task, f"{type(exc).__name__}: {exc}")
