@@ -21,7 +21,7 @@ from orchestrator.fmu_parameters import ROLE_FMUS, fmu_parameters, write_sensiti
 from orchestrator.results import RunResult
 from orchestrator.run_case import build_case
 from orchestrator.run_orders import orders_from_record
-from orchestrator.run_progress import Progress, expected_duration_s
+from orchestrator.run_progress import Progress, expected_duration_s, stop_time_s
 from orchestrator.run_record import iterations_from_record, saturation_from_record
 from orchestrator.run_result import assemble_result, fault_report
 from orchestrator.scenario_sections import Scenario
@@ -99,9 +99,7 @@ def run_cosim(scenario: Scenario, master: str, progress: bool, fmu_cache, work: 
         fmus["plant"] = Path(scenario.plant_fmu.path)
         port_map = PortMap(names=dict(scenario.plant_fmu.ports))
     expected = expected_duration_s(scenario, e.cycle_s)
-    stop = round((expected + 2 * e.cycle_s) / h) * h
-    if faults:  # time for discarded windows measured again (one per measurement)
-        stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
+    stop = stop_time_s(scenario, e.cycle_s)  # with faults: time for discarded windows
     sensitivity = write_sensitivity_file(case, work)
     params = fmu_parameters(case, algorithm, sensitivity)
 

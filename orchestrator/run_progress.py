@@ -68,3 +68,18 @@ def expected_duration_s(scenario: Scenario, cycle_s: float) -> float:
     """Simulated time the balancing takes: (iterations + 1) x (settle + average + 1) cycles."""
     c = scenario.controller
     return (c.iterations + 1) * (c.settle_cycles + c.average_cycles + 1) * cycle_s
+
+
+def stop_time_s(scenario: Scenario, cycle_s: float) -> float:
+    """Stop time of a co-simulation run [s], a whole number of steps: the balancing's
+    duration and two cycles; with faults twice that, plus one settle-and-measure time per
+    window the balancer may discard (as the monolithic master allows,
+    models.closed_loop.MAX_RETRIES_PER_MEASUREMENT per measurement)."""
+    from models.closed_loop import MAX_RETRIES_PER_MEASUREMENT
+
+    h, c = scenario.cosim.step_s, scenario.controller
+    stop = expected_duration_s(scenario, cycle_s) + 2 * cycle_s
+    if scenario.faults.active:
+        retries = MAX_RETRIES_PER_MEASUREMENT * (c.iterations + 1)
+        stop = 2 * stop + retries * (c.settle_cycles + c.average_cycles + 2) * cycle_s
+    return round(stop / h) * h

@@ -8,8 +8,15 @@ from pathlib import Path
 
 from models.errors import ModelError
 from orchestrator.errors import InputError
+from orchestrator.run_progress import stop_time_s
+from orchestrator.scenario_limits import check_injection, check_limits
 from orchestrator.scenario_schema import did_you_mean
-from orchestrator.scenario_sections import FaultsSection, PlantFmuSection, plant_analysis_ports
+from orchestrator.scenario_sections import (
+    FaultsSection,
+    PlantFmuSection,
+    Scenario,
+    plant_analysis_ports,
+)
 
 
 def check_injector_mode(table, problems: list[str]) -> None:
@@ -53,6 +60,9 @@ def check_cross(sections: dict, problems: list[str]) -> None:
             encoder.check_timer(engine.omega_rad_s)
         except ModelError as exc:
             problems.append(f"sensors.{exc}")
+    scenario = Scenario(**sections)
+    check_limits(sections, engine, encoder, stop_time_s(scenario, engine.cycle_s), problems)
+    check_injection(sections, engine, problems)
     n = engine.n_cyl
     inj = sections["injectors"]
     for key in ("gain", "offset_kg"):

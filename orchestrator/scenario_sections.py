@@ -54,9 +54,10 @@ class EngineSection:
     crankshaft_stiffness_factor: float = _opt(
         1.0,
         "float",
-        "multiply the crankshaft segment stiffnesses (100: rigid, section 4)",
+        "multiply the crankshaft segment stiffnesses (100: rigid, section 4; the plant's "
+        "fixed-point sweeps converge up to 5000, measured at loads 0.5 and 1.1)",
         lo=1.0,
-        hi=1e4,
+        hi=5000.0,
     )
 
     @property
