@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from models.errors import EngineDataError
-from models.file_names import name_problem
+from models.file_names import is_file, name_problem
 
 ENGINE_DIR = Path(__file__).parent / "data" / "engines"
 DEFAULT_ENGINE = "w7l32"
@@ -448,14 +448,14 @@ def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
     """
     text = str(name_or_path)
     path = ENGINE_DIR / f"{text}.toml" if text in list_engines() else Path(text)
-    if not path.is_file():
+    if not is_file(path):
         raise EngineDataError(f"{path}: no such engine file; shipped engines: {list_engines()}")
     src = str(path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, RecursionError) as exc:  # RecursionError: deep nesting
         raise EngineDataError(f"{src}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not UTF-8
         raise EngineDataError(f"{src}: cannot read (UTF-8 TOML expected): {exc}") from None
     unknown = sorted(set(raw) - set(_SCHEMA))
     if unknown:

@@ -7,6 +7,7 @@ control character, a quote or a backslash, nor start with a dot, and is at most
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 #: Longest accepted name [characters]: leaves room for the suffixes the package adds
 #: (``-1200rpm-stiff100.toml``) within the 255 bytes of a file name.
@@ -29,3 +30,20 @@ def name_problem(value) -> str | None:
     if not _SAFE.fullmatch(value) or ".." in value:
         return f"must be {ALLOWED}, got {value!r}"
     return None
+
+
+def is_file(path) -> bool:
+    """Path.is_file() that answers False for a path the system refuses to look up (too
+    long, a NUL byte) instead of raising."""
+    try:
+        return Path(path).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def exists(path) -> bool:
+    """Path.exists() that answers False for a path the system refuses to look up."""
+    try:
+        return Path(path).exists()
+    except (OSError, ValueError):
+        return False

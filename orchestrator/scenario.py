@@ -31,7 +31,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from models.file_names import name_problem
+from models.file_names import exists, is_file, name_problem
 from orchestrator.errors import InputError
 from orchestrator.scenario_checks import check_cross, check_injector_mode
 from orchestrator.scenario_schema import build_section, did_you_mean, show_value
@@ -93,8 +93,8 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """The file of a shipped scenario name, or the given path; InputError if neither."""
     text = str(name_or_path)
     path = Path(text)
-    if path.suffix == ".toml" or path.exists() or "/" in text:
-        if not path.is_file():
+    if path.suffix == ".toml" or exists(path) or "/" in text:
+        if not is_file(path):
             raise InputError(f"scenario file not found: {path}")
         return path
     names = scenario_names()
@@ -127,7 +127,7 @@ def read_toml(path: Path) -> dict:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, RecursionError) as exc:  # RecursionError: deep nesting
         raise InputError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not UTF-8, a NUL in the path
         raise InputError(f"{path}: cannot read (UTF-8 TOML expected): {exc}") from None
 
 

@@ -9,6 +9,8 @@ import difflib
 import math
 from pathlib import Path
 
+from models.file_names import is_file
+
 
 def build_section(sec_name: str, cls: type, table: dict, base_dir: Path, problems: list[str]):
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -70,14 +72,14 @@ def _convert(path: str, value, meta, base_dir: Path, problems: list[str]):
             )
         return value
     if kind == "engine":
-        if not isinstance(value, str) or not value:
+        if not isinstance(value, str) or not value or "\x00" in value:
             return fail(f"must be an engine name or a file path, got {show_value(value)}")
         return _resolve_engine(path, value, base_dir, problems)
     if kind == "file":
-        if not isinstance(value, str) or not value:
+        if not isinstance(value, str) or not value or "\x00" in value:
             return fail(f"must be a file path, got {show_value(value)}")
         file = (base_dir / value).resolve()
-        return str(file) if file.is_file() else fail(f"file not found: {file}")
+        return str(file) if is_file(file) else fail(f"file not found: {file}")
     if kind == "ports":
         if not isinstance(value, dict):
             return fail(f'must be a table of port = "vendor name", got {show_value(value)}')
@@ -96,8 +98,8 @@ def _resolve_engine(path: str, value: str, base_dir: Path, problems: list[str]):
     if value in list_engines():
         return value
     file = (base_dir / value).resolve()
-    if value.endswith(".toml") or "/" in value or file.is_file():
-        if file.is_file():
+    if value.endswith(".toml") or "/" in value or is_file(file):
+        if is_file(file):
             return str(file)
         problems.append(f"{path}: file not found: {file}")
         return _BAD

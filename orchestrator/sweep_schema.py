@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.file_names import MAX_NAME_LENGTH, name_problem
+from models.file_names import MAX_NAME_LENGTH, exists, is_file, name_problem
 from orchestrator import scenario as scn
 from orchestrator.errors import InputError
 from orchestrator.scenario_schema import did_you_mean
@@ -141,8 +141,8 @@ def resolve_sweep_path(name_or_path: str | Path) -> Path:
     """The file of a shipped sweep name, or the given path; InputError if neither."""
     text = str(name_or_path)
     path = Path(text)
-    if path.suffix == ".toml" or "/" in text or path.exists():
-        if not path.is_file():
+    if path.suffix == ".toml" or "/" in text or exists(path):
+        if not is_file(path):
             raise InputError(f"sweep file not found: {path}")
         return path
     if text in sweep_names():
@@ -298,7 +298,7 @@ def _base_scenario(head: dict, folder: Path, problems: list[str]) -> tuple[Path 
         return None, {}
     candidate = folder / value
     try:
-        path = scn.resolve_scenario_path(candidate if candidate.is_file() else value)
+        path = scn.resolve_scenario_path(candidate if is_file(candidate) else value)
         base = scn.read_toml(path)
     except InputError as exc:
         problems.append(f"sweep.scenario: {exc}")
