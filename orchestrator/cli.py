@@ -6,7 +6,7 @@ Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 
 from __future__ import annotations
 
-from orchestrator.startup_signals import NOTED, note_from_now_on
+from orchestrator.startup_signals import NOTED, ignore_from_now_on, note_from_now_on
 
 note_from_now_on()  # a signal while the CLI imports: noted, not a KeyboardInterrupt traceback
 
@@ -143,6 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    finally:
+        ignore_from_now_on()  # the command is over: a signal now would only cut the teardown
+
+
+def _main(argv=None) -> int:
     # a crash in native code (an FMU's binary, a library) prints the Python stack of
     # every thread instead of a bare "Aborted" or "Segmentation fault"
     if not faulthandler.is_enabled():

@@ -140,7 +140,13 @@ def scenario_case(rng: random.Random, work: Path, outside: Path) -> tuple[dict, 
             section, f = rng.choice(fields)
             if not isinstance(data.get(section), dict):
                 data[section] = {}
-            data[section][f.name] = _hostile_value(rng, f.metadata, outside)
+            meta = f.metadata
+            if rng.random() < 0.4 and meta["kind"] in ("float", "int") and meta["hi"] is not None:
+                lo = meta["lo"] if meta["lo"] is not None else 0  # a value within its range
+                value = lo + (meta["hi"] - lo) * rng.random() ** 3
+                data[section][f.name] = round(value) if meta["kind"] == "int" else value
+            else:
+                data[section][f.name] = _hostile_value(rng, meta, outside)
     if not isinstance(data.get("injectors"), dict) or "gain" not in data["injectors"]:
         data["injectors"] = {}
     text = to_toml(data)
@@ -180,6 +186,15 @@ def engine_case(rng: random.Random, work: Path, outside: Path) -> tuple[dict, li
         text = text.replace("[S]", "\udcff", 1)
     elif field == "nesting":
         text += "\n[extra]\nx = " + "[" * 3000 + "]" * 3000 + "\n"
+    elif rng.random() < 0.4 and field in ("speed_rpm", "rated_power_W", "bore_m", "u_max_s"):
+        factor = rng.uniform(0.8, 1.2)  # a plausible engine
+        text = re.sub(
+            rf"^({field} = )([0-9.e+-]+)",
+            lambda m: f"{m.group(1)}{float(m.group(2)) * factor!r}",
+            text,
+            count=1,
+            flags=re.M,
+        )
     else:
         value = rng.choice(_numbers({"lo": None, "hi": None}) + [20, 64, 1000])
         text = re.sub(
