@@ -15,8 +15,7 @@ from models.sensors import EncoderConfig, random_mark_errors
 from orchestrator.engine_variant import write_engine_variant
 
 METHODS = ("diagonal", "full-A", "frequency")
-#: Largest FMI 2.0 Integer (fmi2Integer is a 32-bit int).
-FMI_INTEGER_MAX = 2**31 - 1
+FMI_INTEGER_MAX = 2**31 - 1  # largest fmi2Integer: a larger sensors.seed is refused, not mapped
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 # Injector gains of the paper case: the initial estimated work E_n (eq. (4)) is off by 3 to
@@ -54,8 +53,8 @@ class EngineSection:
     crankshaft_stiffness_factor: float = _opt(
         1.0,
         "float",
-        "multiply the crankshaft segment stiffnesses (100: rigid, section 4; the plant's "
-        "fixed-point sweeps converge up to 5000, measured at loads 0.5 and 1.1)",
+        "multiply the crankshaft segment stiffnesses (100: rigid, section 4; the plant "
+        "converges up to 5000, measured at loads 0.5 and 1.1)",
         lo=1.0,
         hi=5000.0,
     )
@@ -158,11 +157,7 @@ class SensorSection:
         lo=0.0,
         hi=0.1,
     )
-    # an FMI 2.0 Integer parameter of the encoder FMU (32 bits): larger seeds are refused
-    # rather than mapped, so that one seed gives one stream, the same in every master
-    seed: int = _opt(
-        0, "int", "seed of the jitter and of the mark errors", lo=0, hi=FMI_INTEGER_MAX
-    )
+    seed: int = _opt(0, "int", "seed of the jitter and mark errors", lo=0, hi=FMI_INTEGER_MAX)
 
     def encoder_config(self, **options):
         """The models.sensors.EncoderConfig of these sensors (ModelError if inconsistent)."""
