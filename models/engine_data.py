@@ -486,6 +486,8 @@ def load_engine(name_or_path: str | Path = DEFAULT_ENGINE) -> EngineData:
             "coupling.relative_damping/damping_reference_order",
             f"{psi}, {order}; expected >= 0 and > 0",
         )
+    if not (math.isfinite(kw["speed_rpm"]) and kw["speed_rpm"] > 0):  # divides below
+        _fail(src, "engine.speed_rpm", f"{kw['speed_rpm']}; expected a positive number")
     # equivalent viscous damping c = psi K / (2 pi Omega) at the reference order (engine-data.md)
     omega_ref = order * kw["speed_rpm"] * math.pi / 30.0
     kw["coupling_damping_Nms_rad"] = (

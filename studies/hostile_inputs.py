@@ -11,7 +11,7 @@ left (all must be 0).
 
 Part 2, signals: for each master, a short run into a folder that holds a previous run's
 results, SIGINT or SIGTERM (alternately) at `--moments` moments spread from 0.15 s after
-the start to the end of a clean run's wall time (the last file written). Each must end
+the start to the moment a clean run wrote its last file. Each must end
 with exit 130 / 143 and either failure.json beside the previous results, all intact, or
 the complete new results (no failure.json), never a mix; no temporary folder left. A
 signal in Python's own start-up (the first ~50 ms, before the program's first line) ends
@@ -137,9 +137,9 @@ def signal_moments(master: str, n_moments: int, work: Path) -> None:
     out = work / f"out-{master}"
     command = shutil.which("powerbalance", path=str(Path(sys.executable).parent))
     cmd = [command, "run", str(scenario), "--out", str(out), "--master", master, "--quiet"]
-    t0 = time.monotonic()
+    t0 = time.time()
     assert subprocess.run(cmd, capture_output=True).returncode == 0
-    total = time.monotonic() - t0
+    total = max(p.stat().st_mtime for p in out.iterdir()) - t0  # to the last file written
     full = set(_state(out))  # the files of a complete run of this master
     counts = collections.Counter()
     problems = []
@@ -188,7 +188,8 @@ def signal_moments(master: str, n_moments: int, work: Path) -> None:
             )
         shutil.rmtree(tmp, ignore_errors=True)
     print(
-        f"signals, {master}: {n_moments} moments from {FIRST_S} s to {total:.1f} s (a clean run): "
+        f"signals, {master}: {n_moments} moments from {FIRST_S} s to {total:.2f} s (the last "
+        "file of a clean run): "
         + ", ".join(f"{k} {v}" for k, v in counts.items())
         + ("; no other outcome" if not counts["bad"] else "")
     )

@@ -5,16 +5,20 @@ resume, `compare` of an incomplete summary or of a run without initial unbalance
 summary.json never holds NaN."""
 
 import json
+import re
 import zipfile
 
 import numpy as np
 import pytest
 
+from models.engine_data import ENGINE_DIR
 from orchestrator.cli import main
 from orchestrator.fmu_archive import binary_problems, entry_problems
 from orchestrator.results import IterationResult, RunResult, write_results
 from orchestrator.sweep_store import is_complete, stored_row
 from tests.fmus_faulty import build_faulty_fmu
+
+W7L32_TEXT = (ENGINE_DIR / "w7l32.toml").read_text()
 
 
 def _err(capsys):
@@ -186,3 +190,13 @@ def test_compare_refuses_an_unreadable_or_incomplete_summary(damage, tmp_path, c
         path.write_text("[1]")
     assert main(["compare", str(tmp_path / "r"), "--out", str(tmp_path / "c.png")]) == 2
     assert "summary.json" in _err(capsys)
+
+
+@pytest.mark.parametrize("speed", ["0.0", "-0.0", "nan", "inf"])
+def test_an_engine_speed_of_zero_is_refused_not_a_division_by_zero(speed, tmp_path, capsys):
+    # found by studies/hostile_inputs.py (engine case 365): the coupling damping divided by it
+    text = re.sub(r"^speed_rpm = .*$", f"speed_rpm = {speed}", W7L32_TEXT, count=1, flags=re.M)
+    (tmp_path / "e.toml").write_text(text)
+    (tmp_path / "s.toml").write_text('[engine]\ndata = "e.toml"\n')
+    assert main(["scenarios", "--show", str(tmp_path / "s.toml")]) == 2
+    assert "engine.speed_rpm" in _err(capsys)
