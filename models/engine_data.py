@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from models.errors import EngineDataError
+from models.file_names import is_file, name_problem
 
 ENGINE_DIR = Path(__file__).parent / "data" / "engines"
 DEFAULT_ENGINE = "w7l32"
@@ -281,6 +282,9 @@ def _fail(source, field, problem):
 
 def _validate(e: EngineData) -> None:
     src = e.source
+    problem = name_problem(e.name)  # the name becomes a file name (engine variants, FMUs)
+    if problem:
+        _fail(src, "engine.name", problem)
     if e.n_cyl < 1:
         _fail(src, "engine.n_cyl", f"{e.n_cyl}; expected a positive integer")
     if sorted(e.firing_order) != list(range(1, e.n_cyl + 1)):
@@ -449,15 +453,17 @@ def load_engine(
     """
     text, shipped = str(name_or_path), list_engines(engine_dir)
     path = Path(engine_dir) / f"{text}.toml" if text in shipped else Path(text)
-    if not path.is_file():
+    if not is_file(path):
         raise EngineDataError(f"{path}: no such engine file; shipped engines: {shipped}")
     src = str(path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as exc:
         raise EngineDataError(f"{src}: not UTF-8 text: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # RecursionError: deep nesting
         raise EngineDataError(f"{src}: not valid TOML: {exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: not UTF-8
+        raise EngineDataError(f"{src}: cannot read (UTF-8 TOML expected): {exc}") from None
     unknown = sorted(set(raw) - set(_SCHEMA))
     if unknown:
         _fail(src, unknown[0], f"unknown section; allowed: {sorted(_SCHEMA)}")
@@ -487,6 +493,8 @@ def load_engine(
             "coupling.relative_damping/damping_reference_order",
             f"{psi}, {order}; expected >= 0 and > 0",
         )
+    if not (math.isfinite(kw["speed_rpm"]) and kw["speed_rpm"] > 0):  # divides below
+        _fail(src, "engine.speed_rpm", f"{kw['speed_rpm']}; expected a positive number")
     # equivalent viscous damping c = psi K / (2 pi Omega) at the reference order (engine-data.md)
     omega_ref = order * kw["speed_rpm"] * math.pi / 30.0
     kw["coupling_damping_Nms_rad"] = (

@@ -6,20 +6,27 @@ Exit status: 0 success, 2 usage or input error, 1 simulation failure,
 
 from __future__ import annotations
 
-import argparse
-import faulthandler
-import sys
-from pathlib import Path
+from orchestrator.startup_signals import NOTED, ignore_from_now_on, note_from_now_on
 
-from orchestrator import MASTERS
-from orchestrator.cosim.signals import (
+note_from_now_on()  # a signal while the CLI imports: noted, not a KeyboardInterrupt traceback
+
+import argparse  # noqa: E402  (after the signal handlers)
+import faulthandler  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from orchestrator import MASTERS  # noqa: E402
+from orchestrator.cosim.signals import (  # noqa: E402
+    PENDING,
     Terminated,
     exit_status,
     interrupted_by,
+    raise_pending,
     signals_as_exceptions,
 )
-from orchestrator.errors import CosimError, InputError
-from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main
+from orchestrator.errors import CosimError, InputError  # noqa: E402
+from orchestrator.run_signals import signals_noted  # noqa: E402
+from orchestrator.sweep_cli import add_sweep_subcommand, sweep_main  # noqa: E402
 
 EPILOG = (
     "Exit status: 0 success, 2 usage or input error, 1 simulation failure,\n"
@@ -158,6 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    finally:
+        ignore_from_now_on()  # the command is over: a signal now would only cut the teardown
+
+
+def _main(argv=None) -> int:
     # a crash in native code (an FMU's binary, a library) prints the Python stack of
     # every thread instead of a bare "Aborted" or "Segmentation fault"
     if not faulthandler.is_enabled():
@@ -178,10 +192,18 @@ def main(argv=None) -> int:
         from orchestrator.cosim.slave import show_fmu_log
 
         show_fmu_log()
+    early = (NOTED or PENDING)[:1]  # noted while the CLI started (note_from_now_on)
     try:
         with signals_as_exceptions():
+            PENDING[:] = early
+            if args.command != "run":  # a run raises it where it can write failure.json
+                raise_pending()
             return COMMANDS[args.command](args)
     except InputError as exc:
+        signum = interrupted_by()  # a signal during start-up, then a refused input
+        if signum is not None:
+            print(f"interrupted ({Terminated(signum)}): {exc}", file=sys.stderr)
+            return exit_status(Terminated(signum))
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except CosimError as exc:
@@ -211,14 +233,17 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from orchestrator.run import print_table, run_scenario
-    from orchestrator.scenario import load_scenario
+    with signals_noted():  # start-up: a signal is raised once the run can write failure.json
+        from orchestrator.results_folder import ResultsFolder
+        from orchestrator.run import print_table, run_scenario
+        from orchestrator.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
-    out = args.out if args.out is not None else Path("results") / scenario.name
+        scenario = load_scenario(args.scenario)
+        out = args.out if args.out is not None else Path("results") / scenario.name
+        folder = ResultsFolder(out)  # --out checked before anything runs
     result = run_scenario(
         scenario,
-        out,
+        folder,
         master=args.master,
         fmu_cache=args.fmu_cache,
         figures=not args.no_figures,

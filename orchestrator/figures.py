@@ -35,6 +35,11 @@ def _title(summary: dict, what: str) -> str:
     )
 
 
+def percent(value, digits: int = 0) -> str:
+    """A fraction as a percentage; "n/a" for None (summary.json's null for NaN)."""
+    return "n/a" if value is None else f"{value:.{digits}%}"
+
+
 def save_png(fig, path: Path, dpi: int = 110) -> Path:
     """Write `fig` as PNG under a temporary name, then rename it to `path`, and close it
     (an earlier run's figure stays intact, and `fig` is closed, if drawing or writing fails)."""
@@ -58,11 +63,11 @@ def normalised_std(summary: dict, key: str = "std_unbalance_J") -> np.ndarray | 
 
 def _reduction_label(summary: dict) -> str:
     """'true 97.1%, estimate 99.0%' (the true one first; 'estimate 99.0%' without it)."""
-    est = f"estimate {summary['std_reduction']:.1%}"
+    est = f"estimate {percent(summary['std_reduction'], 1)}"
     true = summary.get("true_std_reduction")
     if true is None:
         return est
-    return f"true {true:.1%}{' WORSE' if summary.get('true_spread_worse') else ''}, {est}"
+    return f"true {percent(true, 1)}{' WORSE' if summary.get('true_spread_worse') else ''}, {est}"
 
 
 def fig2_work(summary: dict, path: Path) -> Path:

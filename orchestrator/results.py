@@ -12,6 +12,7 @@ summary.json::
     iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J,
                  true_std_unbalance_J, true_spread}, ...]             (k = 0: initial)
     true_std_reduction     1 - std(E_true_J(last)) / std(E_true_J(0)): what the cylinders did
+                           (this and the other reductions: null where std(k = 0) = 0)
     true_spread_worse      true if the balancing left the true spread larger than it started
     true_spread_verdict    that, as a sentence (the last line of `powerbalance run`)
     estimate_std_reduction 1 - std(E_J(last)) / std(E_J(0)): the estimate the balancer equalised
@@ -40,7 +41,7 @@ import numpy as np
 
 from models.balancing import unbalance_std
 from orchestrator.cosim.atomic import atomic_write
-from orchestrator.errors import InputError
+from orchestrator.errors import CosimError, InputError
 
 SUMMARY = "summary.json"
 TIMESERIES = "timeseries.csv"
@@ -206,11 +207,11 @@ class RunResult:
                 }
                 for it in self.iterations
             ],
-            "true_std_reduction": self.true_std_reduction,
+            "true_std_reduction": _finite_or_none(self.true_std_reduction),
             "true_spread_worse": self.true_spread_worse,
             "true_spread_verdict": self.true_spread_verdict(),
-            "estimate_std_reduction": self.std_reduction,
-            "std_reduction": self.std_reduction,
+            "estimate_std_reduction": _finite_or_none(self.std_reduction),
+            "std_reduction": _finite_or_none(self.std_reduction),
             "orders": None
             if self.orders is None
             else {
@@ -220,8 +221,14 @@ class RunResult:
             },
             "simulated_time_s": self.simulated_time_s,
             "wall_time_s": self.wall_time_s,
-            "real_time_factor": self.real_time_factor,
+            "real_time_factor": _finite_or_none(self.real_time_factor),
         } | ({} if self.faults is None else {"faults": self.faults})
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    """x, or None (JSON null) where it is None, NaN or infinite (not JSON): the std reduction of
+    a run without initial unbalance (one cylinder), the real-time factor of a 0 s run."""
+    return float(x) if x is not None and np.isfinite(x) else None
 
 
 def _list(x) -> list[float]:
@@ -232,12 +239,11 @@ def write_results(result: RunResult, out_dir: Path) -> list[Path]:
     """Write summary.json, timeseries.csv and system.ssp into `out_dir`; the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [
-        atomic_write(
-            out_dir / SUMMARY,
-            lambda p: p.write_text(json.dumps(result.summary(), indent=2) + "\n", encoding="utf-8"),
-        )
-    ]
+    try:
+        text = json.dumps(result.summary(), indent=2, allow_nan=False) + "\n"
+    except ValueError as exc:  # NaN or inf in the estimates: not JSON, and a failed run
+        raise CosimError(f"the results hold values that are not finite: {exc}") from None
+    written = [atomic_write(out_dir / SUMMARY, lambda p: p.write_text(text, encoding="utf-8"))]
     if result.timeseries is not None:
         written.append(
             atomic_write(out_dir / TIMESERIES, lambda p: write_timeseries_csv(p, result.timeseries))
@@ -268,7 +274,7 @@ def read_summary(folder: str | Path) -> dict:
         raise InputError(f"{folder}: not a results folder (no {SUMMARY})")
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not UTF-8 or not JSON
         raise InputError(f"{path}: cannot read: {exc}") from None
     missing = [k for k in SUMMARY_FIELDS if not isinstance(summary, dict) or k not in summary]
     if missing or not summary["iterations"]:

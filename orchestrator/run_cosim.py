@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from orchestrator.port_map import add_columns
 from orchestrator.results import RunResult
 from orchestrator.run_case import build_case
 from orchestrator.run_orders import orders_from_record
-from orchestrator.run_progress import Progress, expected_duration_s
+from orchestrator.run_progress import Progress, expected_duration_s, stop_time_s
 from orchestrator.run_record import iterations_from_record, saturation_from_record
 from orchestrator.run_result import assemble_result, fault_report
 from orchestrator.scenario_sections import Scenario
@@ -80,15 +81,17 @@ def run_cosim(
     progress: bool,
     fmu_cache,
     work: Path,
-    out_dir: Path,
+    results_dir: Path,
     sensitivity_file: Path | None = None,
 ) -> RunResult:
     """Run the scenario's system of three FMUs in the fmpy master or in libcosim.
 
-    The balancer's sensitivity file (full-A, frequency) is written into `out_dir`, where
-    the system.ssp that names it stays valid. For a vendor plant the balancer's
-    sensitivity is read from `sensitivity_file` (or plant_fmu.sensitivity) or measured on
-    the plant first (orchestrator.plant_sensitivity); it goes to out_dir/sensitivity.json."""
+    Every file the run writes goes into `work` (a temporary folder): the balancer's
+    sensitivity file (full-A, frequency) too, which the result's system.ssp carries inside
+    (:func:`_portable_ssp`). For a vendor plant the balancer's sensitivity is read from
+    `sensitivity_file` (or plant_fmu.sensitivity) or measured on the plant first
+    (orchestrator.plant_sensitivity); it goes to `results_dir`/sensitivity.json (the results
+    folder being prepared) once the run has succeeded."""
 
     faults = scenario.faults.active
     if faults and scenario.plant_fmu.path is not None and scenario.faults.plant_faults():
@@ -114,14 +117,24 @@ def run_cosim(
         fmus["plant"] = case.vendor.path
         port_map = case.vendor.port_map
     expected = expected_duration_s(scenario, e.cycle_s)
-    stop = round((expected + 2 * e.cycle_s) / h) * h
-    if faults:  # time for discarded windows measured again (one per measurement)
-        stop = round(2 * (expected + 2 * e.cycle_s) / h) * h
-    params = fmu_parameters(case, write_sensitivity_file(case, out_dir))
-    system = default_system(
-        fmus, stop, params, step_size=h, port_map=port_map, name=scenario.name, algorithm=algorithm
-    )
+    stop = stop_time_s(scenario, e.cycle_s)  # with faults: time for discarded windows
+    sensitivity = write_sensitivity_file(case, work)
+    params = fmu_parameters(case, sensitivity)
+
+    def system_with(params):
+        return default_system(
+            fmus,
+            stop,
+            params,
+            step_size=h,
+            port_map=port_map,
+            name=scenario.name,
+            algorithm=algorithm,
+        )
+
+    system = system_with(params)
     ssp = write_ssp(system, work / "system.ssp")
+    saved = ssp if sensitivity is None else _portable_ssp(system_with, params, sensitivity, work)
     record = _record_list(system, e.n_cyl, faults)
     if case.vendor is not None:  # its analysis outputs by their vendor names
         record = [r for r in record if r not in case.vendor.recorded] + case.vendor.recorded
@@ -138,8 +151,12 @@ def run_cosim(
                 run_libcosim,  # libcosimpy: only for the libcosim master
             )
 
-            data = run_libcosim(ssp, record, None, stop, last_strings=windows_json)
-            bar(float(data["time"][-1]), scenario.controller.iterations)
+            def chunk_done(rows):
+                bar(float(rows["time"][-1]), int(rows["balancer.iteration"][-1]))
+
+            data = run_libcosim(
+                ssp, record, None, stop, last_strings=windows_json, progress=chunk_done
+            )
     finally:
         bar.close()
     wall = time.perf_counter() - start
@@ -161,9 +178,9 @@ def run_cosim(
         discarded = json.loads(windows_json["balancer", "discarded_windows"])
         report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
     if case.measured is not None:  # with the run's other files: only when it succeeded
-        case.measured.write(out_dir)
+        case.measured.write(results_dir)
     return assemble_result(
-        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
+        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], saved, faults=report
     )
 
 
@@ -179,6 +196,21 @@ def _sensitivity(case, sensitivity_file, step_s: float, progress: bool):
     if progress:
         print(f"{case.scenario.name}: measuring dE/du on the plant ...", file=sys.stderr)
     return measure_sensitivity(case, v, step_s)
+
+
+#: Where a results folder's system.ssp carries the balancer's sensitivity file.
+SSP_SENSITIVITY = "resources/sensitivity.npz"
+
+
+def _portable_ssp(system_with, params: dict, sensitivity: Path, work: Path) -> Path:
+    """The system.ssp of the results: the sensitivity file inside the archive, named by
+    its path relative to the archive's root (the run's own .ssp names the temporary file)."""
+    relative = {**params, "balancer": {**params["balancer"], "sensitivity_file": SSP_SENSITIVITY}}
+    (work / "results").mkdir(exist_ok=True)
+    path = write_ssp(system_with(relative), work / "results" / "system.ssp")
+    with zipfile.ZipFile(path, "a", zipfile.ZIP_DEFLATED) as zf:
+        zf.write(sensitivity, SSP_SENSITIVITY)
+    return path
 
 
 def _run_in_fmpy(

@@ -7,9 +7,11 @@ import dataclasses
 from pathlib import Path
 
 from models.errors import ModelError
+from orchestrator.run_progress import stop_time_s
+from orchestrator.scenario_limits import check_injection, check_limits
 from orchestrator.scenario_plant_fmu import PlantFmuSection, plant_analysis_ports
 from orchestrator.scenario_schema import did_you_mean
-from orchestrator.scenario_sections import FaultsSection
+from orchestrator.scenario_sections import FaultsSection, Scenario
 
 
 def check_injector_mode(table, problems: list[str]) -> None:
@@ -53,6 +55,9 @@ def check_cross(sections: dict, problems: list[str]) -> None:
             encoder.check_timer(engine.omega_rad_s)
         except ModelError as exc:
             problems.append(f"sensors.{exc}")
+    scenario = Scenario(**sections)
+    check_limits(sections, engine, encoder, stop_time_s(scenario, engine.cycle_s), problems)
+    check_injection(sections, engine, problems)
     n = engine.n_cyl
     inj = sections["injectors"]
     for key in ("gain", "offset_kg") if sections["plant_fmu"].path is None else ():
@@ -148,7 +153,12 @@ def _check_plant_fmu(plant: PlantFmuSection, n_cyl: int, problems: list[str]) ->
     from fmpy import read_model_description  # fmpy and the master: ~80 ms, only with plant_fmu.path
 
     from orchestrator.cosim.system import read_fmu_info
+    from orchestrator.fmu_archive import archive_problems
 
+    unsafe = archive_problems(plant.path)  # entries leaving the unpack folder, a wrong .so
+    if unsafe:
+        problems += [f"plant_fmu.path: {p}" for p in unsafe]
+        return
     info, unusable = read_fmu_info(Path(plant.path))  # not a zip, not FMI 2.0 CS, no binary
     if info is None:
         problems += [f"plant_fmu.path: {p}" for p in unusable]

@@ -10,6 +10,8 @@ import math
 from dataclasses import field
 from pathlib import Path
 
+from models.file_names import is_file
+
 
 def scenario_key(
     default, kind: str, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None
@@ -81,14 +83,14 @@ def _convert(path: str, value, meta, base_dir: Path, problems: list[str]):
             )
         return value
     if kind == "engine":
-        if not isinstance(value, str) or not value:
+        if not isinstance(value, str) or not value or "\x00" in value:
             return fail(f"must be an engine name or a file path, got {show_value(value)}")
         return _resolve_engine(path, value, base_dir, problems)
     if kind == "file":
-        if not isinstance(value, str) or not value:
+        if not isinstance(value, str) or not value or "\x00" in value:
             return fail(f"must be a file path, got {show_value(value)}")
         file = (base_dir / value).resolve()
-        return str(file) if file.is_file() else fail(f"file not found: {file}")
+        return str(file) if is_file(file) else fail(f"file not found: {file}")
     if kind == "ports":
         from orchestrator.port_map import check_entry
 
@@ -109,8 +111,8 @@ def _resolve_engine(path: str, value: str, base_dir: Path, problems: list[str]):
     if value in list_engines():
         return value
     file = (base_dir / value).resolve()
-    if value.endswith(".toml") or "/" in value or file.is_file():
-        if file.is_file():
+    if value.endswith(".toml") or "/" in value or is_file(file):
+        if is_file(file):
             return str(file)
         problems.append(f"{path}: file not found: {file}")
         return _BAD
@@ -123,7 +125,7 @@ def _resolve_engine(path: str, value: str, base_dir: Path, problems: list[str]):
 
 def _check_range(path: str, value, meta, problems: list[str]) -> None:
     lo, hi = meta["lo"], meta["hi"]
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         problems.append(f"{path}: must be finite, got {value}")
         return
     below = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
@@ -133,10 +135,11 @@ def _check_range(path: str, value, meta, problems: list[str]) -> None:
             allowed = f"{'>' if meta['lo_open'] else '>='} {lo:g}"
         else:
             allowed = (
-                f"in {'(' if meta['lo_open'] else '['}{lo:g}, {hi:g}"
+                f"in {'(' if meta['lo_open'] else '['}{lo:g}, {hi:.10g}"
                 f"{')' if meta['hi_open'] else ']'}"
             )
-        problems.append(f"{path}: must be {allowed}, got {value:g}")
+        shown = f"{value:g}" if isinstance(value, float) else str(value)[:40]
+        problems.append(f"{path}: must be {allowed}, got {shown}")
 
 
 def _is_number(value) -> bool:

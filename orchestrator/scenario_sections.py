@@ -21,6 +21,7 @@ from orchestrator.scenario_plant_fmu import PlantFmuSection
 from orchestrator.scenario_schema import scenario_key as _opt
 
 __all__ = ["ESTIMATES", "METHOD_LAWS", "METHODS", "ControllerSection"]  # beside the sections
+FMI_INTEGER_MAX = 2**31 - 1  # largest fmi2Integer: a larger sensors.seed is refused, not mapped
 #: orchestrator.cosim.system.ALGORITHM_NAMES, spelled out: that module imports fmpy, which the
 #: CLI does not load at start-up (tests/test_scenario.py checks that the two agree)
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -50,9 +51,10 @@ class EngineSection:
     crankshaft_stiffness_factor: float = _opt(
         1.0,
         "float",
-        "multiply the crankshaft segment stiffnesses (100: rigid, section 4)",
+        "multiply the crankshaft segment stiffnesses (100: rigid, section 4; the plant "
+        "converges up to 5000, measured at loads 0.5 and 1.1)",
         lo=1.0,
-        hi=1e4,
+        hi=5000.0,
     )
 
     @property
@@ -163,7 +165,7 @@ class SensorSection:
         lo=0.0,
         hi=0.1,
     )
-    seed: int = _opt(0, "int", "seed of the jitter and of the mark errors", lo=0)
+    seed: int = _opt(0, "int", "seed of the jitter and mark errors", lo=0, hi=FMI_INTEGER_MAX)
 
     def encoder_config(self, **options):
         """The models.sensors.EncoderConfig of these sensors (ModelError if inconsistent)."""

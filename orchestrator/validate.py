@@ -6,7 +6,9 @@ section with the FMU's path): every contract port through the port map (present,
 type, converted unit), then a short trial run of the plant alone at its nominal command,
 whose outputs must be plausible (speeds near nominal, angles increasing at the speed,
 the speed's strongest oscillation at the firing frequency, true work in range). Every
-problem is named; pythonfmu's usual empty InitialUnknowns is a note, not a failure.
+problem is named; pythonfmu's usual empty InitialUnknowns is a note, not a failure. Every
+FMU first gets the checks `run` makes of it (archive entries, a loadable binary for this
+platform, FMI 2.0 co-simulation).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from fmpy.validation import validate_fmu
 
 from fmus.ports import check_ports, plant_contract
 from orchestrator.errors import CosimError, InputError
+from orchestrator.fmu_archive import archive_problems
 
 #: fmpy's complaint about a modelDescription without InitialUnknowns (pythonfmu writes none)
 _EMPTY_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns .* but was \{\}")
@@ -53,6 +56,9 @@ def validate_report(path: Path, scenario_file=None) -> tuple[list[str], list[str
     path = Path(path)
     if not path.is_file():
         return [f"file not found: {path}"], []
+    unsafe = archive_problems(path)  # before fmpy reads it
+    if unsafe:
+        return unsafe, []
     try:
         md = read_model_description(str(path))
     except Exception as exc:  # fmpy raises zip, XML and schema errors of several types
