@@ -61,6 +61,27 @@ def default_cutoff_order(engine) -> float:
     return max(minimum_cutoff_order(engine), min(below_ignition, below_mode))
 
 
+def default_cutoff_reason(engine) -> str:
+    """Why :func:`default_cutoff_order` is what it is on `engine`, in words, e.g. w9l32:
+    "the highest half order below 0.8 x its first crankshaft mode (order 3.94)"."""
+    mode = first_mode_order(engine)
+    below_mode = math.floor(2.0 * CUTOFF_MODE_FRACTION * mode) / 2.0
+    if default_cutoff_order(engine) > min((engine.n_cyl - 1) / 2.0, below_mode):
+        return (
+            f"the lowest that sees every unbalance bin of eq. (19), floor(N/2)/2 "
+            f"(first crankshaft mode at order {mode:.2f})"
+        )
+    if below_mode < (engine.n_cyl - 1) / 2.0:
+        return (
+            f"the highest half order below {CUTOFF_MODE_FRACTION:g} x its first crankshaft "
+            f"mode (order {mode:.2f})"
+        )
+    return (
+        f"the highest half order below its ignition order {engine.n_cyl / 2:g} (first "
+        f"crankshaft mode at order {mode:.2f})"
+    )
+
+
 def estimator_for_engine(engine, encoder=None, **options):
     """EstimatorConfig with the cut-off of :func:`default_cutoff_order` unless given."""
     from models.estimator import EstimatorConfig

@@ -85,6 +85,26 @@ class PlantSensitivity:
         text = json.dumps(asdict(self), indent=1) + "\n"
         return atomic_write(Path(folder) / FILE, lambda p: p.write_text(text, encoding="utf-8"))
 
+    def summary(self, reused=None) -> dict:
+        """The `sensitivity` entry of summary.json: what was measured (a, or A one cylinder
+        at a time), its value, how and how long (the measurement's simulated and wall time
+        [s]), or the file it was reused from (then the times are those of that run)."""
+        return {
+            "source": f"reused from {reused}" if reused else "measured on the plant",
+            "measured": "a" if self.A_J_per_unit is None else "A",
+            "scheme": self.scheme,
+            "command": self.command,
+            "command_unit": self.command_unit,
+            "a_J_per_unit": self.a_J_per_unit,
+            "a_true_J_per_unit": self.a_true_J_per_unit,
+            "A_J_per_unit": self.A_J_per_unit,
+            "windows": self.windows,
+            "settle_cycles": self.settle_cycles,
+            "cycles_per_window": self.cycles_per_window,
+            "simulated_s": self.simulated_s,
+            "wall_s": self.wall_s,
+        }
+
 
 def read_sensitivity(path, method: str, n_cyl: int, command: str, unit: str) -> PlantSensitivity:
     """A sensitivity.json written by an earlier run, checked against this run (InputError

@@ -12,11 +12,15 @@ summary.json::
     iterations [{k, E_J, E_true_J, u, std_unbalance_J, total_work_J,
                  true_std_unbalance_J, true_spread}, ...]             (k = 0: initial)
     true_std_reduction     1 - std(E_true_J(last)) / std(E_true_J(0)): what the cylinders did
-    true_spread_worse      true if the balancing left the true spread larger than it started
+    true_std_reduction_unsaturated  the same over the cylinders the balancer may move (the
+                           saturated ones of `faults` left out; = true_std_reduction without)
+    true_spread_worse      true if the balancing left the true spread of the cylinders it may
+                           move larger than it started
     true_spread_verdict    that, as a sentence (the last line of `powerbalance run`)
     estimate_std_reduction 1 - std(E_J(last)) / std(E_J(0)): the estimate the balancer equalised
     std_reduction          the same as estimate_std_reduction (kept for older readers)
     orders {order, before_Nm, after_Nm}                                 (below ignition)
+    orders_note            how `orders` was obtained, or why it is null
 
 The true fields come from the plant's true indicated work per cylinder (E_true_J: this
 project's plant always, a vendor plant when its E_true ports are mapped); without it they
@@ -25,8 +29,12 @@ and that divided by the mean (true_spread [-]). The mission rule: a method is ju
 true spread, not by its estimate.
     simulated_time_s, wall_time_s, real_time_factor  (simulated / wall: > 1 is faster)
     faults {discarded [{k, start_s, end_s, reason}], saturated_cylinders,
-            saturated_from_update, std_unbalance_unsaturated_J}
+            saturated_from_update, std_unbalance_unsaturated_J,
+            true_std_unbalance_unsaturated_J}
                                        (fault scenarios only, orchestrator.run_result.fault_report)
+    sensitivity {source, measured ("a" or "A"), scheme, a_J_per_unit, A_J_per_unit,
+                 simulated_s, wall_s, ...}  (vendor plants only: the dE/du the balancer used,
+                                       orchestrator.plant_sensitivity.PlantSensitivity.summary)
 """
 
 from __future__ import annotations
@@ -57,9 +65,11 @@ SUMMARY_FIELDS = (
     "wall_time_s",
     "real_time_factor",
 )
-# written since issue 13; optional when reading (older results folders lack them)
+# written since issue 13 (orders_note: 14); optional when reading (older results folders lack them)
 TRUE_FIELDS = (
     "true_std_reduction",
+    "true_std_reduction_unsaturated",
+    "orders_note",
     "true_spread_worse",
     "true_spread_verdict",
     "estimate_std_reduction",
@@ -132,6 +142,8 @@ class RunResult:
     system_ssp: Path | None = None
     faults: dict | None = None
     estimate: str = "corrected"
+    sensitivity: dict | None = None
+    orders_note: str | None = None
 
     @property
     def n_cyl(self) -> int:
@@ -154,27 +166,67 @@ class RunResult:
         return float(1.0 - last.true_std_unbalance_J / s0) if s0 > 0 else float("nan")
 
     @property
+    def saturated_cylinders(self) -> tuple[int, ...]:
+        """Cylinders 1..N the balancer held as saturated at the end (fault scenarios: no
+        injection in range brings them back), else ()."""
+        return tuple((self.faults or {}).get("saturated_cylinders", ()))
+
+    def _movable(self) -> np.ndarray:
+        """Bool (N,): the cylinders the balancer may still move (not saturated)."""
+        keep = np.ones(self.n_cyl, dtype=bool)
+        keep[[n - 1 for n in self.saturated_cylinders]] = False
+        return keep
+
+    def true_spread_movable(self, k: int) -> float | None:
+        """True spread std/mean [-] of iteration `k` over the unsaturated cylinders."""
+        T = self.iterations[k].E_true_J
+        if T is None:
+            return None
+        T = np.asarray(T)[self._movable()]
+        return unbalance_std(T) / float(np.mean(T))
+
+    @property
+    def true_std_reduction_unsaturated(self) -> float | None:
+        """1 - std(E_true(last)) / std(E_true(0)) over the cylinders the balancer may move
+        (without the saturated ones; equal to true_std_reduction when none is saturated);
+        None without E_true."""
+        first, last = self.iterations[0].E_true_J, self.iterations[-1].E_true_J
+        if first is None or last is None:
+            return None
+        keep = self._movable()
+        s0 = unbalance_std(np.asarray(first)[keep])
+        s1 = unbalance_std(np.asarray(last)[keep])
+        return float(1.0 - s1 / s0) if s0 > 0 else float("nan")
+
+    @property
     def true_spread_worse(self) -> bool | None:
-        """True if the balancing left the true spread larger than it started (None
-        without E_true)."""
-        r = self.true_std_reduction
+        """True if the balancing left the true spread of the cylinders it may move (the
+        unsaturated ones) larger than it started (None without E_true)."""
+        r = self.true_std_reduction_unsaturated
         return None if r is None else bool(r < 0)
 
     def true_spread_verdict(self) -> str:
-        """One sentence on what the balancing did to the cylinders (the true spread)."""
-        first, last = self.iterations[0], self.iterations[-1]
+        """One sentence on what the balancing did to the cylinders (the true spread); with
+        saturated cylinders, over the others, which it names."""
         est = f"the estimate's spread fell by {self.std_reduction:.1%}"
         if self.true_std_reduction is None:
             return f"no true cylinder work from the plant: {est} (estimate only)"
-        spread = f"{first.true_spread:.2%} -> {last.true_spread:.2%} of the mean"
+        red, where, whose, every = self.true_std_reduction_unsaturated, "", "the", ""
+        if self.saturated_cylinders:
+            sat = ", ".join(str(n) for n in self.saturated_cylinders)
+            where = f"over the {self._movable().sum()} unsaturated cylinders ({sat} saturated) "
+            whose = "their"
+            every = f"; all {self.n_cyl} cylinders: reduction {self.true_std_reduction:.1%}"
+        spread = (
+            f"{where}{self.true_spread_movable(0):.2%} -> {self.true_spread_movable(-1):.2%} "
+            f"of {whose} mean"
+        )
         if self.true_spread_worse:
             return (
                 f"WORSE: the balancing left the true cylinder-work spread larger than it "
-                f"started ({spread}, {-self.true_std_reduction:.1%} larger), although {est}"
+                f"started ({spread}, {-red:.1%} larger{every}), although {est}"
             )
-        return (
-            f"true cylinder-work spread {spread} (reduction {self.true_std_reduction:.1%}); {est}"
-        )
+        return f"true cylinder-work spread {spread} (reduction {red:.1%}{every}); {est}"
 
     @property
     def real_time_factor(self) -> float:
@@ -207,6 +259,7 @@ class RunResult:
                 for it in self.iterations
             ],
             "true_std_reduction": self.true_std_reduction,
+            "true_std_reduction_unsaturated": self.true_std_reduction_unsaturated,
             "true_spread_worse": self.true_spread_worse,
             "true_spread_verdict": self.true_spread_verdict(),
             "estimate_std_reduction": self.std_reduction,
@@ -218,10 +271,15 @@ class RunResult:
                 "before_Nm": _list(self.orders.before_Nm),
                 "after_Nm": _list(self.orders.after_Nm),
             },
+            "orders_note": self.orders_note,
             "simulated_time_s": self.simulated_time_s,
             "wall_time_s": self.wall_time_s,
             "real_time_factor": self.real_time_factor,
-        } | ({} if self.faults is None else {"faults": self.faults})
+        } | {
+            k: v
+            for k, v in (("faults", self.faults), ("sensitivity", self.sensitivity))
+            if v is not None
+        }
 
 
 def _list(x) -> list[float]:

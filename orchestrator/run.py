@@ -114,6 +114,12 @@ def print_table(result: RunResult) -> None:
             f"{it.std_unbalance_J / est0:>13.3f} {it.total_work_J / 1e3:>10.2f}"
         )
     true_red = "-" if result.true_std_reduction is None else f"{result.true_std_reduction:.1%}"
+    if result.saturated_cylinders and result.true_std_reduction is not None:
+        sat = ", ".join(str(n) for n in result.saturated_cylinders)
+        true_red = (
+            f"{result.true_std_reduction_unsaturated:.1%} over the unsaturated cylinders "
+            f"({true_red} over all, {sat} saturated)"
+        )
     print(
         f"TRUE std reduction {true_red}; estimate std reduction {result.std_reduction:.1%} "
         f"(paper: 82 % in simulation, 85 % on the engine, of its estimate); simulated "

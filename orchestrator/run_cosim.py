@@ -26,6 +26,7 @@ from orchestrator.run_progress import Progress, expected_duration_s
 from orchestrator.run_record import iterations_from_record, saturation_from_record
 from orchestrator.run_result import assemble_result, fault_report
 from orchestrator.scenario_sections import Scenario
+from orchestrator.vendor_plant import SHAFT_PORTS
 
 
 def _record_list(system, n_cyl: int, faults: bool = False) -> list[tuple[str, str]]:
@@ -123,8 +124,11 @@ def run_cosim(
     )
     ssp = write_ssp(system, work / "system.ssp")
     record = _record_list(system, e.n_cyl, faults)
-    if case.vendor is not None:  # its analysis outputs by their vendor names
-        record = [r for r in record if r not in case.vendor.recorded] + case.vendor.recorded
+    if case.vendor is not None:  # its shaft and analysis outputs by their vendor names
+        vendor_record = case.vendor.recorded + [
+            ("plant", case.vendor.vendor(p)) for p in SHAFT_PORTS
+        ]
+        record = [r for r in record if r not in vendor_record] + vendor_record
     bar = Progress(
         f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress
     )
@@ -143,11 +147,12 @@ def run_cosim(
     finally:
         bar.close()
     wall = time.perf_counter() - start
-    if case.vendor is not None:  # its analysis outputs in the contract's names and SI
+    if case.vendor is not None:  # its shaft and analysis outputs in the contract's names and SI
         v = case.vendor
+        shaft = {p: v.port_map.conversions[p] for p in SHAFT_PORTS}
         data = add_columns(
             data,
-            {f"plant.{p}": (f"plant.{v.vendor(p)}", c) for p, c in v.analysis.items()}
+            {f"plant.{p}": (f"plant.{v.vendor(p)}", c) for p, c in (shaft | v.analysis).items()}
             | {f"plant.{k}": (f"plant.{n}", c) for k, (n, c) in v.extra.items()},
         )
     E, E_true, u, t_done, windows = iterations_from_record(
@@ -159,11 +164,41 @@ def run_cosim(
     report = None
     if faults:
         discarded = json.loads(windows_json["balancer", "discarded_windows"])
-        report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E)
+        report = fault_report(discarded, saturation_from_record(data, e.n_cyl, len(E)), E, E_true)
     if case.measured is not None:  # with the run's other files: only when it succeeded
         case.measured.write(out_dir)
+    reused = sensitivity_file or scenario.plant_fmu.sensitivity
     return assemble_result(
-        case, master, E, E_true, u, orders, amps, t_done, wall, data[::every], ssp, faults=report
+        case,
+        master,
+        E,
+        E_true,
+        u,
+        orders,
+        amps,
+        t_done,
+        wall,
+        data[::every],
+        ssp,
+        faults=report,
+        sensitivity=None if case.measured is None else case.measured.summary(reused),
+        orders_note=_orders_note(case, amps is not None),
+    )
+
+
+def _orders_note(case, estimated: bool) -> str:
+    """How summary.json's `orders` were obtained, or why they are null."""
+    if not estimated:
+        return "not estimated: the recording lacks the plant's shaft outputs " + ", ".join(
+            SHAFT_PORTS
+        )
+    source = "the plant's recorded shaft outputs"
+    if case.vendor is not None:
+        names = ", ".join(case.vendor.vendor(p) for p in SHAFT_PORTS)
+        source = f"the vendor plant's recorded {names} (converted to SI by the port map)"
+    return (
+        f"estimated again after the run from {source} through the scenario's sensors and "
+        "the balancer's estimator, over the first and the last measurement window"
     )
 
 

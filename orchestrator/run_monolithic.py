@@ -110,5 +110,5 @@ def run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult:
         r.sim_time_s,
         wall,
         watched.timeseries(e.n_cyl),
-        faults=fault_report(r.discarded, r.saturated, r.E_J) if faults.active else None,
+        faults=fault_report(r.discarded, r.saturated, r.E_J, r.E_true_J) if faults.active else None,
     )

@@ -17,7 +17,9 @@ from orchestrator.run_case import Case
 def orders_from_record(case: Case, data: np.ndarray, windows):
     """Torque orders below ignition of the first and last measurement, estimated again from
     the recorded plant shaft outputs through the same sensors and estimator (analysis only:
-    the balancer FMU does not output them). (None, None) without the plant's shaft outputs."""
+    the balancer FMU does not output them). (None, None) without the plant's shaft outputs.
+    A vendor plant's recording holds them in the contract's names and SI (run_cosim converts
+    its mapped shaft outputs), so its orders are estimated the same way."""
 
     names = [
         "plant.flywheel_angle",
@@ -25,7 +27,7 @@ def orders_from_record(case: Case, data: np.ndarray, windows):
         "plant.generator_angle",
         "plant.generator_speed",
     ]
-    if case.scenario.plant_fmu.path is not None or any(n not in data.dtype.names for n in names):
+    if any(n not in data.dtype.names for n in names):
         return None, None
     cfg = case.balancer
     rows = []

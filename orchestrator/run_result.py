@@ -23,6 +23,8 @@ def assemble_result(
     timeseries=None,
     ssp=None,
     faults=None,
+    sensitivity=None,
+    orders_note=None,
 ) -> RunResult:
     e = case.engine
     its = tuple(
@@ -54,17 +56,29 @@ def assemble_result(
         ssp,
         faults,
         case.balancer.estimate,
+        sensitivity,
+        orders_note,
     )
 
 
-def fault_report(discarded, saturated, E_J) -> dict:
+def fault_report(discarded, saturated, E_J, E_true_J=None) -> dict:
     """The `faults` entry of summary.json, the same from every master.
 
     discarded : (k, start [s], end [s], reason) of each discarded window.
     saturated : (n+1, N) bool, cylinders held as saturated by update k.
     E_J : (n+1, N) work estimates per iteration [J].
+    E_true_J : (n+1, N) the plant's true work per iteration [J], or None.
     """
     saturated = np.asarray(saturated, dtype=bool)
+    true = (
+        {}
+        if E_true_J is None
+        else {
+            "true_std_unbalance_unsaturated_J": [
+                unbalance_std(np.asarray(T)[~saturated[-1]]) for T in E_true_J
+            ]
+        }
+    )
     return {
         "discarded": [
             {"k": int(k), "start_s": float(a), "end_s": float(b), "reason": why}
@@ -75,4 +89,4 @@ def fault_report(discarded, saturated, E_J) -> dict:
             int(np.argmax(saturated[:, i])) for i in np.flatnonzero(saturated[-1])
         ],
         "std_unbalance_unsaturated_J": [unbalance_std(np.asarray(E)[~saturated[-1]]) for E in E_J],
-    }
+    } | true

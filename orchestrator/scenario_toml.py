@@ -24,10 +24,25 @@ def scenario_to_toml(scenario: Scenario) -> str:
             if f.name in idle:
                 text = f"# {text}"
             doc = f.metadata["doc"]
+            if (sec_name, f.name) == ("controller", "cutoff_order") and value is None:
+                text, derived = _derived_cutoff(scenario)
+                doc = f"{doc.split('; default')[0]}; {derived}"
             if f.metadata["choices"]:
                 doc += ": " + " | ".join(f.metadata["choices"])
             lines.append(f"{text:<44} # {doc}")
     return "\n".join(lines) + "\n"
+
+
+def _derived_cutoff(scenario: Scenario) -> tuple[str, str]:
+    """The unset controller.cutoff_order as shown: commented out with the value the engine
+    gives it (models.engine_settings.default_cutoff_order) and why."""
+    from models.engine_settings import default_cutoff_order, default_cutoff_reason
+
+    engine = scenario.engine.engine_data()
+    return (
+        f"# cutoff_order = {toml_value(default_cutoff_order(engine))}",
+        f"unset, derived from {engine.name}: {default_cutoff_reason(engine)}",
+    )
 
 
 def _no_effect(sec_name: str, section) -> set[str]:

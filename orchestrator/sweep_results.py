@@ -4,7 +4,8 @@ A row holds the run's varied parameters (columns named by their scenario key pat
 ``controller.mu``, plus ``draw`` for Monte Carlo), its ``status`` ("ok" or "failed") and
 ``error``, and from its summary.json, the truth first: ``true_std_reduction`` (1 - last std /
 initial std of the plant's true work E_true - mean), ``initial_true_spread`` and
-``final_true_spread`` (std / mean of E_true) [-] and ``true_spread_worse`` (null where the
+``final_true_spread`` (std / mean of E_true) [-], ``true_std_reduction_unsaturated`` (the
+same over the cylinders the balancer may move, fault scenarios) and ``true_spread_worse`` (null where the
 plant gives no true work or the summary predates them), then the estimate's
 ``std_reduction`` (1 - last std / initial std of E_n - E_bar), the initial and final standard deviation of the unbalance [J], the final
 unbalance relative to the mean work E_bar [-], ``order_<o>_reduction`` (1 - after / before
@@ -29,6 +30,7 @@ METRICS = [
     "status",
     "error",
     "true_std_reduction",
+    "true_std_reduction_unsaturated",
     "initial_true_spread",
     "final_true_spread",
     "true_spread_worse",
@@ -72,6 +74,7 @@ def ok_row(task: dict, summary: dict) -> dict:
         "status": "ok",
         "error": None,
         "true_std_reduction": summary.get("true_std_reduction"),
+        "true_std_reduction_unsaturated": summary.get("true_std_reduction_unsaturated"),
         "initial_true_spread": first.get("true_spread"),
         "final_true_spread": last.get("true_spread"),
         "true_spread_worse": summary.get("true_spread_worse"),
@@ -148,8 +151,22 @@ def write_results(rows: list[dict], varied: list[str], out: Path) -> list[Path]:
     return files + plot_figures(rows, varied, out / "figures")
 
 
+def reductions(ok: list[dict]) -> list[tuple[str, str, np.ndarray]]:
+    """What the figures draw, the truth first: (row key, label, values) of the TRUE
+    reduction (runs whose plant gives E_true; NaN for the others) and the estimate's."""
+    series = []
+    if any(r.get("true_std_reduction") is not None for r in ok):
+        true = [r.get("true_std_reduction") for r in ok]
+        values = np.array([np.nan if v is None else v for v in true], dtype=float)
+        series.append(("true_std_reduction", "TRUE cylinder work E_true", values))
+    estimate = np.array([r["std_reduction"] for r in ok], dtype=float)
+    return series + [("std_reduction", "estimate E_n the balancer equalised", estimate)]
+
+
 def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path]:
-    """Distribution of the achieved reduction, and the reduction against each varied key."""
+    """Distribution of the achieved reduction, and the reduction against each varied key:
+    the TRUE reduction of the cylinder-work spread first (where the plant gives it), then
+    the estimate's."""
     import matplotlib.pyplot as plt
 
     from orchestrator.figures import save_png  # selects the Agg backend
@@ -158,55 +175,65 @@ def plot_figures(rows: list[dict], varied: list[str], folder: Path) -> list[Path
     if not ok:
         return []
     folder.mkdir(parents=True, exist_ok=True)
-    reduction = np.array([r["std_reduction"] for r in ok])
+    series = reductions(ok)
     files = []
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(
-        reduction,
-        bins=min(30, max(5, len(ok) // 3)),
-        color="tab:blue",
-        alpha=0.8,
-        edgecolor="white",
-    )
-    ax.axvline(np.median(reduction), color="k", ls="--", label=f"median {np.median(reduction):.3f}")
+    every = np.concatenate([v[np.isfinite(v)] for _, _, v in series])
+    bins = np.histogram_bin_edges(every, bins=min(30, max(5, len(ok) // 3)))
+    for (_, label, values), color in zip(series, ("tab:green", "tab:blue")):
+        values = values[np.isfinite(values)]
+        ax.hist(values, bins=bins, color=color, alpha=0.6, edgecolor="white", label=label)
+        ax.axvline(np.median(values), color=color, ls="--", label=f"median {np.median(values):.3f}")
     ax.axvline(
-        PAPER_REDUCTION, color="tab:red", ls=":", label=f"paper, section 5.1: {PAPER_REDUCTION}"
+        PAPER_REDUCTION,
+        color="tab:red",
+        ls=":",
+        label=f"paper, section 5.1 (estimate): {PAPER_REDUCTION}",
     )
-    ax.set_xlabel("std reduction of the unbalance E_n - E_bar [-]")
+    ax.set_xlabel("std reduction of the unbalance, 1 - last / initial std [-]")
     ax.set_ylabel("runs [-]")
     ax.set_title(f"Achieved reduction over {len(ok)} runs ({len(rows) - len(ok)} failed)")
-    ax.legend()
+    ax.legend(fontsize="small")
     files.append(save_png(fig, folder / "reduction_distribution.png", dpi=120))
     for key in varied:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, axes = plt.subplots(len(series), 1, figsize=(6, 3 + 2 * len(series)), sharex=True)
+        axes = np.atleast_1d(axes)
         values = [r.get(key) for r in ok]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            group = _group_key(ok, varied, key)
-            labels = sorted({_label(r.get(group)) for r in ok}) if group else [None]
-            for lab in labels:
-                pick = [group is None or _label(r.get(group)) == lab for r in ok]
-                ax.plot(
-                    np.array(values)[pick],
-                    reduction[pick],
-                    "o",
-                    alpha=0.7,
-                    label=None if group is None else f"{group} = {lab}",
-                )
-            if group is not None:
-                ax.legend(fontsize="small")
-        else:
-            labels = sorted({_label(v) for v in values})
-            groups = [
-                [red for v, red in zip(values, reduction) if _label(v) == lab] for lab in labels
-            ]
-            ax.boxplot(groups)
-            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=15)
-        ax.set_xlabel(_describe(key))
-        ax.set_ylabel("std reduction of the unbalance [-]")
-        ax.set_title(f"Reduction against {key}")
-        ax.grid(alpha=0.3)
+        for ax, (_, label, reduction) in zip(axes, series):
+            _plot_against(ax, ok, varied, key, values, reduction)
+            ax.set_ylabel(f"std reduction [-]\n{label}", fontsize="small")
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel(_describe(key))
+        axes[0].set_title(f"Reduction against {key}")
         files.append(save_png(fig, folder / f"reduction_vs_{key}.png", dpi=120))
     return files
+
+
+def _plot_against(ax, ok, varied, key, values, reduction) -> None:
+    """One panel: `reduction` of each run against its value of `key` (points coloured by
+    another varied key, or a box per value of a key that is not a number)."""
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        group = _group_key(ok, varied, key)
+        labels = sorted({_label(r.get(group)) for r in ok}) if group else [None]
+        for lab in labels:
+            pick = [group is None or _label(r.get(group)) == lab for r in ok]
+            ax.plot(
+                np.array(values)[pick],
+                reduction[pick],
+                "o",
+                alpha=0.7,
+                label=None if group is None else f"{group} = {lab}",
+            )
+        if group is not None:
+            ax.legend(fontsize="small")
+    else:
+        labels = sorted({_label(v) for v in values})
+        groups = [
+            [red for v, red in zip(values, reduction) if _label(v) == lab and np.isfinite(red)]
+            for lab in labels
+        ]
+        ax.boxplot(groups)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=15)
 
 
 def _describe(key: str) -> str:

@@ -33,6 +33,8 @@ SUMMARY_KEYS = {
     "wall_time_s",
     "real_time_factor",
     "true_std_reduction",
+    "true_std_reduction_unsaturated",
+    "orders_note",
     "true_spread_worse",
     "true_spread_verdict",
     "estimate_std_reduction",
