@@ -125,9 +125,8 @@ def run_cosim(
     ssp = write_ssp(system, work / "system.ssp")
     record = _record_list(system, e.n_cyl, faults)
     if case.vendor is not None:  # its shaft and analysis outputs by their vendor names
-        vendor_record = case.vendor.recorded + [
-            ("plant", case.vendor.vendor(p)) for p in SHAFT_PORTS
-        ]
+        shaft = [("plant", case.vendor.vendor(p)) for p in SHAFT_PORTS]
+        vendor_record = list(dict.fromkeys(case.vendor.recorded + shaft))  # each once
         record = [r for r in record if r not in vendor_record] + vendor_record
     bar = Progress(
         f"{scenario.name} [{master}]", expected, scenario.controller.iterations, progress

@@ -111,4 +111,5 @@ def run_monolithic(scenario: Scenario, progress: bool, work: Path) -> RunResult:
         wall,
         watched.timeseries(e.n_cyl),
         faults=fault_report(r.discarded, r.saturated, r.E_J, r.E_true_J) if faults.active else None,
+        orders_note="the closed loop's estimator over the first and the last measurement window",
     )

@@ -281,6 +281,13 @@ def report(
             f"TRUE std reduction: median {np.median(red):.3f}, min {red.min():.3f}, "
             f"max {red.max():.3f}; {worse} of {len(true)} runs left the true spread larger"
         )
+        unsat = np.array([r.get("true_std_reduction_unsaturated", math.nan) for r in true])
+        if np.any(np.isfinite(unsat) & (unsat != red)):  # saturated cylinders left out
+            lines.append(
+                f"TRUE std reduction over the unsaturated cylinders (what judges a run): "
+                f"median {np.nanmedian(unsat):.3f}, min {np.nanmin(unsat):.3f}, "
+                f"max {np.nanmax(unsat):.3f}"
+            )
     if ok:
         red = np.array([r["std_reduction"] for r in ok])
         lines.append(

@@ -14,7 +14,7 @@ from orchestrator.cli import main
 from orchestrator.results import IterationResult, RunResult
 from orchestrator.run_case import build_case
 from orchestrator.scenario import load_scenario, scenario_names
-from orchestrator.sweep_results import plot_figures
+from orchestrator.sweep_results import plot_figures, report
 
 E_BAR = 100e3
 
@@ -159,3 +159,21 @@ def test_the_cut_off_reason_names_what_limits_it():
         ("w9l32", "below 0.8 x its first crankshaft mode (order 3.94)"),
     ):
         assert default_cutoff_reason(load_engine(name)) == f"the highest half order {reason}"
+
+
+def test_the_sweep_report_leads_with_the_truth_and_names_the_unsaturated_reduction(tmp_path):
+    rows = [
+        {"status": "ok", "index": i, "run_key": str(i), "std_reduction": e,
+         "true_std_reduction": t, "true_std_reduction_unsaturated": u, "true_spread_worse": w}
+        for i, (t, u, e, w) in enumerate(((0.016, 0.996, 0.016, False), (0.9, 0.9, 0.98, False)))
+    ]  # fmt: skip
+    lines = report(rows, ["0", "1"], [], tmp_path).splitlines()
+    assert lines[1].startswith("TRUE std reduction: median 0.458, min 0.016, max 0.900; 0 of 2")
+    assert lines[2] == (
+        "TRUE std reduction over the unsaturated cylinders (what judges a run): median 0.948, "
+        "min 0.900, max 0.996"
+    )
+    assert lines[3].startswith("std_reduction (estimate): median 0.498")
+    for r in rows:
+        r["true_std_reduction_unsaturated"] = r["true_std_reduction"]
+    assert "unsaturated" not in report(rows, ["0", "1"], [], tmp_path)

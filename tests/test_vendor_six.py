@@ -118,6 +118,24 @@ def test_balanced_from_the_scenario_alone_in_fmpy_and_libcosim(plants, tmp_path)
         assert np.max(np.abs(np.subtract(a["E_true_J"], b["E_true_J"]))) <= 0.005 * E_bar
         assert np.max(np.abs(np.subtract(a["E_J"], b["E_J"]))) <= 0.005 * E_bar
 
+    # the sensitivity the balancer used is in summary.json: what, how long, or reused
+    for key in ("a_J_per_unit", "a_true_J_per_unit", "windows", "simulated_s", "wall_s"):
+        assert s["sensitivity"][key] == sens[key] == lc["sensitivity"][key]
+    assert s["sensitivity"]["measured"] == "a" and s["sensitivity"]["A_J_per_unit"] is None
+    assert s["sensitivity"]["source"] == "measured on the plant"
+    assert lc["sensitivity"]["source"] == f"reused from {tmp_path / 'fmpy' / 'sensitivity.json'}"
+    assert s["sensitivity"]["simulated_s"] == pytest.approx(2 * (5 + 20 + 2) * e.cycle_s, abs=0.01)
+    # the torque orders below ignition, estimated again from the vendor's recorded shaft
+    # (degrees and rpm converted): the same first window in both masters, and balancing
+    # the cylinders on the stiff shaft takes most of every order away
+    for summary in (s, lc):
+        orders = summary["orders"]
+        assert orders["order"] == [0.5, 1.0, 1.5, 2.0, 2.5]
+        assert "vendor plant's recorded FW_angle_deg, FW_speed_rpm" in summary["orders_note"]
+        assert sum(orders["after_Nm"]) < 0.35 * sum(orders["before_Nm"])
+        assert np.all(np.asarray(orders["after_Nm"]) < 0.85 * np.asarray(orders["before_Nm"]))
+    np.testing.assert_allclose(lc["orders"]["before_Nm"], s["orders"]["before_Nm"], rtol=1e-6)
+
 
 @pytest.mark.slow
 def test_on_the_flexible_shaft_the_corrected_estimate_balances_the_true_work(plants, tmp_path):
