@@ -199,7 +199,9 @@ def test_a_vendor_plant_fmu_runs_through_its_port_map(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [it["E_true_J"] for it in s["iterations"]] == [None, None]  # Cyl<n>_Wi not mapped
-    assert s["orders"] is None
+    # the torque orders are estimated again from the vendor's recorded shaft (deg, rpm)
+    assert s["orders"]["order"] == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
+    assert min(s["orders"]["before_Nm"]) > 0 and "vendor plant's recorded" in s["orders_note"]
     assert s["iterations"][1]["std_unbalance_J"] < s["iterations"][0]["std_unbalance_J"]
 
     scenario.write_text(
