@@ -13,6 +13,7 @@ import numpy as np
 from fmus.build import build_fmus as build
 from fmus.ports import BALANCER_STATE_CODES
 from orchestrator.cosim.execution import Execution
+from orchestrator.cosim.observer import Observer
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.ssp import write_ssp
 from orchestrator.default_system import default_system
@@ -52,26 +53,21 @@ def _record_list(system, n_cyl: int, faults: bool = False) -> list[tuple[str, st
     return wanted
 
 
-class _WatchingRecorder(Recorder):
-    """An orchestrator.cosim.recorder.Recorder (in memory) that also reports progress and
-    notices the end of the balancing (the balancer's `state` output reaching done)."""
+class _Watcher(Observer):
+    """Observes every step of the run: reports progress and notices the end of the
+    balancing (the balancer's `state` output reaching done)."""
 
-    def __init__(self, variables, progress: Progress):
-        super().__init__(variables, None)
+    variables = (("balancer", "iteration"), ("balancer", "state"))
+
+    def __init__(self, progress: Progress):
         self._progress = progress
-        self._i_iter, self._i_state = (
-            self.names.index("balancer.iteration"),
-            self.names.index("balancer.state"),
-        )
         self.done_time = None
 
-    def record(self, time, values) -> None:
-        super().record(time, values)
-
-        state = BALANCER_STATE_CODES.get(int(values[self._i_state]), "?")
+    def observe(self, view) -> None:
+        state = BALANCER_STATE_CODES.get(int(view.value("balancer", "state")), "?")
         if state == "done" and self.done_time is None:
-            self.done_time = time
-        self._progress(time, int(values[self._i_iter]), state)
+            self.done_time = view.time
+        self._progress(view.time, int(view.value("balancer", "iteration")), state)
 
 
 def run_cosim(
@@ -189,12 +185,12 @@ def _run_in_fmpy(
     into it."""
 
     done = {name: code for code, name in BALANCER_STATE_CODES.items()}["done"]
-    recorder = _WatchingRecorder(record, bar)
-    ex = Execution(system, algorithm, recorder)
+    watcher = _Watcher(bar)
+    ex = Execution(system, algorithm, Recorder(record), observers=[watcher])
     try:
         ex.initialize()
         chunk = max(1, round(cycle_s / system.step_size))
-        while recorder.done_time is None and ex.time < system.stop_time - 1e-9:
+        while watcher.done_time is None and ex.time < system.stop_time - 1e-9:
             ex.step(
                 min(chunk, round((system.stop_time - ex.time) / system.step_size)),
                 stop_when=("balancer", "state", done),

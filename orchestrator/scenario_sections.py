@@ -21,7 +21,7 @@ from orchestrator.scenario_plant_fmu import PlantFmuSection
 from orchestrator.scenario_schema import scenario_key as _opt
 
 __all__ = ["ESTIMATES", "METHOD_LAWS", "METHODS", "ControllerSection"]  # beside the sections
-#: orchestrator.cosim.system.ALGORITHM_NAMES, spelled out: that module imports fmpy, which the
+#: orchestrator.cosim.algorithm.ALGORITHMS, spelled out: the master imports fmpy, which the
 #: CLI does not load at start-up (tests/test_scenario.py checks that the two agree)
 ALGORITHMS = ("gauss-seidel", "jacobi")
 

@@ -269,7 +269,6 @@ def test_scenario_defaults_are_the_models_defaults():
     from models.estimator import EstimatorConfig
     from models.sensors import EncoderConfig
     from orchestrator.cosim.algorithm import ALGORITHMS as MASTER_ALGORITHMS
-    from orchestrator.cosim.system import ALGORITHM_NAMES
     from orchestrator.scenario_sections import ALGORITHMS
 
     s = Scenario()
@@ -296,7 +295,7 @@ def test_scenario_defaults_are_the_models_defaults():
     assert c.cutoff_order is None
     assert default_cutoff_order(load_engine(s.engine.data)) == EstimatorConfig().cutoff_order
     assert s.cosim.step_s == DEFAULT_STEP_S
-    assert ALGORITHMS == ALGORITHM_NAMES == tuple(MASTER_ALGORITHMS)
+    assert ALGORITHMS == tuple(MASTER_ALGORITHMS)
 
 
 def test_each_method_maps_to_a_law_of_the_models_once():

@@ -1,28 +1,27 @@
-"""The co-simulation execution: FMU lifecycle, simulated time and recording.
+"""The co-simulation execution: FMU lifecycle, simulated time, observers and stopping.
 
 Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error)::
 
-    ex = Execution(system, algorithm=None, recorder=Recorder(...))  # None: system.algorithm
-    ex.initialize()   # instantiate, setupExperiment, parameters and start values,
-                      # enterInitializationMode, input propagation, exitInitializationMode
+    ex = Execution(system, recorder=Recorder(...), observers=[...])
+    ex.initialize()   # instantiate, setupExperiment, start values, initialisation mode
     ex.run_until(t)   # doStep(t_k, h), t_k = start + k h (`orchestrator.cosim.timegrid`),
                       # a shorter last step to reach t if needed
     ex.terminate()    # fmi2Terminate and fmi2FreeInstance for every FMU
 
-`simulate` does all three. Everything that can be checked is checked before any FMU is
-instantiated (the system by `build_system`; the stop time, the recording and the stepping
-order here). On every error path each FMU that was instantiated is released as FMI 2.0
-allows (`orchestrator.cosim.slave`), the recorder is closed with the rows so far, and the
-error names the FMU, the FMI call and the simulated time.
+`simulate` does all three. The execution only steps the algorithm; after the start and
+the steps they ask for, observers (`orchestrator.cosim.observer`; the recorder first) get
+a read-only view of time and values, and a stop predicate ends the stepping. Everything
+that can be checked is checked before any FMU is instantiated. On every error path each
+FMU instantiated is released as FMI 2.0 allows (`orchestrator.cosim.slave`), the
+observers are closed (the recorder with the rows so far), and the error names the FMU,
+the FMI call and the simulated time.
 
-FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
-:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point; so
-does a connected or recorded Real output that is NaN or infinite after a step (status
-"NaN", call fmi2GetReal), before that row is recorded. A Discard with the FMU's request to
-terminate (fmi2Terminated) ends the run cleanly at its last successful time instead, as
-in fmpy's `simulate_fmu`: ``Execution.ended_by`` names it, the final row is recorded.
-SIGINT/SIGTERM (`orchestrator.cosim.signals`) are deferred while FMU code runs and raised
-between communication steps, then unwind as a failure does.
+FMI status: Warning is logged; Discard, Error and Fatal raise :class:`FMUCallError`
+(``result``: the rows so far), as does an observed or connected Real output that is NaN or
+infinite after a step (status "NaN"), before it is observed. A Discard with the FMU's
+request to terminate ends the run cleanly at its last successful time (``ended_by``), as
+fmpy's `simulate_fmu` does. SIGINT/SIGTERM (`orchestrator.cosim.signals`) are deferred
+while FMU code runs, raised between steps, and unwind as a failure does.
 """
 
 from __future__ import annotations
@@ -40,6 +39,7 @@ from orchestrator.cosim.algorithm import (
     initialize,
 )
 from orchestrator.cosim.errors import CosimError, InputError
+from orchestrator.cosim.observer import StepView, stop_predicate
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.signals import PENDING, deferred, raise_pending
 from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_fmu_hook: public here)
@@ -50,7 +50,7 @@ from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_
     show_fmu_log,
 )
 from orchestrator.cosim.timegrid import TOLERANCE, Grid, check_stop, split
-from orchestrator.cosim.values import checked_value, value_during_run
+from orchestrator.cosim.values import value_during_run
 
 
 class Execution:
@@ -62,11 +62,15 @@ class Execution:
     algorithm : {"gauss-seidel", "jacobi"} or None
         None: the one the system is built for (``system.algorithm``).
     recorder : Recorder or None
+        The first observer (None: one that records the time only).
     order : list of str or None
         Stepping order; default `orchestrator.cosim.algorithm.dependency_order`.
     stop_time : float or None
         [s] the experiment's stop time given to fmi2SetupExperiment (no step goes past
         it); None: the system's.
+    observers : sequence of Observer
+        Called after the recorder at every communication point they ask for, with a
+        read-only `orchestrator.cosim.observer.StepView` (the progress of a run, ...).
 
     Raises
     ------
@@ -83,6 +87,7 @@ class Execution:
         recorder: Recorder | None = None,
         order=None,
         stop_time: float | None = None,
+        observers=(),
     ):
         algorithm = system.algorithm if algorithm is None else algorithm
         if algorithm not in ALGORITHMS:
@@ -100,8 +105,14 @@ class Execution:
         check_stop(system.start_time, self.stop_time, system.step_size, system.fmus)
         self.algorithm = ALGORITHMS[algorithm](order)
         self.recorder = recorder if recorder is not None else Recorder([])
-        self.recorder.set_types([system.variable(c, v).type for c, v in self.recorder.variables])
-        self.recorder.check(system.step_size)
+        self.observers = (self.recorder, *observers)
+        self._every = [observer.prepare(system) for observer in self.observers]
+        self.every = math.gcd(*self._every)  # communication steps between observed points
+        self._seen = [None] * len(self.observers)  # time each observer last observed
+        self._all = range(len(self.observers))
+        self._uniform = len(set(self._every)) == 1
+        self._calls = [observer.observe for observer in self.observers]
+        self._now = None  # time [s] of the point being observed (`StepView.time`)
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
         self.start, self.h = system.start_time, system.step_size
@@ -145,68 +156,101 @@ class Execution:
                     slave.exit_initialization_mode()
                 for name in self.algorithm.order:
                     self.wiring.push(name)
-                self._make_probes()
+                self._make_views()
                 self._check_finite()
-                self.recorder.open(system.step_size)
+                for observer in self.observers:
+                    observer.start()
                 self.state = "running"
-                self._record()
+                self._observe(force=True)
         except BaseException as exc:
             self._abort(exc)
 
-    def _make_probes(self):
-        """The recorded outputs as (component, type) -> value references, and the row."""
-        self._recorded: dict[tuple[str, str], list[tuple[int, int]]] = {}
-        self._strings = []  # (slave, variable) of the String columns, in order
-        for column, (comp, name) in enumerate(self.recorder.variables):
+    def _make_views(self):
+        """The observed variables (of every observer, in one row), each observer's view,
+        and the plan until `step` picks one."""
+        self._observed = list(dict.fromkeys(v for o in self.observers for v in o.variables))
+        self._row = np.zeros(len(self._observed))
+        row = self._row.view()
+        row.flags.writeable = False
+        self._observer_probes = {}  # those of the plan in use (`_use`)
+        self._views = []
+        for observer in self.observers:
+            columns = [self._observed.index(v) for v in observer.variables]
+            if columns == list(range(len(columns))):
+                columns = slice(0, len(columns))
+            self._views.append(StepView(self, self._observer_probes, row, columns))
+        self._plans, self._row_reads = {}, None
+        self._use(self._plan(None, None))
+
+    def _plan(self, key, stop):
+        """(step plan without observing, with, where the observed values land, their
+        probes, the views of ``stop`` after each plan, ``stop``), made once per ``key``;
+        ``stop`` is a stop predicate (`orchestrator.cosim.observer`) or None."""
+        if key not in self._plans:
+            watched = list(getattr(stop, "variables", ()))
+            lean, lean_probes = self._reads(watched)
+            rich, probes = self._reads(watched + self._observed)
+            groups: dict = {}  # gather -> (positions in its buffer, columns of the row)
+            for column, variable in enumerate(self._observed):
+                if variable in probes:  # not a String
+                    gather, position, _ = probes[variable]
+                    groups.setdefault(gather, ([], []))[0].append(position)
+                    groups[gather][1].append(column)
+            sources = [(g, np.array(p), np.array(c)) for g, (p, c) in groups.items()]
+            views = (StepView(self, lean_probes), StepView(self, probes))
+            self._plans[key] = (lean, rich, sources, probes, views, stop)
+        return self._plans[key]
+
+    def _reads(self, variables):
+        """The step plan that also gets ``variables`` in each FMU's get call of their type,
+        and their probes: (component, variable) -> (gather, position, FMI type)."""
+        found = []
+        for comp, name in variables:
             var = self.system.variable(comp, name)
-            kind = exchange_type(var.type)
-            if kind == "String":
-                self._strings.append((self.slaves[comp], var))
-                continue
-            self._recorded.setdefault((comp, kind), []).append((var.value_reference, column))
-        self._row = np.zeros(len(self.recorder.variables))
-        self._plans = {}
-        self._record_reads = self._reads(None)[1]  # until `step` picks a plan
+            if exchange_type(var.type) in FMI_TYPES:
+                found.append((comp, name, var))
+        extra: dict = {}
+        for comp, _, var in found:
+            extra.setdefault((comp, exchange_type(var.type)), []).append(var.value_reference)
+        reads = self.wiring.gathers(self.slaves, extra)
+        probes = {}
+        for comp, name, var in found:
+            get_name = FMI_TYPES[exchange_type(var.type)][2]
+            gather = next(g for g in reads[comp] if g.get_name == get_name)
+            probes[comp, name] = (gather, gather.position(var.value_reference), var.type)
+        return self.wiring.plan(self.algorithm.order, self.slaves, reads), probes
 
-    def _reads(self, stop_when):
-        """Output reads of a step without and with recording, each FMU's outputs of one
-        type in one get call (connected, recorded, watched by ``stop_when``), and where
-        the recorded values land: [(gather, positions, row columns)]."""
-        watched = {}
-        if stop_when is not None:
-            var = self.system.variable(*stop_when[:2])
-            watched[stop_when[0], exchange_type(var.type)] = [var.value_reference]
-        full = dict(watched)
-        for key, rows in self._recorded.items():
-            full[key] = full.get(key, []) + [vr for vr, _ in rows]
-        lean = self.wiring.gathers(self.slaves, watched)
-        rich = self.wiring.gathers(self.slaves, full)
-        sources = []
-        for (comp, kind), rows in self._recorded.items():
-            gather = next(g for g in rich[comp] if g.get_name == FMI_TYPES[kind][2])
-            vrs, columns = zip(*rows)
-            sources.append(
-                (gather, np.array([gather.position(vr) for vr in vrs]), np.array(columns))
-            )
-        return (lean, rich), sources
+    def _use(self, plan):
+        """Make ``plan``'s reads the ones the observers' views see; returns ``plan``."""
+        if plan[2] is not self._row_reads:
+            self._row_reads = plan[2]
+            self._observer_probes.clear()
+            self._observer_probes.update(plan[3])
+        return plan
 
-    def _record(self, force: bool = False, fetch: bool = True) -> None:
-        """Record a row; ``fetch`` = get the recorded outputs (not yet read this step)."""
-        if not (force or self.recorder.wants(self.k)):
-            return
+    def _observe(self, force: bool = False, fetch: bool = True) -> None:
+        """Call the observers due at this communication point (``force``: every one not yet
+        observed at this time); ``fetch`` = get the observed outputs (not read this step)."""
+        t = self._now = self.grid.time(self.k) if self._end is None else self._end
+        if force:
+            due = [i for i in self._all if self._seen[i] != t]
+            if not due:
+                return
+        elif self._uniform:
+            due = self._all
+        else:
+            due = [i for i in self._all if self.k % self._every[i] == 0]
         if fetch:
-            for gather in dict.fromkeys(g for g, _, _ in self._record_reads):
+            for gather in dict.fromkeys(g for g, _, _ in self._row_reads):
                 gather.push()
-        for gather, positions, columns in self._record_reads:
+        for gather, positions, columns in self._row_reads:
             self._row[columns] = gather.buffer[positions]
         if not math.isfinite(self._row.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
-            self._not_finite(*self.recorder.variables[bad], self._row[bad])
-        if self._strings:
-            strings = [slave.get_value(var) for slave, var in self._strings]
-            self.recorder.record_strings(self.time, self._row, strings)
-        else:
-            self.recorder.record(self.time, self._row)
+            self._not_finite(*self._observed[bad], self._row[bad])
+        for i in due:
+            self._calls[i](self._views[i])
+            self._seen[i] = t
 
     def _check_finite(self) -> None:
         """FMUCallError for the first connected Real output, in stepping order, not finite."""
@@ -233,34 +277,35 @@ class Execution:
     def step(self, count: int = 1, stop_when=None, _last: float | None = None) -> bool:
         """Advance ``count`` communication steps; returns False if the run ended early.
 
-        ``stop_when = (component, variable, value)`` ends the stepping early, after the
-        first step at whose end that output equals ``value``. An FMU's request to end the
-        simulation ends it for good (``ended_by``); the final row is recorded in both cases.
+        ``stop_when``, a stop predicate (`orchestrator.cosim.observer.stop_predicate`):
+        ``(component, variable, value)`` or a callable of a read-only ``StepView``, ends
+        the stepping after the first step at whose end it holds. An FMU's request to end
+        the simulation ends it for good (``ended_by``); the final state is observed in
+        both cases.
         """
         self._require("running", "step")
-        key = None if stop_when is None else tuple(stop_when)
+        key = stop_when if stop_when is None or callable(stop_when) else tuple(stop_when)
         if key not in self._plans:
-            self._plans[key] = self._make_plans(stop_when)
-        lean, rich, self._record_reads, done = self._plans[key]
+            self._plan(key, stop_predicate(self.system, stop_when))
+        lean, rich, _, _, views, stop = self._use(self._plans[key])
         algorithm_step = self.algorithm.step
         S, P, Q, h = self.grid.S, self.grid.P, self.grid.Q, self.h
-        every = self.recorder.every
+        every = self.every
         real = self.wiring.stores["Real"]
         try:
             with (
                 deferred()
             ):  # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
                 for _ in range(count):
-                    recording = (self.k + 1) % every == 0
-                    algorithm_step(rich if recording else lean, (S + self.k * P) / Q, h)
+                    observing = (self.k + 1) % every == 0
+                    algorithm_step(rich if observing else lean, (S + self.k * P) / Q, h)
                     self.k += 1
                     if not math.isfinite(real.sum()):
                         self._check_finite()
-                    if recording:
-                        self._record(fetch=False)
-                    if done is not None and done(recording):
-                        if not recording:
-                            self._record(force=True)  # the final state is always kept
+                    if observing:
+                        self._observe(fetch=False)
+                    if stop is not None and self._stops(stop, views[observing]):
+                        self._observe(force=True, fetch=not observing)  # the final state
                         return False
                     if PENDING:
                         raise_pending()
@@ -268,55 +313,23 @@ class Execution:
                     algorithm_step(rich, (S + self.k * P) / Q, _last)
                     self._end = self.stop_time
                     self._check_finite()
-                    self._record(force=True, fetch=False)
+                    self._observe(force=True, fetch=False)
         except TerminationRequest as request:
             self.ended_by, self._end = request.component, request.time
-            if self.recorder.last_time != self._end:
-                self._record(force=True)
+            self._observe(force=True)
             return False
         except BaseException as exc:
             self._abort(exc)
         return True
 
-    def _make_plans(self, stop_when):
-        """(plan without recording, plan with recording, where its recorded values land,
-        stop test or None) for `step`. ``stop_when = (component, variable, value)``: the
-        stop test tells from the values read in the step whether that output equals
-        ``value`` (an Enumeration's item name or value).
-        """
-        if stop_when is not None:
-            comp, name, value = stop_when
-            var = self.system.variable(comp, name)
-            if exchange_type(var.type) not in FMI_TYPES:
-                raise InputError(
-                    f"stop_when: {comp}.{name} is {var.type}; "
-                    "expected Real, Integer, Boolean or Enumeration"
-                )
-            value, why = checked_value(var, value)
-            if why is not None:
-                raise InputError(f"stop_when: {comp}.{name} {why}")
-        (lean, rich), sources = self._reads(stop_when)
-        order = self.algorithm.order
-        plans = (
-            self.wiring.plan(order, self.slaves, lean),
-            self.wiring.plan(order, self.slaves, rich),
-            sources,
-        )
-        if stop_when is None:
-            return plans + (None,)
-        get_name = FMI_TYPES[exchange_type(var.type)][2]
-        watch = [next(g for g in reads[comp] if g.get_name == get_name) for reads in (lean, rich)]
-        at = [g.position(var.value_reference) for g in watch]
-
-        def done(recording: bool) -> bool:
-            return watch[recording].buffer[at[recording]] == value
-
-        return plans + (done,)
+    def _stops(self, stop, view) -> bool:
+        self._now = self.time
+        return stop(view)
 
     def run_until(self, stop_time: float | None = None, stop_when=None) -> None:
         """Step until ``stop_time`` [s] (default the execution's stop time), with a shorter
         last step if it is not a communication point, or until ``stop_when`` (see `step`)
-        or an FMU's request to end. The state at the end is always recorded."""
+        or an FMU's request to end. The state at the end is always observed."""
         stop_time = self.stop_time if stop_time is None else float(stop_time)
         if stop_time > self.stop_time + TOLERANCE * self.h:
             raise InputError(
@@ -329,8 +342,8 @@ class Execution:
             raise InputError(
                 f"stop_time = {stop_time!r} s is before the current time {self.time} s"
             )
-        if self.step(n - self.k, stop_when, last or None) and self.recorder.last_time != self.time:
-            self._record(force=True)
+        if self.step(n - self.k, stop_when, last or None):
+            self._observe(force=True)
 
     def get(self, component: str, variable: str):
         """The current value of ``component.variable`` (any type; an Enumeration as int)."""
@@ -348,7 +361,7 @@ class Execution:
             self._abort(exc)
 
     def terminate(self) -> None:
-        """fmi2Terminate and fmi2FreeInstance for every FMU; close the recorder."""
+        """fmi2Terminate and fmi2FreeInstance for every FMU; close the observers."""
         self._require("running", "terminate")
         self._release()
         self.state = "terminated"
@@ -356,7 +369,8 @@ class Execution:
     def _release(self, failed: bool = False) -> None:
         for slave in self.slaves.values():
             slave.release(failed)
-        self.recorder.close()
+        for observer in self.observers:
+            observer.close()
 
     def _abort(self, exc: BaseException):
         """Free everything, keep the results, and re-raise ``exc``."""
@@ -380,6 +394,7 @@ def simulate(
     stop_time=None,
     order=None,
     stop_when=None,
+    observers=(),
 ) -> np.ndarray:
     """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
 
@@ -400,8 +415,12 @@ def simulate(
         if it is not a communication point (FMUs that can take one only).
     order : list of str or None
         Stepping order (Gauss-Seidel); default: every component after those that drive it.
-    stop_when : (component, variable, value) or None
-        Stop early after the first step that ends with this output value.
+    stop_when : (component, variable, value), callable or None
+        Stop early after the first step that ends with this output value, or for which
+        the stop predicate (called with a read-only view, `orchestrator.cosim.observer`)
+        returns True.
+    observers : sequence of Observer
+        Called after the recorder at the communication points they ask for.
 
     Returns
     -------
@@ -409,7 +428,7 @@ def simulate(
     rows so far in ``result``.
     """
     recorder = Recorder(record, record_interval, result_file)
-    execution = Execution(system, algorithm, recorder, order, stop_time)
+    execution = Execution(system, algorithm, recorder, order, stop_time, observers)
     execution.initialize()
     execution.run_until(stop_when=stop_when)
     execution.terminate()

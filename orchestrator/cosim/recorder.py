@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.cosim.errors import InputError
+from orchestrator.cosim.observer import Observer, StepView
 
 
 def _csv_field(value) -> str:
@@ -28,8 +29,9 @@ def _csv_field(value) -> str:
     return repr(value)
 
 
-class Recorder:
-    """Record ``variables`` every ``interval`` seconds of simulated time.
+class Recorder(Observer):
+    """Record ``variables`` every ``interval`` seconds of simulated time (an observer of
+    the execution, `orchestrator.cosim.observer`).
 
     Parameters
     ----------
@@ -55,7 +57,27 @@ class Recorder:
         self._rows: list[tuple] = []
         self._file = None
         self.every = 1
+        self.step_size = None  # [s] of the run, set by `prepare`
         self.last_time = None  # time of the last row recorded
+
+    def prepare(self, system) -> int:
+        """Check the recording against ``system`` (types, interval, file); returns
+        ``every``, the number of communication steps between rows."""
+        self.set_types([system.variable(c, v).type for c, v in self.variables])
+        self.check(system.step_size)
+        self.step_size = system.step_size
+        return self.every
+
+    def start(self) -> None:
+        self.open(self.step_size)
+
+    def observe(self, view: StepView) -> None:
+        """Record the row of the view's time and values (String columns asked for)."""
+        if self.strings:
+            strings = [view.value(*self.variables[i]) for i in self.strings]
+            self.record_strings(view.time, view.values, strings)
+        else:
+            self.record(view.time, view.values)
 
     def set_types(self, types) -> None:
         """The FMI type of each recorded variable: String ones get an object field."""
@@ -96,10 +118,6 @@ class Recorder:
             self._file = open(self.path, "w")
             self._file.write(",".join(f'"{n}"' for n in self.dtype.names) + "\n")
             self._file.flush()
-
-    def wants(self, step_index: int) -> bool:
-        """True if communication point number ``step_index`` (0 = start) is recorded."""
-        return step_index % self.every == 0
 
     def record(self, time: float, values) -> None:
         """Append one row: ``time`` [s] and the values in the order of ``variables``."""

@@ -26,7 +26,7 @@ from pathlib import Path
 from urllib.parse import quote, unquote
 
 from orchestrator.cosim.errors import InputError
-from orchestrator.cosim.system import UNITS, Component, Connection, build_system
+from orchestrator.cosim.system import SI_EXPONENTS, UNITS, Component, Connection, build_system
 from orchestrator.cosim.values import item_name
 
 NS = {
@@ -40,19 +40,6 @@ for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
 
 SSD_NAME = "SystemStructure.ssd"
-
-#: Exponents of the SI base units (SSP ssc:BaseUnit attributes) of the SI units in UNITS.
-SI_EXPONENTS = {
-    "rad": {"rad": 1},
-    "rad/s": {"rad": 1, "s": -1},
-    "s": {"s": 1},
-    "J": {"kg": 1, "m": 2, "s": -2},
-    "N.m": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3},
-    "K": {"K": 1},
-    "Pa": {"kg": 1, "m": -1, "s": -2},
-    "1": {},
-}
 
 _KIND = {
     "input": "input",

@@ -24,14 +24,12 @@ from xml.etree import ElementTree
 import fmpy
 from fmpy.model_description import read_model_description
 
+from orchestrator.cosim.algorithm import ALGORITHMS
 from orchestrator.cosim.errors import InputError
 from orchestrator.cosim.timegrid import partial_step_problem
 from orchestrator.cosim.values import checked_value, settable_before_initialization
 
 log = logging.getLogger(__name__)
-
-#: Master algorithms (orchestrator.cosim.algorithm); a system names the one it is built for.
-ALGORITHM_NAMES = ("gauss-seidel", "jacobi")
 
 #: Units known to the unit conversion: name -> (SI unit, factor, offset), SI = factor * x + offset.
 UNITS = {
@@ -57,6 +55,20 @@ UNITS = {
     "Pa": ("Pa", 1.0, 0.0),
     "bar": ("Pa", 1e5, 0.0),
     "1": ("1", 1.0, 0.0),
+}
+
+
+#: Exponents of the SI base units (SSP ssc:BaseUnit attributes) of the SI units in UNITS.
+SI_EXPONENTS = {
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "s": {"s": 1},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
+    "K": {"K": 1},
+    "Pa": {"kg": 1, "m": -1, "s": -2},
+    "1": {},
 }
 
 
@@ -381,8 +393,8 @@ def build_system(
     step_size, start_time, stop_time = (_float(x) for x in (step_size, start_time, stop_time))
     if not (step_size > 0 and step_size < float("inf")):
         problems.append(f"step_size = {step_size!r} s; must be a finite number > 0")
-    if algorithm not in ALGORITHM_NAMES:
-        problems.append(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHM_NAMES)}")
+    if algorithm not in ALGORITHMS:
+        problems.append(f"algorithm = {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
     if not (stop_time > start_time):
         problems.append(f"stop_time = {stop_time!r} s must be > start_time = {start_time!r} s")
     fmus: dict[str, FMUInfo] = {}
