@@ -130,3 +130,20 @@ def test_recorder_as_an_observer_gives_the_same_rows(fmus):
 
 def main_times(fmus):
     return simulate(chain(fmus), stop_when=("gain", "n_out", 12))["time"].tobytes()
+
+
+def test_an_observer_failing_on_the_final_state_unwinds_the_run(fmus):
+    """An exception from an observer, also at the final state after the last step, frees
+    every FMU and leaves the rows recorded so far."""
+
+    class Failing(Log):
+        def observe(self, view):
+            if view.time > 0.1:
+                raise RuntimeError("observer failed")
+
+    ex = Execution(chain(fmus), recorder=Recorder([("integ", "x")]), observers=[Failing(1000)])
+    ex.initialize()
+    with pytest.raises(RuntimeError, match="observer failed"):
+        ex.run_until(0.15)  # due only at the start and at the end
+    assert ex.state == "failed" and all(s.component is None for s in ex.slaves.values())
+    assert len(ex.result()) == 16  # the recorder, called first, has the final row

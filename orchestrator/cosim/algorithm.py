@@ -284,6 +284,24 @@ class Wiring:
             ]
         return out
 
+    def probed(self, system, slaves, order, variables):
+        """The step plan (`plan`) that also gets ``variables`` in each FMU's get call of
+        their type, and their probes: (component, variable) -> (`_Gather`, position in its
+        buffer, FMI type); String variables have none."""
+        found, extra = [], {}
+        for comp, name in variables:
+            var = system.variable(comp, name)
+            if exchange_type(var.type) in FMI_TYPES:
+                found.append((comp, name, var))
+                extra.setdefault((comp, exchange_type(var.type)), []).append(var.value_reference)
+        reads = self.gathers(slaves, extra)
+        probes = {}
+        for comp, name, var in found:
+            get_name = FMI_TYPES[exchange_type(var.type)][2]
+            gather = next(g for g in reads[comp] if g.get_name == get_name)
+            probes[comp, name] = (gather, gather.position(var.value_reference), var.type)
+        return self.plan(order, slaves, reads), probes
+
 
 class GaussSeidel:
     """Fixed-step Gauss-Seidel: set inputs, step, get outputs, one FMU after the other."""

@@ -32,10 +32,8 @@ import numpy as np
 
 from orchestrator.cosim.algorithm import (
     ALGORITHMS,
-    FMI_TYPES,
     Wiring,
     dependency_order,
-    exchange_type,
     initialize,
 )
 from orchestrator.cosim.errors import CosimError, InputError
@@ -75,9 +73,8 @@ class Execution:
     Raises
     ------
     InputError
-        Before any FMU is instantiated: bad algorithm or order, a stop time that needs a
-        shorter last step some FMU cannot take, a variable that cannot be recorded, a
-        record interval that is not a multiple of the step, a result file not writable.
+        Before any FMU is instantiated: bad algorithm, order or stop time (`check_stop`),
+        or what an observer refuses (a recorded variable, interval or file).
     """
 
     def __init__(
@@ -111,7 +108,6 @@ class Execution:
         self._seen = [None] * len(self.observers)  # time each observer last observed
         self._all = range(len(self.observers))
         self._uniform = len(set(self._every)) == 1
-        self._calls = [observer.observe for observer in self.observers]
         self._now = None  # time [s] of the point being observed (`StepView.time`)
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
@@ -172,24 +168,28 @@ class Execution:
         self._row = np.zeros(len(self._observed))
         row = self._row.view()
         row.flags.writeable = False
-        self._observer_probes = {}  # those of the plan in use (`_use`)
+        types = [self.system.variable(*v).type for v in self._observed]
+        probes = {v: (row, i, t) for i, (v, t) in enumerate(zip(self._observed, types))}
+        probes = {v: p for v, p in probes.items() if p[2] != "String"}
         self._views = []
         for observer in self.observers:
             columns = [self._observed.index(v) for v in observer.variables]
             if columns == list(range(len(columns))):
                 columns = slice(0, len(columns))
-            self._views.append(StepView(self, self._observer_probes, row, columns))
-        self._plans, self._row_reads = {}, None
-        self._use(self._plan(None, None))
+            self._views.append(StepView(self, probes, row, columns))
+        self._plans = {}
+        self._row_reads = self._plan(None, None)[2]
 
     def _plan(self, key, stop):
-        """(step plan without observing, with, where the observed values land, their
-        probes, the views of ``stop`` after each plan, ``stop``), made once per ``key``;
-        ``stop`` is a stop predicate (`orchestrator.cosim.observer`) or None."""
+        """(step plan without observing, with, where the observed values land, the views
+        of ``stop`` after each plan, ``stop``), made once per ``key``; ``stop`` is a stop
+        predicate (`orchestrator.cosim.observer`) or None."""
         if key not in self._plans:
             watched = list(getattr(stop, "variables", ()))
-            lean, lean_probes = self._reads(watched)
-            rich, probes = self._reads(watched + self._observed)
+            (lean, lean_probes), (rich, probes) = (
+                self.wiring.probed(self.system, self.slaves, self.algorithm.order, variables)
+                for variables in (watched, watched + self._observed)
+            )
             groups: dict = {}  # gather -> (positions in its buffer, columns of the row)
             for column, variable in enumerate(self._observed):
                 if variable in probes:  # not a String
@@ -197,36 +197,12 @@ class Execution:
                     groups.setdefault(gather, ([], []))[0].append(position)
                     groups[gather][1].append(column)
             sources = [(g, np.array(p), np.array(c)) for g, (p, c) in groups.items()]
-            views = (StepView(self, lean_probes), StepView(self, probes))
-            self._plans[key] = (lean, rich, sources, probes, views, stop)
+            views = tuple(
+                StepView(self, {v: (g.buffer, i, t) for v, (g, i, t) in p.items()})
+                for p in (lean_probes, probes)
+            )
+            self._plans[key] = (lean, rich, sources, views, stop)
         return self._plans[key]
-
-    def _reads(self, variables):
-        """The step plan that also gets ``variables`` in each FMU's get call of their type,
-        and their probes: (component, variable) -> (gather, position, FMI type)."""
-        found = []
-        for comp, name in variables:
-            var = self.system.variable(comp, name)
-            if exchange_type(var.type) in FMI_TYPES:
-                found.append((comp, name, var))
-        extra: dict = {}
-        for comp, _, var in found:
-            extra.setdefault((comp, exchange_type(var.type)), []).append(var.value_reference)
-        reads = self.wiring.gathers(self.slaves, extra)
-        probes = {}
-        for comp, name, var in found:
-            get_name = FMI_TYPES[exchange_type(var.type)][2]
-            gather = next(g for g in reads[comp] if g.get_name == get_name)
-            probes[comp, name] = (gather, gather.position(var.value_reference), var.type)
-        return self.wiring.plan(self.algorithm.order, self.slaves, reads), probes
-
-    def _use(self, plan):
-        """Make ``plan``'s reads the ones the observers' views see; returns ``plan``."""
-        if plan[2] is not self._row_reads:
-            self._row_reads = plan[2]
-            self._observer_probes.clear()
-            self._observer_probes.update(plan[3])
-        return plan
 
     def _observe(self, force: bool = False, fetch: bool = True) -> None:
         """Call the observers due at this communication point (``force``: every one not yet
@@ -249,7 +225,7 @@ class Execution:
             bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
             self._not_finite(*self._observed[bad], self._row[bad])
         for i in due:
-            self._calls[i](self._views[i])
+            self.observers[i].observe(self._views[i])
             self._seen[i] = t
 
     def _check_finite(self) -> None:
@@ -287,15 +263,14 @@ class Execution:
         key = stop_when if stop_when is None or callable(stop_when) else tuple(stop_when)
         if key not in self._plans:
             self._plan(key, stop_predicate(self.system, stop_when))
-        lean, rich, _, _, views, stop = self._use(self._plans[key])
+        lean, rich, self._row_reads, views, stop = self._plans[key]
         algorithm_step = self.algorithm.step
         S, P, Q, h = self.grid.S, self.grid.P, self.grid.Q, self.h
         every = self.every
         real = self.wiring.stores["Real"]
         try:
-            with (
-                deferred()
-            ):  # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
+            # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
+            with deferred():
                 for _ in range(count):
                     observing = (self.k + 1) % every == 0
                     algorithm_step(rich if observing else lean, (S + self.k * P) / Q, h)
@@ -304,9 +279,11 @@ class Execution:
                         self._check_finite()
                     if observing:
                         self._observe(fetch=False)
-                    if stop is not None and self._stops(stop, views[observing]):
-                        self._observe(force=True, fetch=not observing)  # the final state
-                        return False
+                    if stop is not None:
+                        self._now = self.grid.time(self.k)
+                        if stop(views[observing]):
+                            self._observe(force=True, fetch=not observing)  # the final state
+                            return False
                     if PENDING:
                         raise_pending()
                 if _last is not None:  # a shorter last step to the stop time
@@ -316,15 +293,11 @@ class Execution:
                     self._observe(force=True, fetch=False)
         except TerminationRequest as request:
             self.ended_by, self._end = request.component, request.time
-            self._observe(force=True)
+            self._observe_end()
             return False
         except BaseException as exc:
             self._abort(exc)
         return True
-
-    def _stops(self, stop, view) -> bool:
-        self._now = self.time
-        return stop(view)
 
     def run_until(self, stop_time: float | None = None, stop_when=None) -> None:
         """Step until ``stop_time`` [s] (default the execution's stop time), with a shorter
@@ -343,7 +316,14 @@ class Execution:
                 f"stop_time = {stop_time!r} s is before the current time {self.time} s"
             )
         if self.step(n - self.k, stop_when, last or None):
+            self._observe_end()
+
+    def _observe_end(self) -> None:
+        """Observe the final state (observers not yet at this time); a failure aborts."""
+        try:
             self._observe(force=True)
+        except BaseException as exc:
+            self._abort(exc)
 
     def get(self, component: str, variable: str):
         """The current value of ``component.variable`` (any type; an Enumeration as int)."""
@@ -406,21 +386,14 @@ def simulate(
         None: the system's.
     record : sequence of (component, variable)
         Variables to record (any type), columns ``component.variable``.
-    record_interval : float or None
-        [s], a multiple of the step; None = every step. The final state is always recorded.
-    result_file : path or None
-        CSV written incrementally (fmpy.util.read_csv reads it).
+    record_interval, result_file : float or None, path or None
+        [s] a multiple of the step (None: every step; the final state always); CSV file.
     stop_time : float or None
         [s] the stop time (given to fmi2SetupExperiment); a shorter last step reaches it
         if it is not a communication point (FMUs that can take one only).
     order : list of str or None
         Stepping order (Gauss-Seidel); default: every component after those that drive it.
-    stop_when : (component, variable, value), callable or None
-        Stop early after the first step that ends with this output value, or for which
-        the stop predicate (called with a read-only view, `orchestrator.cosim.observer`)
-        returns True.
-    observers : sequence of Observer
-        Called after the recorder at the communication points they ask for.
+    stop_when, observers : see `Execution.step` and `Execution`.
 
     Returns
     -------

@@ -60,9 +60,11 @@ class StepView:
         if probe is None:
             ex = self._execution
             return ex.slaves[component].get_value(ex.system.variable(component, variable))
-        gather, position, kind = probe
-        value = gather.buffer[position].item()
-        return bool(value) if kind == "Boolean" else value
+        buffer, position, kind = probe
+        value = buffer[position].item()
+        if kind == "Boolean":
+            return bool(value)
+        return int(value) if kind in ("Integer", "Enumeration") else value
 
 
 class Observer:
