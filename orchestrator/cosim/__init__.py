@@ -8,8 +8,9 @@ Modules, one job each:
 - `algorithm`: connection wiring and the Gauss-Seidel and Jacobi step orders;
 - `timegrid`: the communication points (exact rational ticks, a shorter last step);
 - `slave`: one FMU instance: its FMI calls, the FMI 2.0 state machine, its log messages;
-- `execution`: the run: lifecycle of all FMUs, stepping, recording, `simulate`;
-- `recorder`: the rows of results at a record interval;
+- `execution`: the run: lifecycle of all FMUs, stepping, `simulate`;
+- `observer`: the observer hook (a read-only view after each step) and stop predicates;
+- `recorder`: the rows of results at a record interval (an observer);
 - `signals`: SIGINT/SIGTERM deferred across FMI calls;
 - `libcosim`: the same system run by DNV's libcosim (a second, independent master);
 - `atomic`: files replaced in one step;
