@@ -37,7 +37,7 @@ from orchestrator.cosim.algorithm import (
     initialize,
 )
 from orchestrator.cosim.errors import CosimError, InputError
-from orchestrator.cosim.observer import StepView, stop_predicate
+from orchestrator.cosim.observer import StepView, ValueIs
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.signals import PENDING, deferred, raise_pending
 from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_fmu_hook: public here)
@@ -164,7 +164,7 @@ class Execution:
     def _make_views(self):
         """The observed variables (of every observer, in one row), each observer's view,
         and the plan until `step` picks one."""
-        self._observed = list(dict.fromkeys(v for o in self.observers for v in o.variables))
+        self._observed = list(dict.fromkeys(tuple(v) for o in self.observers for v in o.variables))
         self._row = np.zeros(len(self._observed))
         row = self._row.view()
         row.flags.writeable = False
@@ -173,22 +173,21 @@ class Execution:
         probes = {v: p for v, p in probes.items() if p[2] != "String"}
         self._views = []
         for observer in self.observers:
-            columns = [self._observed.index(v) for v in observer.variables]
+            columns = [self._observed.index(tuple(v)) for v in observer.variables]
             if columns == list(range(len(columns))):
                 columns = slice(0, len(columns))
             self._views.append(StepView(self, probes, row, columns))
-        self._plans = {}
-        self._row_reads = self._plan(None, None)[2]
+        self._plans, self._stops = {}, {}  # by watched variables; by stop_when triple
+        self._row_reads = self._plan(())[2]
 
-    def _plan(self, key, stop):
+    def _plan(self, watched: tuple):
         """(step plan without observing, with, where the observed values land, the views
-        of ``stop`` after each plan, ``stop``), made once per ``key``; ``stop`` is a stop
-        predicate (`orchestrator.cosim.observer`) or None."""
-        if key not in self._plans:
-            watched = list(getattr(stop, "variables", ()))
+        of a stop predicate after each plan), made once per ``watched``, the variables the
+        stop predicate reads (`orchestrator.cosim.observer`)."""
+        if watched not in self._plans:
             (lean, lean_probes), (rich, probes) = (
                 self.wiring.probed(self.system, self.slaves, self.algorithm.order, variables)
-                for variables in (watched, watched + self._observed)
+                for variables in (list(watched), list(watched) + self._observed)
             )
             groups: dict = {}  # gather -> (positions in its buffer, columns of the row)
             for column, variable in enumerate(self._observed):
@@ -201,8 +200,8 @@ class Execution:
                 StepView(self, {v: (g.buffer, i, t) for v, (g, i, t) in p.items()})
                 for p in (lean_probes, probes)
             )
-            self._plans[key] = (lean, rich, sources, views, stop)
-        return self._plans[key]
+            self._plans[watched] = (lean, rich, sources, views)
+        return self._plans[watched]
 
     def _observe(self, force: bool = False, fetch: bool = True) -> None:
         """Call the observers due at this communication point (``force``: every one not yet
@@ -253,17 +252,19 @@ class Execution:
     def step(self, count: int = 1, stop_when=None, _last: float | None = None) -> bool:
         """Advance ``count`` communication steps; returns False if the run ended early.
 
-        ``stop_when``, a stop predicate (`orchestrator.cosim.observer.stop_predicate`):
-        ``(component, variable, value)`` or a callable of a read-only ``StepView``, ends
+        ``stop_when``, a stop predicate: ``(component, variable, value)`` (`ValueIs`) or a
+        callable of a read-only ``StepView`` (`orchestrator.cosim.observer`), ends
         the stepping after the first step at whose end it holds. An FMU's request to end
         the simulation ends it for good (``ended_by``); the final state is observed in
         both cases.
         """
         self._require("running", "step")
-        key = stop_when if stop_when is None or callable(stop_when) else tuple(stop_when)
-        if key not in self._plans:
-            self._plan(key, stop_predicate(self.system, stop_when))
-        lean, rich, self._row_reads, views, stop = self._plans[key]
+        stop = stop_when
+        if stop_when is not None and not callable(stop_when):  # (component, variable, value)
+            key = tuple(stop_when)
+            stop = self._stops.get(key) or self._stops.setdefault(key, ValueIs(self.system, *key))
+        watched = tuple(map(tuple, getattr(stop, "variables", ())))
+        lean, rich, self._row_reads, views = self._plan(watched)
         algorithm_step = self.algorithm.step
         S, P, Q, h = self.grid.S, self.grid.P, self.grid.Q, self.h
         every = self.every

@@ -14,7 +14,7 @@ A variable not declared (or a String) is read from its FMU when asked for.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -110,12 +110,3 @@ class ValueIs:
 
     def __call__(self, view: StepView) -> bool:
         return view.value(*self.variables[0]) == self.value
-
-
-def stop_predicate(system, stop_when) -> Callable[[StepView], bool] | None:
-    """``stop_when`` as a predicate: None, a ``(component, variable, value)`` triple
-    (`ValueIs`), or a callable of a `StepView` (with an optional ``variables`` attribute
-    naming what it reads) returned as it is."""
-    if stop_when is None or callable(stop_when):
-        return stop_when
-    return ValueIs(system, *stop_when)
