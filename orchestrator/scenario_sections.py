@@ -22,7 +22,7 @@ from orchestrator.scenario_schema import scenario_key as _opt
 
 __all__ = ["ESTIMATES", "METHOD_LAWS", "METHODS", "ControllerSection"]  # beside the sections
 FMI_INTEGER_MAX = 2**31 - 1  # largest fmi2Integer: a larger sensors.seed is refused, not mapped
-#: orchestrator.cosim.system.ALGORITHM_NAMES, spelled out: that module imports fmpy, which the
+#: orchestrator.cosim.algorithm.ALGORITHMS, spelled out: the master imports fmpy, which the
 #: CLI does not load at start-up (tests/test_scenario.py checks that the two agree)
 ALGORITHMS = ("gauss-seidel", "jacobi")
 

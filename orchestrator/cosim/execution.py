@@ -1,28 +1,27 @@
-"""The co-simulation execution: FMU lifecycle, simulated time and recording.
+"""The co-simulation execution: FMU lifecycle, simulated time, observers and stopping.
 
 Lifecycle (FMI 2.0 co-simulation, kept exactly; calling out of order is an error)::
 
-    ex = Execution(system, algorithm=None, recorder=Recorder(...))  # None: system.algorithm
-    ex.initialize()   # instantiate, setupExperiment, parameters and start values,
-                      # enterInitializationMode, input propagation, exitInitializationMode
+    ex = Execution(system, recorder=Recorder(...), observers=[...])
+    ex.initialize()   # instantiate, setupExperiment, start values, initialisation mode
     ex.run_until(t)   # doStep(t_k, h), t_k = start + k h (`orchestrator.cosim.timegrid`),
                       # a shorter last step to reach t if needed
     ex.terminate()    # fmi2Terminate and fmi2FreeInstance for every FMU
 
-`simulate` does all three. Everything that can be checked is checked before any FMU is
-instantiated (the system by `build_system`; the stop time, the recording and the stepping
-order here). On every error path each FMU that was instantiated is released as FMI 2.0
-allows (`orchestrator.cosim.slave`), the recorder is closed with the rows so far, and the
-error names the FMU, the FMI call and the simulated time.
+`simulate` does all three. The execution only steps the algorithm; after the start and
+the steps they ask for, observers (`orchestrator.cosim.observer`; the recorder first) get
+a read-only view of time and values, and a stop predicate ends the stepping. Everything
+that can be checked is checked before any FMU is instantiated. On every error path each
+FMU instantiated is released as FMI 2.0 allows (`orchestrator.cosim.slave`), the
+observers are closed (the recorder with the rows so far), and the error names the FMU,
+the FMI call and the simulated time.
 
-FMI status: Warning is logged and the run goes on; Discard, Error and Fatal stop it with
-:class:`FMUCallError`, whose ``result`` holds the results recorded up to that point; so
-does a connected or recorded Real output that is NaN or infinite after a step (status
-"NaN", call fmi2GetReal), before that row is recorded. A Discard with the FMU's request to
-terminate (fmi2Terminated) ends the run cleanly at its last successful time instead, as
-in fmpy's `simulate_fmu`: ``Execution.ended_by`` names it, the final row is recorded.
-SIGINT/SIGTERM (`orchestrator.cosim.signals`) are deferred while FMU code runs and raised
-between communication steps, then unwind as a failure does.
+FMI status: Warning is logged; Discard, Error and Fatal raise :class:`FMUCallError`
+(``result``: the rows so far), as does an observed or connected Real output that is NaN or
+infinite after a step (status "NaN"), before it is observed. A Discard with the FMU's
+request to terminate ends the run cleanly at its last successful time (``ended_by``), as
+fmpy's `simulate_fmu` does. SIGINT/SIGTERM (`orchestrator.cosim.signals`) are deferred
+while FMU code runs, raised between steps, and unwind as a failure does.
 """
 
 from __future__ import annotations
@@ -33,13 +32,12 @@ import numpy as np
 
 from orchestrator.cosim.algorithm import (
     ALGORITHMS,
-    FMI_TYPES,
     Wiring,
     dependency_order,
-    exchange_type,
     initialize,
 )
 from orchestrator.cosim.errors import CosimError, InputError
+from orchestrator.cosim.observer import StepView, ValueIs
 from orchestrator.cosim.recorder import Recorder
 from orchestrator.cosim.signals import PENDING, deferred, raise_pending
 from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_fmu_hook: public here)
@@ -50,7 +48,7 @@ from orchestrator.cosim.slave import (  # noqa: F401  (FMUCallError, set_python_
     show_fmu_log,
 )
 from orchestrator.cosim.timegrid import TOLERANCE, Grid, check_stop, split
-from orchestrator.cosim.values import checked_value, value_during_run
+from orchestrator.cosim.values import value_during_run
 
 
 class Execution:
@@ -62,18 +60,21 @@ class Execution:
     algorithm : {"gauss-seidel", "jacobi"} or None
         None: the one the system is built for (``system.algorithm``).
     recorder : Recorder or None
+        The first observer (None: one that records the time only).
     order : list of str or None
         Stepping order; default `orchestrator.cosim.algorithm.dependency_order`.
     stop_time : float or None
         [s] the experiment's stop time given to fmi2SetupExperiment (no step goes past
         it); None: the system's.
+    observers : sequence of Observer
+        Called after the recorder at every communication point they ask for, with a
+        read-only `orchestrator.cosim.observer.StepView` (the progress of a run, ...).
 
     Raises
     ------
     InputError
-        Before any FMU is instantiated: bad algorithm or order, a stop time that needs a
-        shorter last step some FMU cannot take, a variable that cannot be recorded, a
-        record interval that is not a multiple of the step, a result file not writable.
+        Before any FMU is instantiated: bad algorithm, order or stop time (`check_stop`),
+        or what an observer refuses (a recorded variable, interval or file).
     """
 
     def __init__(
@@ -83,6 +84,7 @@ class Execution:
         recorder: Recorder | None = None,
         order=None,
         stop_time: float | None = None,
+        observers=(),
     ):
         algorithm = system.algorithm if algorithm is None else algorithm
         if algorithm not in ALGORITHMS:
@@ -100,8 +102,13 @@ class Execution:
         check_stop(system.start_time, self.stop_time, system.step_size, system.fmus)
         self.algorithm = ALGORITHMS[algorithm](order)
         self.recorder = recorder if recorder is not None else Recorder([])
-        self.recorder.set_types([system.variable(c, v).type for c, v in self.recorder.variables])
-        self.recorder.check(system.step_size)
+        self.observers = (self.recorder, *observers)
+        self._every = [observer.prepare(system) for observer in self.observers]
+        self.every = math.gcd(*self._every)  # communication steps between observed points
+        self._seen = [None] * len(self.observers)  # time each observer last observed
+        self._all = range(len(self.observers))
+        self._uniform = len(set(self._every)) == 1
+        self._now = None  # time [s] of the point being observed (`StepView.time`)
         self.slaves: dict[str, Slave] = {}
         self.state = "created"
         self.start, self.h = system.start_time, system.step_size
@@ -145,68 +152,80 @@ class Execution:
                     slave.exit_initialization_mode()
                 for name in self.algorithm.order:
                     self.wiring.push(name)
-                self._make_probes()
+                self._make_views()
                 self._check_finite()
-                self.recorder.open(system.step_size)
+                for observer in self.observers:
+                    observer.start()
                 self.state = "running"
-                self._record()
+                self._observe(force=True)
         except BaseException as exc:
             self._abort(exc)
 
-    def _make_probes(self):
-        """The recorded outputs as (component, type) -> value references, and the row."""
-        self._recorded: dict[tuple[str, str], list[tuple[int, int]]] = {}
-        self._strings = []  # (slave, variable) of the String columns, in order
-        for column, (comp, name) in enumerate(self.recorder.variables):
-            var = self.system.variable(comp, name)
-            kind = exchange_type(var.type)
-            if kind == "String":
-                self._strings.append((self.slaves[comp], var))
-                continue
-            self._recorded.setdefault((comp, kind), []).append((var.value_reference, column))
-        self._row = np.zeros(len(self.recorder.variables))
-        self._plans = {}
-        self._record_reads = self._reads(None)[1]  # until `step` picks a plan
+    def _make_views(self):
+        """The observed variables (of every observer, in one row), each observer's view,
+        and the plan until `step` picks one."""
+        self._observed = list(dict.fromkeys(tuple(v) for o in self.observers for v in o.variables))
+        self._row = np.zeros(len(self._observed))
+        row = self._row.view()
+        row.flags.writeable = False
+        types = [self.system.variable(*v).type for v in self._observed]
+        probes = {v: (row, i, t) for i, (v, t) in enumerate(zip(self._observed, types))}
+        probes = {v: p for v, p in probes.items() if p[2] != "String"}
+        self._views = []
+        for observer in self.observers:
+            columns = [self._observed.index(tuple(v)) for v in observer.variables]
+            if columns == list(range(len(columns))):
+                columns = slice(0, len(columns))
+            self._views.append(StepView(self, probes, row, columns))
+        self._plans, self._stops = {}, {}  # by watched variables; by stop_when triple
+        self._row_reads = self._plan(())[2]
 
-    def _reads(self, stop_when):
-        """Output reads of a step without and with recording, each FMU's outputs of one
-        type in one get call (connected, recorded, watched by ``stop_when``), and where
-        the recorded values land: [(gather, positions, row columns)]."""
-        watched = {}
-        if stop_when is not None:
-            var = self.system.variable(*stop_when[:2])
-            watched[stop_when[0], exchange_type(var.type)] = [var.value_reference]
-        full = dict(watched)
-        for key, rows in self._recorded.items():
-            full[key] = full.get(key, []) + [vr for vr, _ in rows]
-        lean = self.wiring.gathers(self.slaves, watched)
-        rich = self.wiring.gathers(self.slaves, full)
-        sources = []
-        for (comp, kind), rows in self._recorded.items():
-            gather = next(g for g in rich[comp] if g.get_name == FMI_TYPES[kind][2])
-            vrs, columns = zip(*rows)
-            sources.append(
-                (gather, np.array([gather.position(vr) for vr in vrs]), np.array(columns))
+    def _plan(self, watched: tuple):
+        """(step plan without observing, with, where the observed values land, the views
+        of a stop predicate after each plan), made once per ``watched``, the variables the
+        stop predicate reads (`orchestrator.cosim.observer`)."""
+        if watched not in self._plans:
+            (lean, lean_probes), (rich, probes) = (
+                self.wiring.probed(self.system, self.slaves, self.algorithm.order, variables)
+                for variables in (list(watched), list(watched) + self._observed)
             )
-        return (lean, rich), sources
+            groups: dict = {}  # gather -> (positions in its buffer, columns of the row)
+            for column, variable in enumerate(self._observed):
+                if variable in probes:  # not a String
+                    gather, position, _ = probes[variable]
+                    groups.setdefault(gather, ([], []))[0].append(position)
+                    groups[gather][1].append(column)
+            sources = [(g, np.array(p), np.array(c)) for g, (p, c) in groups.items()]
+            views = tuple(
+                StepView(self, {v: (g.buffer, i, t) for v, (g, i, t) in p.items()})
+                for p in (lean_probes, probes)
+            )
+            self._plans[watched] = (lean, rich, sources, views)
+        return self._plans[watched]
 
-    def _record(self, force: bool = False, fetch: bool = True) -> None:
-        """Record a row; ``fetch`` = get the recorded outputs (not yet read this step)."""
-        if not (force or self.recorder.wants(self.k)):
-            return
+    def _observe(self, force: bool = False, fetch: bool = True) -> None:
+        """Call the observers due at this communication point (``force``: every one not yet
+        observed at this time); ``fetch`` = get the observed outputs (not read this step)."""
+        t = self._now = self.grid.time(self.k) if self._end is None else self._end
+        if force:
+            due = [i for i in self._all if self._seen[i] != t]
+            if not due:
+                return
+        elif self._uniform:
+            due = self._all
+        else:
+            due = [i for i in self._all if self.k % self._every[i] == 0]
         if fetch:
-            for gather in dict.fromkeys(g for g, _, _ in self._record_reads):
+            for gather in dict.fromkeys(g for g, _, _ in self._row_reads):
                 gather.push()
-        for gather, positions, columns in self._record_reads:
+        for gather, positions, columns in self._row_reads:
             self._row[columns] = gather.buffer[positions]
         if not math.isfinite(self._row.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self._row))[0])
-            self._not_finite(*self.recorder.variables[bad], self._row[bad])
-        if self._strings:
-            strings = [slave.get_value(var) for slave, var in self._strings]
-            self.recorder.record_strings(self.time, self._row, strings)
-        else:
-            self.recorder.record(self.time, self._row)
+            self._not_finite(*self._observed[bad], self._row[bad])
+        for i in due:
+            self.observers[i].observe(self._views[i])
+            self._seen[i] = t
 
     def _check_finite(self) -> None:
         """FMUCallError for the first connected Real output, in stepping order, not finite."""
@@ -233,90 +252,58 @@ class Execution:
     def step(self, count: int = 1, stop_when=None, _last: float | None = None) -> bool:
         """Advance ``count`` communication steps; returns False if the run ended early.
 
-        ``stop_when = (component, variable, value)`` ends the stepping early, after the
-        first step at whose end that output equals ``value``. An FMU's request to end the
-        simulation ends it for good (``ended_by``); the final row is recorded in both cases.
+        ``stop_when``, a stop predicate: ``(component, variable, value)`` (`ValueIs`) or a
+        callable of a read-only ``StepView`` (`orchestrator.cosim.observer`), ends
+        the stepping after the first step at whose end it holds. An FMU's request to end
+        the simulation ends it for good (``ended_by``); the final state is observed in
+        both cases.
         """
         self._require("running", "step")
-        key = None if stop_when is None else tuple(stop_when)
-        if key not in self._plans:
-            self._plans[key] = self._make_plans(stop_when)
-        lean, rich, self._record_reads, done = self._plans[key]
+        stop = stop_when
+        if stop_when is not None and not callable(stop_when):  # (component, variable, value)
+            key = tuple(stop_when)
+            stop = self._stops.get(key) or self._stops.setdefault(key, ValueIs(self.system, *key))
+        watched = tuple(map(tuple, getattr(stop, "variables", ())))
+        lean, rich, self._row_reads, views = self._plan(watched)
         algorithm_step = self.algorithm.step
         S, P, Q, h = self.grid.S, self.grid.P, self.grid.Q, self.h
-        every = self.recorder.every
+        every = self.every
         real = self.wiring.stores["Real"]
         try:
-            with (
-                deferred()
-            ):  # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
+            # SIGINT/SIGTERM wait for the end of the step (orchestrator.cosim.signals)
+            with deferred():
                 for _ in range(count):
-                    recording = (self.k + 1) % every == 0
-                    algorithm_step(rich if recording else lean, (S + self.k * P) / Q, h)
+                    observing = (self.k + 1) % every == 0
+                    algorithm_step(rich if observing else lean, (S + self.k * P) / Q, h)
                     self.k += 1
                     if not math.isfinite(real.sum()):
                         self._check_finite()
-                    if recording:
-                        self._record(fetch=False)
-                    if done is not None and done(recording):
-                        if not recording:
-                            self._record(force=True)  # the final state is always kept
-                        return False
+                    if observing:
+                        self._observe(fetch=False)
+                    if stop is not None:
+                        self._now = self.grid.time(self.k)
+                        if stop(views[observing]):
+                            self._observe(force=True, fetch=not observing)  # the final state
+                            return False
                     if PENDING:
                         raise_pending()
                 if _last is not None:  # a shorter last step to the stop time
                     algorithm_step(rich, (S + self.k * P) / Q, _last)
                     self._end = self.stop_time
                     self._check_finite()
-                    self._record(force=True, fetch=False)
+                    self._observe(force=True, fetch=False)
         except TerminationRequest as request:
             self.ended_by, self._end = request.component, request.time
-            if self.recorder.last_time != self._end:
-                self._record(force=True)
+            self._observe_end()
             return False
         except BaseException as exc:
             self._abort(exc)
         return True
 
-    def _make_plans(self, stop_when):
-        """(plan without recording, plan with recording, where its recorded values land,
-        stop test or None) for `step`. ``stop_when = (component, variable, value)``: the
-        stop test tells from the values read in the step whether that output equals
-        ``value`` (an Enumeration's item name or value).
-        """
-        if stop_when is not None:
-            comp, name, value = stop_when
-            var = self.system.variable(comp, name)
-            if exchange_type(var.type) not in FMI_TYPES:
-                raise InputError(
-                    f"stop_when: {comp}.{name} is {var.type}; "
-                    "expected Real, Integer, Boolean or Enumeration"
-                )
-            value, why = checked_value(var, value)
-            if why is not None:
-                raise InputError(f"stop_when: {comp}.{name} {why}")
-        (lean, rich), sources = self._reads(stop_when)
-        order = self.algorithm.order
-        plans = (
-            self.wiring.plan(order, self.slaves, lean),
-            self.wiring.plan(order, self.slaves, rich),
-            sources,
-        )
-        if stop_when is None:
-            return plans + (None,)
-        get_name = FMI_TYPES[exchange_type(var.type)][2]
-        watch = [next(g for g in reads[comp] if g.get_name == get_name) for reads in (lean, rich)]
-        at = [g.position(var.value_reference) for g in watch]
-
-        def done(recording: bool) -> bool:
-            return watch[recording].buffer[at[recording]] == value
-
-        return plans + (done,)
-
     def run_until(self, stop_time: float | None = None, stop_when=None) -> None:
         """Step until ``stop_time`` [s] (default the execution's stop time), with a shorter
         last step if it is not a communication point, or until ``stop_when`` (see `step`)
-        or an FMU's request to end. The state at the end is always recorded."""
+        or an FMU's request to end. The state at the end is always observed."""
         stop_time = self.stop_time if stop_time is None else float(stop_time)
         if stop_time > self.stop_time + TOLERANCE * self.h:
             raise InputError(
@@ -329,8 +316,15 @@ class Execution:
             raise InputError(
                 f"stop_time = {stop_time!r} s is before the current time {self.time} s"
             )
-        if self.step(n - self.k, stop_when, last or None) and self.recorder.last_time != self.time:
-            self._record(force=True)
+        if self.step(n - self.k, stop_when, last or None):
+            self._observe_end()
+
+    def _observe_end(self) -> None:
+        """Observe the final state (observers not yet at this time); a failure aborts."""
+        try:
+            self._observe(force=True)
+        except BaseException as exc:
+            self._abort(exc)
 
     def get(self, component: str, variable: str):
         """The current value of ``component.variable`` (any type; an Enumeration as int)."""
@@ -348,7 +342,7 @@ class Execution:
             self._abort(exc)
 
     def terminate(self) -> None:
-        """fmi2Terminate and fmi2FreeInstance for every FMU; close the recorder."""
+        """fmi2Terminate and fmi2FreeInstance for every FMU; close the observers."""
         self._require("running", "terminate")
         self._release()
         self.state = "terminated"
@@ -356,7 +350,8 @@ class Execution:
     def _release(self, failed: bool = False) -> None:
         for slave in self.slaves.values():
             slave.release(failed)
-        self.recorder.close()
+        for observer in self.observers:
+            observer.close()
 
     def _abort(self, exc: BaseException):
         """Free everything, keep the results, and re-raise ``exc``."""
@@ -380,6 +375,7 @@ def simulate(
     stop_time=None,
     order=None,
     stop_when=None,
+    observers=(),
 ) -> np.ndarray:
     """Run ``system`` from its start to ``stop_time`` (default the system's) and return results.
 
@@ -391,17 +387,14 @@ def simulate(
         None: the system's.
     record : sequence of (component, variable)
         Variables to record (any type), columns ``component.variable``.
-    record_interval : float or None
-        [s], a multiple of the step; None = every step. The final state is always recorded.
-    result_file : path or None
-        CSV written incrementally (fmpy.util.read_csv reads it).
+    record_interval, result_file : float or None, path or None
+        [s] a multiple of the step (None: every step; the final state always); CSV file.
     stop_time : float or None
         [s] the stop time (given to fmi2SetupExperiment); a shorter last step reaches it
         if it is not a communication point (FMUs that can take one only).
     order : list of str or None
         Stepping order (Gauss-Seidel); default: every component after those that drive it.
-    stop_when : (component, variable, value) or None
-        Stop early after the first step that ends with this output value.
+    stop_when, observers : see `Execution.step` and `Execution`.
 
     Returns
     -------
@@ -409,7 +402,7 @@ def simulate(
     rows so far in ``result``.
     """
     recorder = Recorder(record, record_interval, result_file)
-    execution = Execution(system, algorithm, recorder, order, stop_time)
+    execution = Execution(system, algorithm, recorder, order, stop_time, observers)
     execution.initialize()
     execution.run_until(stop_when=stop_when)
     execution.terminate()
