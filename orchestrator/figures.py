@@ -71,19 +71,27 @@ def _reduction_label(summary: dict) -> str:
 
 
 def fig2_work(summary: dict, path: Path) -> Path:
-    """Fig. 2: E_n / E_bar per cylinder over the iterations k."""
+    """Fig. 2: E_n / E_bar per cylinder over the iterations k: the estimate the balancer
+    equalised (solid) and, where the plant gives it, the true work E_true (dashed)."""
     its = summary["iterations"]
     k = [it["k"] for it in its]
     E = np.array([it["E_J"] for it in its])
+    true = its[0].get("E_true_J") is not None and all(it.get("E_true_J") for it in its)
+    T = np.array([it["E_true_J"] for it in its]) if true else None
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for n in range(E.shape[1]):
-        ax.plot(k, E[:, n] / E.mean(axis=1), marker="o", label=f"cyl {n + 1}")
+        line = ax.plot(k, E[:, n] / E.mean(axis=1), marker="o", label=f"cyl {n + 1}")[0]
+        if T is not None:
+            ax.plot(k, T[:, n] / T.mean(axis=1), ls="--", marker="s", color=line.get_color())
     ax.axhline(1.0, color="k", lw=0.8)
+    what = "Normalised cylinder work" + (
+        ": estimate (solid), true (dashed)" if T is not None else ", estimate"
+    )
     ax.set(
         xlabel="iteration k [-]",
         ylabel="E_n / E_bar [-]",
         xticks=k,
-        title=_title(summary, "Normalised cylinder work at the flywheel (Fig. 2)"),
+        title=_title(summary, f"{what} (Fig. 2)"),
     )
     ax.legend(ncol=4, fontsize=8)
     ax.grid(alpha=0.3)

@@ -192,6 +192,28 @@ def test_figures_are_drawn(tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
 
 
+def test_fig2_draws_the_true_work_beside_the_estimate(tmp_path, monkeypatch):
+    """Fig. 2 shows the cylinders' true work (dashed) beside the estimate the balancer
+    equalised (solid) where the plant gives it, and the estimate alone where it does not."""
+    from orchestrator import figures
+
+    drawn = []
+    monkeypatch.setattr(figures, "save_png", lambda fig, path: drawn.append(fig.axes[0]))
+    summary = synthetic(tmp_path).summary()
+    figures.fig2_work(summary, tmp_path / "a.png")
+    n_cyl = len(summary["iterations"][0]["E_J"])
+    styles = [line.get_linestyle() for line in drawn[-1].lines]
+    assert styles.count("--") == n_cyl and styles.count("-") == n_cyl + 1  # + the 1.0 line
+    true = drawn[-1].lines[1].get_ydata()
+    expected = [np.asarray(it["E_true_J"]) for it in summary["iterations"]]
+    np.testing.assert_allclose(true, [e[0] / e.mean() for e in expected])
+    for it in summary["iterations"]:
+        it["E_true_J"] = None
+    figures.fig2_work(summary, tmp_path / "b.png")
+    assert [line.get_linestyle() for line in drawn[-1].lines].count("--") == 0
+    assert "estimate" in drawn[-1].get_title()
+
+
 def test_compare_table_and_exit_codes(tmp_path, capsys):
     for name, factor in (("a", 0.5), ("b", 0.2)):
         write_results(synthetic(tmp_path, name, factor), tmp_path / name)
