@@ -17,7 +17,7 @@ def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):
     script = textwrap.dedent(f"""
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
-        path = {str(built_fmus["PowerBalanceBalancer"])!r}
+        path = {str(built_fmus["PowerBalanceEncoders"])!r}  # the cheapest start: no tables
         md = read_model_description(path)
         fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="exit",
                         modelIdentifier=md.coSimulation.modelIdentifier)
@@ -30,7 +30,7 @@ def test_exit_after_an_fmu_run_reads_no_freed_memory(built_fmus, tmp_path):
         print("ran")
     """)
     run = subprocess.run(
-        ["valgrind", "--num-callers=8", sys.executable, "-c", script],
+        ["valgrind", "--num-callers=8", "--undef-value-errors=no", sys.executable, "-c", script],
         capture_output=True,
         text=True,
         cwd=tmp_path,

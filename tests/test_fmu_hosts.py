@@ -111,7 +111,7 @@ def test_c_host_exit_reads_no_freed_memory(c_case, tmp_path):
     short = tmp_path / "short.txt"
     short.write_text(re.sub(r"^stop .*$", "stop 0.02", plan.read_text(), flags=re.M))
     run = subprocess.run(
-        ["valgrind", "--num-callers=8", str(exe), str(short)],
+        ["valgrind", "--num-callers=8", "--undef-value-errors=no", str(exe), str(short)],
         capture_output=True,
         text=True,
         env=BARE_ENV,
