@@ -218,6 +218,7 @@ def test_mangled_scenario_text_is_accepted_or_refused_with_exit_2(text, tmp_path
 
 @fast(80)
 @given(data=st.one_of(edited(W7L32), mangled((ENGINE_DIR / "w7l32.toml").read_text())))
+@pytest.mark.slow
 def test_engine_data_file_loads_or_is_refused_naming_the_file(data, tmp_path, capsys):
     path = tmp_path / "engine.toml"
     path.write_text(data if isinstance(data, str) else to_toml(data), encoding="utf-8")

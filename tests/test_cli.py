@@ -68,6 +68,7 @@ def test_scenarios_lists_one_line_each(capsys):
     assert code == 0 and 'method = "diagonal"' in out
 
 
+@pytest.mark.slow
 def test_bad_scenario_is_exit_2_with_every_problem_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nmu = 2.5\nmethd = 'full-A'\n")

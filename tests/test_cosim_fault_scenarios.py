@@ -107,6 +107,7 @@ def test_fault_scenarios_in_libcosim_give_the_fmpy_jacobi_numbers(tmp_path, name
     assert ours["faults"]["discarded" if name == "load-step" else "saturated_cylinders"]
 
 
+@pytest.mark.slow
 def test_plant_fmu_applies_the_fault_schedule_of_models_faults():
     plant = initialised(
         PowerBalancePlant(instance_name="p"),

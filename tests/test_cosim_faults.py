@@ -278,6 +278,7 @@ def test_second_signal_stops_an_fmu_that_does_not_return_from_its_step(fmus, tmp
     assert trace.read_text().split() == ["exit_initialization_mode"]  # Fatal: not terminated
 
 
+@pytest.mark.slow
 def test_fmu_error_during_powerbalance_run_writes_failure_and_rows(
     tmp_path, tmp_path_factory, monkeypatch, capsys
 ):

@@ -206,6 +206,7 @@ def test_torque_reconstruction_matches_the_plant_flywheel_torque(name):
 
 
 @pytest.mark.parametrize("name, stepped", [("w7l32", 5), ("w6l32", 2)])
+@pytest.mark.slow
 def test_a_5_percent_fuel_step_raises_that_cylinder_most(name, stepped):
     engine = load_engine(name)
     plant = Plant(engine, 0.5)

@@ -89,6 +89,7 @@ def test_good_data_passes_and_quantisation_noise_is_as_expected():
         ),
     ],
 )
+@pytest.mark.slow
 def test_each_sensor_fault_is_detected_and_named(faults, options, reason):
     if "flywheel_mark_error_rad" in options:
         options = {"flywheel_mark_error_rad": np.array(options["flywheel_mark_error_rad"])}

@@ -74,6 +74,7 @@ def run_c_host(c_case, **env):
 
 
 @needs_cc
+@pytest.mark.slow
 def test_c_host_runs_the_paper_case_with_no_setting_and_equals_fmpy(c_case):
     run = run_c_host(c_case)
     assert run.returncode == 0, run.stdout + run.stderr[-3000:]
@@ -309,6 +310,7 @@ def _plant_step(path, name):
     return fmu, fmu.getReal([vr["flywheel_speed"], vr["mean_power"]])
 
 
+@pytest.mark.slow
 def test_two_builds_of_different_code_each_run_their_own_in_one_process(
     built_fmus, tmp_path, monkeypatch
 ):
@@ -339,6 +341,7 @@ def test_two_builds_of_different_code_each_run_their_own_in_one_process(
         fmu.freeInstance()
 
 
+@pytest.mark.slow
 def test_two_simulate_fmu_calls_in_a_row(built_fmus):
     """fmpy deletes each extraction after the run; the second run must not depend on it."""
     for name, output in (("PowerBalancePlant", "flywheel_speed"), ("PowerBalanceBalancer", "u[1]")):
@@ -369,6 +372,7 @@ class ToyModels(Fmi2Slave):
 
 
 @pytest.mark.parametrize("ours_first", [True, False], ids=["ours-first", "toy-first"])
+@pytest.mark.slow
 def test_beside_another_makers_fmu_that_bundles_models(built_fmus, tmp_path, ours_first):
     toy = tmp_path / "toy"
     (toy / "models").mkdir(parents=True)

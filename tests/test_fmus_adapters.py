@@ -62,6 +62,7 @@ def test_adapter_construction_is_cheap_and_builds_no_model():
     assert [a.plant if hasattr(a, "plant") else None for a in adapters[:1]] == [None]
 
 
+@pytest.mark.slow
 def test_plant_step_is_plant_advance():
     plant = initialised(
         PowerBalancePlant(instance_name="p"), {"load": 0.5, "injector_gain[3]": 1.05}
@@ -176,6 +177,7 @@ def test_balancer_event_count_beyond_the_slots_names_the_port():
         ),
     ],
 )
+@pytest.mark.slow
 def test_bad_balancer_parameters_name_the_variable(params, message):
     with pytest.raises(ModelError, match=message):
         initialised(PowerBalanceBalancer(instance_name="b"), **params)

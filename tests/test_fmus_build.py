@@ -18,6 +18,7 @@ def digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_all_three_validate_without_any_message(built_fmus):
     assert list(built_fmus) == list(ADAPTERS)
     for name, path in built_fmus.items():
@@ -38,6 +39,7 @@ def test_model_description_declares_state_units_and_no_false_loops(built_fmus):
         }
 
 
+@pytest.mark.slow
 def test_build_is_reproducible_byte_for_byte(built_fmus, tmp_path):
     again = build_fmus(cache_dir=tmp_path / "other-cache")
     for name in ADAPTERS:
@@ -85,6 +87,7 @@ def test_cache_is_reused_and_a_changed_source_rebuilds(tmp_path, monkeypatch):
     assert len([p for p in cache.iterdir() if p.is_dir()]) == 3
 
 
+@pytest.mark.slow
 def test_ports_follow_the_engine_and_slots(tmp_path):
     paths = build_fmus(tmp_path / "out", engine="w6l32", slots=3, cache_dir=tmp_path / "cache")
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(

@@ -25,6 +25,7 @@ def build_config(path):
         return json.loads(z.read("resources/powerbalance_build.json"))
 
 
+@pytest.mark.slow
 def test_plant_equals_plant_advance(built_fmus):
     gain = [1.0, 1.03, 1.0, 0.97, 1.0, 1.0, 1.02]
     s = Slave(built_fmus["PowerBalancePlant"], "plant")
@@ -87,6 +88,7 @@ def synthetic_events(n_steps):
     return [enc.update(k * H, *shaft_trajectory(k * H)) for k in range(1, n_steps + 1)]
 
 
+@pytest.mark.slow
 def test_balancer_equals_balancer_update(built_fmus):
     path = built_fmus["PowerBalanceBalancer"]
     cfg = build_config(path)

@@ -184,6 +184,7 @@ def test_csv_reads_back_with_fmpy_and_ssp_is_a_copy(tmp_path):
     assert (tmp_path / "out" / "system.ssp").read_bytes() == r.system_ssp.read_bytes()
 
 
+@pytest.mark.slow
 def test_figures_are_drawn(tmp_path):
     r = synthetic(tmp_path)
     paths = write_figures(r.summary(), tmp_path)
@@ -214,6 +215,7 @@ def test_fig2_draws_the_true_work_beside_the_estimate(tmp_path, monkeypatch):
     assert "estimate" in drawn[-1].get_title()
 
 
+@pytest.mark.slow
 def test_compare_table_and_exit_codes(tmp_path, capsys):
     for name, factor in (("a", 0.5), ("b", 0.2)):
         write_results(synthetic(tmp_path, name, factor), tmp_path / name)

@@ -58,6 +58,7 @@ def test_results_folder_is_replaced_whole(tmp_path, monkeypatch, exchange):
     assert (out / "summary.json").read_text() == "new" and _siblings(out) == []
 
 
+@pytest.mark.slow
 def test_no_figures_leaves_no_figures_of_the_previous_run(tmp_path):
     out = tmp_path / "out"
     assert _run(tmp_path, out) == 0
@@ -106,6 +107,7 @@ def test_an_out_that_is_not_a_results_folder_is_refused(tmp_path, capsys, what):
 
 
 @pytest.mark.parametrize("moment", ["write_results", "write_figures", "commit"])
+@pytest.mark.slow
 def test_a_signal_while_results_are_written_keeps_the_old_ones_or_puts_the_new(
     tmp_path, monkeypatch, capsys, moment
 ):

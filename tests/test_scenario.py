@@ -244,6 +244,7 @@ def test_every_shipped_scenario_shown_loads_back_as_a_scenario_file(tmp_path, na
 
 
 @pytest.mark.parametrize("settle", [0, 3])
+@pytest.mark.slow
 def test_a_one_cycle_window_runs_with_its_ideal_sensor_reference(tmp_path, settle):
     # the monolithic master also estimates E from ideal sensors over the balancer's window
     # (models.closed_loop): with one cycle per window that reference holds that one cycle

@@ -128,6 +128,7 @@ def test_default_run_reports_true_fields_that_agree_with_the_recorded_E_true(tmp
     assert lines[header - 1].split("|")[0].strip() == "TRUE cylinder work E_true"
 
 
+@pytest.mark.slow
 def test_the_cut_off_is_derived_from_the_engine_and_reaches_the_balancer_fmu(tmp_path):
     for engine, cutoff in (("w7l32", 3.0), ("w6l32", 2.5), ("w9l32", 3.0)):
         sc = scenario_from_dict({"engine": {"data": engine}, "injectors": {"spread": 0.03}})

@@ -67,6 +67,7 @@ def test_a_saturated_cylinder_is_left_out_of_the_true_spread_that_judges_the_run
 
 
 @pytest.mark.parametrize("master", ["monolithic", "fmpy"])
+@pytest.mark.slow
 def test_misfire_reports_the_true_spread_of_the_unsaturated_cylinders(master, tmp_path, capsys):
     """The misfire scenario, windows shortened: cylinder 4 is held as saturated and the six
     others are balanced for real, which the summary, the table and the last line say."""
