@@ -29,6 +29,7 @@ RUN_FILES = frozenset(
         "summary.json",
         "timeseries.csv",
         "system.ssp",
+        "sensitivity.json",  # a vendor plant's measured dE/du
         "fig2_work.png",
         "fig3_orders.png",
         "fig5_std.png",

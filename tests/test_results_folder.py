@@ -106,6 +106,19 @@ def test_an_out_that_is_not_a_results_folder_is_refused(tmp_path, capsys, what):
     assert (out if what == "file" else out / "thesis.tex").read_text() == "mine"
 
 
+def test_a_previous_vendor_plant_run_folder_takes_a_new_run(tmp_path):
+    """A vendor plant's results hold sensitivity.json: the folder is a run's, replaced whole."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("summary.json", "timeseries.csv", "system.ssp", "sensitivity.json"):
+        (out / name).write_text("{}")
+    folder = rf.ResultsFolder(out)
+    (folder.staging / "summary.json").write_text('{"new": true}')
+    folder.commit()
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert json.loads((out / "summary.json").read_text()) == {"new": True}
+
+
 @pytest.mark.parametrize("moment", ["write_results", "write_figures", "commit"])
 @pytest.mark.slow
 def test_a_signal_while_results_are_written_keeps_the_old_ones_or_puts_the_new(
