@@ -21,8 +21,7 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from orchestrator.cosim.atomic import atomic_write  # noqa: E402
-
-FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
+from orchestrator.results import FIGURES  # noqa: E402
 
 
 def _title(summary: dict, what: str) -> str:

@@ -32,10 +32,11 @@ from models.sensitivity import identify_by_perturbation
 from models.sensors import encode_trajectory
 from orchestrator.cosim.atomic import atomic_write
 from orchestrator.errors import InputError
+from orchestrator.results import SENSITIVITY
 from orchestrator.run_orders import estimate_from_cam
 from orchestrator.vendor_plant import PlantAlone
 
-FILE = "sensitivity.json"
+FILE = SENSITIVITY
 SCHEMES = {"diagonal": "common step", "full-A": "one cylinder at a time"}
 SCHEMES["frequency"] = SCHEMES["full-A"]
 

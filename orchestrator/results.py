@@ -54,6 +54,10 @@ from orchestrator.errors import CosimError, InputError
 SUMMARY = "summary.json"
 TIMESERIES = "timeseries.csv"
 SYSTEM = "system.ssp"
+#: a vendor plant's measured dE/du (orchestrator.plant_sensitivity)
+SENSITIVITY = "sensitivity.json"
+#: the figures of a run (orchestrator.figures draws them)
+FIGURES = ("fig2_work.png", "fig3_orders.png", "fig5_std.png", "work_estimate.png")
 SUMMARY_FIELDS = (
     "scenario",
     "engine",

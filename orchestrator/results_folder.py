@@ -21,23 +21,12 @@ import tempfile
 from pathlib import Path
 
 from orchestrator.errors import InputError
+from orchestrator.partial_results import FAILURE, PARTIAL
+from orchestrator.results import FIGURES, SENSITIVITY, SUMMARY, SYSTEM, TIMESERIES
 
 #: Files a run writes into its results folder (orchestrator.results, figures,
 #: partial_results); hidden temporary files of an interrupted write are a run's too.
-RUN_FILES = frozenset(
-    {
-        "summary.json",
-        "timeseries.csv",
-        "system.ssp",
-        "sensitivity.json",  # a vendor plant's measured dE/du
-        "fig2_work.png",
-        "fig3_orders.png",
-        "fig5_std.png",
-        "work_estimate.png",
-        "failure.json",
-        "timeseries.partial.csv",
-    }
-)
+RUN_FILES = frozenset({SUMMARY, TIMESERIES, SYSTEM, SENSITIVITY, *FIGURES, FAILURE, PARTIAL})
 
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100

@@ -39,14 +39,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the repository: tests.hostile_inputs
 
-from orchestrator.results_folder import RUN_FILES  # noqa: E402
+from orchestrator.results import FIGURES, SUMMARY, SYSTEM, TIMESERIES  # noqa: E402
 
 #: The first moment [s]: after Python's own start-up (~0.1 s on a loaded machine), before
 #: the program's first line, where a signal ends any program.
 FIRST_S = 0.15
 SHORT = "[controller]\niterations = 1\nsettle_cycles = 1\naverage_cycles = 2\n"
 #: the complete results of a run of our plant with figures (orchestrator.results_folder)
-FULL = set(RUN_FILES) - {"failure.json", "timeseries.partial.csv", "sensitivity.json"}
+FULL = {SUMMARY, TIMESERIES, SYSTEM, *FIGURES}
 
 
 def answer_inputs(n_inputs: int, n_runs: int) -> None:
